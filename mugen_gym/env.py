@@ -1,0 +1,352 @@
+"""`MuGenG1Tracking-v0`: N G1 robots tracking reference motions, as one batched `VectorEnv`.
+
+Per control step (30 Hz, paper Tab. hyper): the action becomes PD targets
+``default_pose + action_scale * a`` for MuJoCo's position servos, the physics runs 6
+substeps, and the reference advances one frame. Episodes follow the paper's Alg. 1:
+reference-state initialization at a random frame of a random segment of ``T_m = 120``
+frames (plus reset noise); when the segment runs out a new one is drawn and placed where
+the robot stands (heading and ground position); an episode ends when a non-foot link
+falls below ``h_0 = 0.2 m`` (terminated) or after ``T = 1500`` steps (truncated). Domain
+randomization follows Tab. domain (`randomization.py`).
+
+Observations (a dict of groups, see `observations.py` for the layouts):
+
+| group | content | size (defaults) |
+|---|---|---|
+| ``teacher`` | #HT + 1 global state frames, then the goal: next reference frame seen from the robot | (0 + 1) * 361 + 361 |
+| ``student`` | #HS + 1 local state frames (with sensor noise), then the local goal | (5 + 1) * 52 + 55 |
+
+Step info holds the paper's per-env metrics (``mjre``, ``mve``), the tracking errors, and
+``sim_reset`` (envs reset after a simulator blow-up); the torch-level API (`step_tensors`,
+`sim_state`, `reference_goal`) gives the trainer raw states without numpy copies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+from torch import Tensor
+
+from mugen_gym import observations as obs
+from mugen_gym.kinematics import BodyStates, ForwardKinematics
+from mugen_gym.motion.library import MotionLibrary, RefFrames, align_to
+from mugen_gym.randomization import DomainRandomizer, RandomizationConfig
+from mugen_gym.robot import Robot
+from mugen_gym.rotations import axis_angle_to_quat, quat_conj, quat_mul, quat_rotate, quat_rotate_inv, yaw_quat
+from mugen_gym.sim import BatchedSim
+from mugen_gym.tracking import RewardConfig, tracking_errors, tracking_reward
+
+
+@dataclass
+class ResetNoise:
+    """Uniform noise on the initial reference state (facts.md, BeyondMimic's values)."""
+
+    pos_xy: float = 0.05
+    pos_z: float = 0.01
+    roll_pitch: float = 0.1
+    yaw: float = 0.2
+    joints: float = 0.1
+    scale: float = 1.0
+
+
+@dataclass
+class EnvConfig:
+    """Everything about the env that a task or a user may change (paper Tab. hyper defaults)."""
+
+    control_dt: float = 1.0 / 30.0
+    substeps: int = 6
+    max_episode_length: int = 1500  # T
+    segment_length: int | None = 120  # T_m; None: track each clip from its start to its end
+    termination_height: float = 0.2  # h_0
+    teacher_history: int = 0  # #HT
+    student_history: int = 5  # #HS
+    action_clip: float = 10.0
+    reset_noise: ResetNoise = field(default_factory=ResetNoise)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    nthread: int | None = None
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "EnvConfig":
+        """Build from a plain (e.g. JSON) dict; unknown keys are an error naming the key."""
+        cfg = cls()
+        for k, v in (d or {}).items():
+            if not hasattr(cfg, k):
+                raise KeyError(f"EnvConfig has no field {k!r}")
+            sub = getattr(cfg, k)
+            if isinstance(v, dict) and hasattr(sub, "__dataclass_fields__"):
+                for kk, vv in v.items():
+                    if not hasattr(sub, kk):
+                        raise KeyError(f"EnvConfig.{k} has no field {kk!r}")
+                    cur = getattr(sub, kk)
+                    if isinstance(vv, dict) and hasattr(cur, "__dataclass_fields__"):
+                        for kkk, vvv in vv.items():
+                            setattr(cur, kkk, vvv)
+                    else:
+                        setattr(sub, kk, vv)
+            else:
+                setattr(cfg, k, v)
+        return cfg
+
+
+class MuGenG1TrackingVecEnv(VectorEnv):
+    """The batched tracking env (see the module docstring)."""
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 30,
+                "autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(self, num_envs: int = 1, task: str = "g1_walk", cfg: EnvConfig | dict | None = None,
+                 motion_lib: MotionLibrary | None = None, robot: Robot | None = None,
+                 render_mode: str | None = None, device: str = "cpu", motion_dir: str | None = None,
+                 autoreset: bool = True):
+        from mugen_gym.tasks import get_task
+
+        self.cfg = cfg if isinstance(cfg, EnvConfig) else EnvConfig.from_dict(cfg)
+        self.num_envs = num_envs
+        self.device = torch.device(device)
+        self.render_mode = render_mode
+        self.autoreset = autoreset  # False: done envs wait for reset() (the single-env wrapper)
+        self.robot = robot or Robot.default()
+        self.task = task
+        self.motion_lib = motion_lib or get_task(task).build_library(self.robot, motion_dir=motion_dir, device=device)
+        if abs(self.motion_lib.dt - self.cfg.control_dt) > 1e-9:
+            raise ValueError(f"motion library at {self.motion_lib.fps} fps, control at {1 / self.cfg.control_dt} Hz")
+        self.sim = BatchedSim(self.robot.model, num_envs, self.cfg.control_dt, self.cfg.substeps, self.cfg.nthread)
+        self.randomizer = DomainRandomizer(self.cfg.randomization, self.sim.base_model, self.robot, num_envs)
+        self.fk = ForwardKinematics(self.robot, device=self.device)
+        t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=self.device)  # noqa: E731
+        self.default_joint_pos = t(self.robot.default_joint_pos)
+        self.action_scale = t(self.robot.action_scale)
+        self._qpos_adr, self._dof_adr = self.robot.qpos_adr, self.robot.dof_adr
+        self._non_foot = torch.as_tensor(self.robot.non_foot_body_idx, device=self.device)
+
+        self.teacher_dim = (self.cfg.teacher_history + 1) * obs.TEACHER_FRAME_DIM + obs.TEACHER_FRAME_DIM
+        self.student_dim = (self.cfg.student_history + 1) * obs.STUDENT_FRAME_DIM + obs.STUDENT_GOAL_DIM
+        self.num_actions = self.robot.num_joints
+        self.single_observation_space = gym.spaces.Dict({
+            "teacher": gym.spaces.Box(-np.inf, np.inf, (self.teacher_dim,), np.float32),
+            "student": gym.spaces.Box(-np.inf, np.inf, (self.student_dim,), np.float32)})
+        lim = self.cfg.action_clip
+        self.single_action_space = gym.spaces.Box(-lim, lim, (self.num_actions,), np.float32)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+
+        n, dev = num_envs, self.device
+        self.episode_length = torch.zeros(n, dtype=torch.long, device=dev)
+        self.ref_clip = torch.zeros(n, dtype=torch.long, device=dev)
+        self.ref_frame = torch.zeros(n, dtype=torch.long, device=dev)  # frame in clip matching s_t
+        self.segment_end = torch.zeros(n, dtype=torch.long, device=dev)  # last frame of the segment
+        self.align_quat = torch.zeros(n, 4, device=dev)
+        self.align_quat[:, 0] = 1.0
+        self.align_offset = torch.zeros(n, 3, device=dev)
+        self.last_action = torch.zeros(n, self.num_actions, device=dev)
+        self._teacher_hist = torch.zeros(n, self.cfg.teacher_history + 1, obs.TEACHER_FRAME_DIM, device=dev)
+        self._student_hist = torch.zeros(n, self.cfg.student_history + 1, obs.STUDENT_FRAME_DIM, device=dev)
+        self._rng = np.random.default_rng()
+        self._gen = torch.Generator(device=dev)
+        self._episode_sums: dict[str, Tensor] = {}
+        self._renderer = None
+        self._viewer = None
+        self.sim_resets_total = 0
+        self._state_cache = None
+
+    # ------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            self._gen.manual_seed(seed)
+        ids = torch.arange(self.num_envs, device=self.device)
+        self._reset_envs(ids, options)
+        self._push_history(ids)
+        return self._numpy_obs(self.observations()), {}
+
+    def step(self, actions):
+        o, r, term, trunc, info = self.step_tensors(torch.as_tensor(np.asarray(actions), dtype=torch.float32,
+                                                                    device=self.device))
+        info = {k: v.cpu().numpy() if isinstance(v, Tensor) else v for k, v in info.items() if k != "log"}
+        return self._numpy_obs(o), r.cpu().numpy(), term.cpu().numpy(), trunc.cpu().numpy(), info
+
+    def render(self):
+        from mugen_gym.render import render_env
+
+        return render_env(self)
+
+    def close(self, **kwargs):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+        self.sim.close()
+
+    # ------------------------------------------------------------ torch API
+    def step_tensors(self, actions: Tensor):
+        """One control step for all envs on tensors: (obs dict, reward, terminated, truncated, info)."""
+        if actions.shape != (self.num_envs, self.num_actions):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
+        actions = torch.nan_to_num(actions, nan=0.0).clamp(-self.cfg.action_clip, self.cfg.action_clip)
+        targets = self.default_joint_pos + self.action_scale * actions
+        ctrl = np.zeros((self.num_envs, self.sim.nu))
+        ctrl[:, self.robot.actuator_ids] = targets.cpu().numpy()
+        blown = torch.as_tensor(self.sim.step(ctrl), device=self.device)
+
+        self.episode_length += 1
+        self.ref_frame += 1
+        body, jpos, _ = self._robot_state()
+        ref = self._reference(self.ref_frame)
+        err = tracking_errors(body, jpos, ref.body, ref.joint_pos, self.cfg.reward.anchor_body)
+        reward = tracking_reward(err, actions, self.last_action, self.cfg.reward)
+        self.last_action = actions
+
+        fell = (body.pos[:, self._non_foot, 2] < self.cfg.termination_height).any(-1)
+        terminated = fell & ~blown
+        clip_end = self.ref_frame >= self.motion_lib.clip_length[self.ref_clip] - 1
+        truncated = (self.episode_length >= self.cfg.max_episode_length) | blown
+        if self.cfg.segment_length is None:
+            truncated |= clip_end
+        truncated &= ~terminated
+        done = terminated | truncated
+        reward = torch.where(blown, torch.zeros_like(reward), reward)
+
+        self._accumulate({"reward": reward, "mjre": err["joint_rot"], "mve": err["root_vel"]}, blown)
+        info = {"mjre": err["joint_rot"], "mve": err["root_vel"], "errors": err, "sim_reset": blown,
+                "time_outs": truncated}
+        info["log"] = self._episode_log(done, terminated, blown)
+
+        # segments that ran out continue with a new one where the robot stands (paper Alg. 1)
+        if self.cfg.segment_length is not None:
+            seg_over = (self.ref_frame >= self.segment_end) & ~done
+            if seg_over.any():
+                self._new_segment(seg_over.nonzero().squeeze(-1), align=True)
+        done_ids = done.nonzero().squeeze(-1) if self.autoreset else done.nonzero().squeeze(-1)[:0]
+        if len(done_ids):
+            self._reset_envs(done_ids)
+        self._push_history(done_ids)
+        return self.observations(), reward, terminated, truncated, info
+
+    def observations(self) -> dict[str, Tensor]:
+        """Current teacher and student observations (N, dim) (history already holds s_t)."""
+        body, _, _ = self._robot_state()
+        goal = self.reference_goal()
+        teacher = torch.cat([self._teacher_hist.flatten(1), obs.teacher_goal(goal.body, body)], -1)
+        student = torch.cat([self._student_hist.flatten(1),
+                             obs.student_goal(goal.joint_pos, goal.joint_vel, goal.body, self.default_joint_pos)], -1)
+        return {"teacher": teacher, "student": student}
+
+    def sim_state(self) -> dict[str, Tensor]:
+        """Raw state s_t of every env: world-frame body states and joint positions / velocities."""
+        body, jpos, jvel = self._robot_state()
+        return {"pos": body.pos, "quat": body.quat, "lin_vel": body.lin_vel, "ang_vel": body.ang_vel,
+                "joint_pos": jpos, "joint_vel": jvel}
+
+    def reference_goal(self) -> RefFrames:
+        """The reference's next frame m_{t+1}, placed in the world like the robot's segment."""
+        return self._reference(self.ref_frame + 1)
+
+    # ------------------------------------------------------------ internals
+    def _robot_state(self) -> tuple[BodyStates, Tensor, Tensor]:
+        """Body states and joint states of s_t, by batched FK (cached until the sim state changes)."""
+        if self._state_cache is not None and self._state_cache[0] == self.sim.version:
+            return self._state_cache[1]
+        qpos = torch.as_tensor(self.sim.qpos, dtype=torch.float32, device=self.device)
+        qvel = torch.as_tensor(self.sim.qvel, dtype=torch.float32, device=self.device)
+        body = self.fk.from_qpos_qvel(qpos, qvel, self._qpos_adr, self._dof_adr)
+        result = (body, qpos[:, self._qpos_adr], qvel[:, self._dof_adr])
+        self._state_cache = (self.sim.version, result)
+        return result
+
+    def _reference(self, frame: Tensor, ids: Tensor | slice = slice(None)) -> RefFrames:
+        """Reference frames at `frame` of the envs `ids`, placed like their segments."""
+        ref = self.motion_lib.frames(self.motion_lib.global_index(self.ref_clip[ids], frame))
+        return RefFrames(align_to(ref.body, self.align_quat[ids], self.align_offset[ids]), ref.joint_pos,
+                         ref.joint_vel)
+
+    def _new_segment(self, ids: Tensor, align: bool) -> None:
+        lib = self.motion_lib
+        clip, start = lib.sample_segments(len(ids), self.cfg.segment_length, self._gen)
+        self.ref_clip[ids], self.ref_frame[ids] = clip, start
+        length = lib.clip_length[clip]
+        seg = length - 1 if self.cfg.segment_length is None else torch.minimum(start + self.cfg.segment_length,
+                                                                                 length - 1)
+        self.segment_end[ids] = seg
+        if not align:
+            self.align_quat[ids] = torch.tensor([1.0, 0, 0, 0], device=self.device)
+            self.align_offset[ids] = 0.0
+            return
+        ref0 = lib.frames(lib.global_index(clip, start)).body
+        robot_pos = torch.as_tensor(self.sim.qpos[ids.cpu().numpy(), 0:3], dtype=torch.float32, device=self.device)
+        robot_quat = torch.as_tensor(self.sim.qpos[ids.cpu().numpy(), 3:7], dtype=torch.float32, device=self.device)
+        q = quat_mul(yaw_quat(robot_quat), quat_conj(yaw_quat(ref0.quat[:, 0])))
+        off = robot_pos - quat_rotate(q, ref0.pos[:, 0])
+        off[:, 2] = 0.0
+        self.align_quat[ids], self.align_offset[ids] = q, off
+
+    def _reset_envs(self, ids: Tensor, options: dict | None = None) -> None:
+        """Reference-state initialization (paper Alg. 1) with reset noise and new randomization."""
+        n = len(ids)
+        ids_np = ids.cpu().numpy()
+        self._new_segment(ids, align=False)
+        if options and "clip" in options:  # evaluation: a named clip from its first frame
+            self.ref_clip[ids] = self.motion_lib.clip_id(options["clip"])
+            self.ref_frame[ids] = 0
+            self.segment_end[ids] = self.motion_lib.clip_length[self.ref_clip[ids]] - 1
+        ref = self._reference(self.ref_frame[ids], ids)
+        rn = self.cfg.reset_noise
+        u = lambda *shape: (torch.rand(*shape, generator=self._gen, device=self.device) * 2 - 1) * rn.scale  # noqa
+        root_pos = ref.body.pos[:, 0] + u(n, 3) * torch.tensor([rn.pos_xy, rn.pos_xy, rn.pos_z], device=self.device)
+        rot = axis_angle_to_quat(u(n, 3) * torch.tensor([rn.roll_pitch, rn.roll_pitch, rn.yaw], device=self.device))
+        root_quat = quat_mul(rot, ref.body.quat[:, 0])
+        jpos = torch.clamp(ref.joint_pos + u(n, self.num_actions) * rn.joints,
+                           torch.as_tensor(self.robot.joint_lower, dtype=torch.float32, device=self.device),
+                           torch.as_tensor(self.robot.joint_upper, dtype=torch.float32, device=self.device))
+        qpos = np.tile(self.robot.default_qpos, (n, 1))
+        qvel = np.zeros((n, self.sim.nv))
+        qpos[:, 0:3], qpos[:, 3:7] = root_pos.cpu().numpy(), root_quat.cpu().numpy()
+        qpos[:, self._qpos_adr] = jpos.cpu().numpy()
+        qvel[:, 0:3] = ref.body.lin_vel[:, 0].cpu().numpy()
+        qvel[:, 3:6] = quat_rotate_inv(root_quat, ref.body.ang_vel[:, 0]).cpu().numpy()
+        qvel[:, self._dof_adr] = ref.joint_vel.cpu().numpy()
+        self.sim.set_state(ids_np, qpos, qvel)
+        self.randomizer.randomize(self.sim.models, ids_np, self._rng)
+        self.episode_length[ids] = 0
+        self.last_action[ids] = 0.0
+
+    def _push_history(self, reset_ids: Tensor) -> None:
+        """Append s_t to the teacher and student histories; envs just reset get s_0 throughout."""
+        body, jpos, jvel = self._robot_state()
+        noise = self.randomizer.noise((self.num_envs, self.num_actions), self._gen, self.device)
+        t_frame = obs.teacher_state(body)
+        s_frame = obs.student_state(jpos, jvel, body.quat[:, 0], body.ang_vel[:, 0], self.default_joint_pos, noise)
+        self._teacher_hist = torch.cat([self._teacher_hist[:, 1:], t_frame.unsqueeze(1)], 1)
+        self._student_hist = torch.cat([self._student_hist[:, 1:], s_frame.unsqueeze(1)], 1)
+        if len(reset_ids):
+            self._teacher_hist[reset_ids] = t_frame[reset_ids].unsqueeze(1)
+            self._student_hist[reset_ids] = s_frame[reset_ids].unsqueeze(1)
+
+    def _accumulate(self, values: dict[str, Tensor], exclude: Tensor) -> None:
+        for k, v in values.items():
+            self._episode_sums.setdefault(k, torch.zeros(self.num_envs, device=self.device))
+            self._episode_sums[k] += torch.where(exclude, torch.zeros_like(v), v)
+
+    def _episode_log(self, done: Tensor, terminated: Tensor, blown: Tensor) -> dict[str, float]:
+        """Scalars for `extras["log"]`, averaged over the episodes that ended this step."""
+        self.sim_resets_total += int(blown.sum())
+        log = {"Episode/sim_resets": float(blown.sum()), "Episode/sim_resets_total": float(self.sim_resets_total)}
+        if done.any():
+            length = self.episode_length[done].clamp_min(1).float()
+            log["Episode/length"] = float(length.mean())
+            log["Episode/survival"] = float((~terminated[done]).float().mean())
+            for k, v in self._episode_sums.items():
+                log[f"Episode/{k}"] = float((v[done] / length).mean())
+                v[done] = 0.0
+        return log
+
+    @staticmethod
+    def _numpy_obs(o: dict[str, Tensor]) -> dict[str, np.ndarray]:
+        return {k: v.cpu().numpy() for k, v in o.items()}

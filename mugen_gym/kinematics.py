@@ -1,0 +1,113 @@
+"""Batched forward kinematics of the G1 in PyTorch: body poses and velocities from (qpos, qvel).
+
+MuJoCo computes the same quantities one `MjData` at a time; here thousands of envs or
+motion frames go through one tensor program (on any device), which is what the env's
+observations and the motion library's reference states need. `tests/test_kinematics.py`
+checks it against `mujoco.mj_kinematics`.
+
+Velocities are those of each body frame's origin in the world frame (linear) and the
+body's angular velocity in the world frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+from torch import Tensor
+
+from mugen_gym.rotations import quat_mul, quat_rotate, axis_angle_to_quat
+
+
+@dataclass
+class BodyStates:
+    """World-frame states of the robot's bodies, in `robot.BODY_NAMES` order."""
+
+    pos: Tensor  # (..., B, 3)
+    quat: Tensor  # (..., B, 4) w, x, y, z
+    lin_vel: Tensor  # (..., B, 3)
+    ang_vel: Tensor  # (..., B, 3)
+
+
+class ForwardKinematics:
+    """FK for a tree of bodies with one hinge each below a free-floating root.
+
+    Built from a compiled `MjModel` (`robot.model`); joints must sit at their body's
+    origin, as in the G1 descriptions.
+    """
+
+    def __init__(self, robot, device: str | torch.device = "cpu", dtype=torch.float32):
+        m = robot.model
+        ids = [int(i) for i in robot.body_ids]
+        index = {b: k for k, b in enumerate(ids)}
+        self.parent = []  # index into BODY_NAMES of each body's parent (-1 for the root)
+        self.joint_col = []  # column of its hinge in the 23-joint vector
+        joint_of_body = {int(m.jnt_bodyid[m.joint(n).id]): k for k, n in enumerate(robot.joint_names)}
+        for k, b in enumerate(ids):
+            if k == 0:
+                self.parent.append(-1)
+                self.joint_col.append(-1)
+                continue
+            p = int(m.body_parentid[b])
+            if p not in index or b not in joint_of_body:
+                raise ValueError(f"body {m.body(b).name!r}: FK needs a parent in the body set and one hinge joint")
+            jid = m.joint(robot.joint_names[joint_of_body[b]]).id
+            if np.abs(m.jnt_pos[jid]).max() > 1e-9:
+                raise ValueError(f"joint {m.joint(jid).name!r} is not at its body's origin")
+            self.parent.append(index[p])
+            self.joint_col.append(joint_of_body[b])
+        kw = dict(device=device, dtype=dtype)
+        self.offset_pos = torch.tensor(m.body_pos[ids], **kw)
+        self.offset_quat = torch.tensor(m.body_quat[ids], **kw)
+        axes = np.zeros((len(ids), 3))
+        for k, col in enumerate(self.joint_col):
+            if col >= 0:
+                axes[k] = m.jnt_axis[m.joint(robot.joint_names[col]).id]
+        self.axis = torch.tensor(axes, **kw)
+
+    def __call__(self, root_pos: Tensor, root_quat: Tensor, joint_pos: Tensor,
+                 root_lin_vel: Tensor | None = None, root_ang_vel_world: Tensor | None = None,
+                 joint_vel: Tensor | None = None) -> BodyStates:
+        """Body states for a batch (...,) of configurations.
+
+        Args:
+            root_pos (..., 3), root_quat (..., 4), joint_pos (..., 23): the pose.
+            root_lin_vel, root_ang_vel_world (..., 3), joint_vel (..., 23): the velocity,
+                world frame (MuJoCo's free joint stores angular velocity in the body frame:
+                rotate it first). Zero when omitted.
+        """
+        zeros3 = torch.zeros_like(root_pos)
+        v_root = zeros3 if root_lin_vel is None else root_lin_vel
+        w_root = zeros3 if root_ang_vel_world is None else root_ang_vel_world
+        qd = torch.zeros_like(joint_pos) if joint_vel is None else joint_vel
+        pos, quat, lin, ang = [root_pos], [root_quat], [v_root], [w_root]
+        for k in range(1, len(self.parent)):
+            p, col = self.parent[k], self.joint_col[k]
+            axis = self.axis[k]
+            p_k = pos[p] + quat_rotate(quat[p], self.offset_pos[k].expand_as(pos[p]))
+            q_fixed = quat_mul(quat[p], self.offset_quat[k].expand_as(quat[p]))
+            q_k = quat_mul(q_fixed, axis_angle_to_quat(axis * joint_pos[..., col:col + 1]))
+            axis_w = quat_rotate(q_fixed, axis.expand_as(p_k))
+            w_k = ang[p] + axis_w * qd[..., col:col + 1]
+            v_k = lin[p] + torch.cross(ang[p], p_k - pos[p], dim=-1)
+            pos.append(p_k)
+            quat.append(q_k)
+            lin.append(v_k)
+            ang.append(w_k)
+        return BodyStates(torch.stack(pos, -2), torch.stack(quat, -2), torch.stack(lin, -2), torch.stack(ang, -2))
+
+    def from_qpos_qvel(self, qpos: Tensor, qvel: Tensor, qpos_adr, dof_adr) -> BodyStates:
+        """Body states from MuJoCo's generalized coordinates (..., nq) and velocities (..., nv)."""
+        root_quat = qpos[..., 3:7]
+        return self(qpos[..., 0:3], root_quat, qpos[..., qpos_adr],
+                    qvel[..., 0:3], quat_rotate(root_quat, qvel[..., 3:6]), qvel[..., dof_adr])
+
+
+def mujoco_body_states(robot, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Reference FK by MuJoCo for one configuration: (pos (B,3), quat (B,4)) of BODY_NAMES."""
+    data = mujoco.MjData(robot.model)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(robot.model, data)
+    return data.xpos[robot.body_ids].copy(), data.xquat[robot.body_ids].copy()

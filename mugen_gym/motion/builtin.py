@@ -1,0 +1,606 @@
+"""MuGen's built-in reference library for ``g1_walk``: procedurally generated G1 gaits.
+
+Training must run on a fresh machine without downloading motion capture, so the package
+ships a small gait generator and the clip list below. A clip is made in three steps:
+
+1. **Footstep plan** (`plan_gait`). A body path is integrated from the commanded velocity
+   (forward, lateral, yaw rate), ramped up from standing and back down to standing with a
+   smooth profile. Steps alternate feet with a fixed step time, each step a double-support
+   phase followed by single support; a swing foot lands where the path will be in the
+   middle of that foot's next single support, half a step width to the side, its yaw
+   following the heading. Swing feet stay flat: they lift (clearance ~7 cm, a bump with
+   zero vertical speed at lift-off and touch-down), move horizontally only while clear of
+   the ground, and come straight down.
+2. **Centre of mass** (LIPM). The ZMP sits on the stance foot during single support and
+   moves linearly between the feet in double support; the CoM solves the linear inverted
+   pendulum ``c'' = w^2 (c - p)``, ``w^2 = g / z_c``, as a boundary-value problem over the
+   whole clip (padded with standing), so the lateral sway is in phase with stance and the
+   reference is dynamically consistent.
+3. **Whole-body IK** on our MJCF with mink, frame by frame, warm-started from the previous
+   frame: the two ``*_ankle_roll_link`` frames (pose), the whole-body CoM (horizontal), the
+   pelvis (height and orientation: the heading plus a small forward lean), a posture task
+   toward the default pose, and `mink.ConfigurationLimit` for the joint ranges. Arms
+   counter-swing (shoulder pitch against the same-side leg) and the waist are set directly.
+
+The robot's PD servos are soft (``kp = J w^2``), and an open-loop replay of a standing pose
+falls unless the pose is balanced for the *sagged* equilibrium; the stand pose's forward
+CoM offset is therefore calibrated by bisection on an open-loop replay
+(`open_loop_survival`), and the walking gaits were tuned by hand so that their open-loop
+replay stays up for several seconds (see `tests/test_builtin_motions.py`).
+
+Generation takes a while, so `builtin_clips` caches the library as an ``.npz`` keyed by a
+hash of the generator version, its parameters, the model file and the MuJoCo version.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from mugen_gym.motion.clip import MotionClip
+from mugen_gym.robot import FOOT_BODIES, JOINT_NAMES, Robot
+
+#: Bump when the generator changes in a way its parameters do not capture (invalidates caches).
+GENERATOR_VERSION = "1"
+FPS = 30.0
+GRAVITY = 9.81
+#: The sole (lowest point of the foot capsules) in the ``*_ankle_roll_link`` frame, flat foot.
+SOLE_Z = -0.035
+
+
+@dataclass(frozen=True)
+class GaitParams:
+    """Gait shape shared by all clips (times in s, lengths in m, angles in rad)."""
+
+    step_time: float = 0.45  # one step; a stride (gait cycle) is two steps
+    double_support: float = 0.12  # double-support part of each step
+    clearance: float = 0.07  # peak sole height of the swing foot
+    swing_horizontal: tuple[float, float] = (0.15, 0.85)  # part of swing with horizontal motion
+    step_width: float = 0.22  # lateral distance between the feet
+    zmp_offset_x: float = 0.0  # ZMP ahead of the ankle in single support
+    lean: float = 0.0  # pelvis forward pitch while walking (scaled by speed / 1 m/s)
+    lean_base: float = 0.0  # pelvis forward pitch at any speed
+    stand_time: float = 0.3  # standing at the start, before the first weight shift
+    shift_time: float = 0.4  # first weight shift onto the stance foot
+    final_time: float = 0.8  # standing at the end, after the last step
+    ramp_steps: float = 2.0  # speed ramp up and down, in steps
+    arm_swing: float = 0.8  # shoulder pitch per metre of fore-aft foot separation
+    arm_swing_max: float = 0.45
+    stand_sway: float = 0.006  # lateral CoM sway amplitude of `stand`
+    stand_sway_period: float = 4.0
+    ik_max_iters: int = 8  # per frame (the first frame gets 10x)
+    ik_tol: float = 1e-6
+
+
+@dataclass(frozen=True)
+class ClipSpec:
+    """One built-in clip: the command and the per-clip gait parameters."""
+
+    name: str
+    speed_x: float = 0.0  # m/s, heading frame
+    speed_y: float = 0.0
+    yaw_rate: float = 0.0  # rad/s
+    duration: float = 8.0
+    pelvis_height: float = 0.75
+    overrides: tuple[tuple[str, float], ...] = ()  # GaitParams fields changed for this clip
+
+    def params(self, base: GaitParams) -> GaitParams:
+        return dataclasses.replace(base, **dict(self.overrides))
+
+
+DEFAULT_PARAMS = GaitParams()
+
+BUILTIN_SPECS: tuple[ClipSpec, ...] = (
+    ClipSpec("walk_fwd_0.3", speed_x=0.3),
+    ClipSpec("walk_fwd_0.6", speed_x=0.6),
+    ClipSpec("walk_fwd_0.9", speed_x=0.9, pelvis_height=0.74, overrides=(("step_time", 0.42),)),
+    ClipSpec("walk_fwd_1.2", speed_x=1.2, pelvis_height=0.72, overrides=(("step_time", 0.4),)),
+    ClipSpec("walk_back_0.4", speed_x=-0.4),
+    ClipSpec("walk_side_left_0.3", speed_y=0.3),
+    ClipSpec("walk_side_right_0.3", speed_y=-0.3),
+    ClipSpec("turn_left", speed_x=0.3, yaw_rate=0.5),
+    ClipSpec("turn_right", speed_x=0.3, yaw_rate=-0.5),
+    ClipSpec("crouch_walk_0.4", speed_x=0.4, pelvis_height=0.63),
+    ClipSpec("stand", duration=5.0, pelvis_height=0.77),
+)
+BUILTIN_CLIP_NAMES: tuple[str, ...] = tuple(s.name for s in BUILTIN_SPECS)
+
+
+# ---------------------------------------------------------------------------- plan
+@dataclass
+class GaitPlan:
+    """Per-frame targets of one clip (T frames at `fps`).
+
+    Attributes:
+        t: (T,) frame times.
+        foot_pos: (2, T, 3) ankle-roll-link positions (left, right), world.
+        foot_yaw: (2, T) foot headings.
+        contact: (2, T) bool, foot on the ground.
+        zmp: (T, 2) ZMP reference; com: (T, 2) LIPM CoM.
+        heading: (T,) body heading; pelvis_height: float; lean: (T,) pelvis pitch.
+        steady: (t0, t1), an interval of whole strides at the nominal speed (empty for `stand`).
+    """
+
+    t: np.ndarray
+    foot_pos: np.ndarray
+    foot_yaw: np.ndarray
+    contact: np.ndarray
+    zmp: np.ndarray
+    com: np.ndarray
+    heading: np.ndarray
+    pelvis_height: float
+    lean: np.ndarray
+    steady: tuple[float, float]
+    fps: float = FPS
+    arm_pitch: np.ndarray = field(default=None)  # (2, T) shoulder pitch offsets (left, right)
+
+
+def _smoothstep(s):
+    s = np.clip(s, 0.0, 1.0)
+    return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)  # min-jerk
+
+
+def _rot2(yaw):
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+def _lipm_com(zmp: np.ndarray, dt: float, omega: float, pad: int) -> np.ndarray:
+    """CoM of the LIPM for a ZMP track: solve c'' = w^2 (c - p) with c = p at both padded ends."""
+    p = np.concatenate([np.repeat(zmp[:1], pad, 0), zmp, np.repeat(zmp[-1:], pad, 0)])
+    n = len(p)
+    a = np.zeros((n, n))
+    rhs = np.zeros_like(p)
+    k = (omega * dt) ** 2
+    idx = np.arange(1, n - 1)
+    a[idx, idx - 1] = 1.0
+    a[idx, idx] = -2.0 - k
+    a[idx, idx + 1] = 1.0
+    rhs[1:-1] = -k * p[1:-1]
+    a[0, 0] = a[-1, -1] = 1.0
+    rhs[0], rhs[-1] = p[0], p[-1]
+    return np.linalg.solve(a, rhs)[pad:n - pad]
+
+
+def plan_gait(speed_x: float = 0.0, speed_y: float = 0.0, yaw_rate: float = 0.0, duration: float = 8.0,
+              pelvis_height: float = 0.75, params: GaitParams = DEFAULT_PARAMS, fps: float = FPS,
+              com_height: float | None = None) -> GaitPlan:
+    """Footsteps, swing trajectories, ZMP and LIPM CoM for one commanded velocity."""
+    p = params
+    n = int(round(duration * fps))
+    dt = 1.0 / fps
+    t = np.arange(n) * dt
+    walking = abs(speed_x) > 1e-9 or abs(speed_y) > 1e-9 or abs(yaw_rate) > 1e-9
+    half_w = 0.5 * (p.step_width + abs(speed_y) * p.step_time)  # side steps need room to cross
+
+    # ---- step schedule: step k = [start_k, start_k + ds_k) double support, then swing
+    starts, ds = [], []
+    if walking:
+        t0 = p.stand_time
+        first_ds = p.shift_time
+        k_start = t0
+        while True:
+            d = first_ds if not starts else p.double_support
+            length = d + (p.step_time - p.double_support)
+            if k_start + length + p.final_time > duration - 1e-9:
+                break
+            starts.append(k_start)
+            ds.append(d)
+            k_start += length
+    n_steps = len(starts)
+    if walking and n_steps < 4:
+        raise ValueError(f"duration {duration} s is too short for a gait (need >= 4 steps)")
+    swing_t = p.step_time - p.double_support
+    ss_start = [s + d for s, d in zip(starts, ds)]
+    ss_end = [s + swing_t for s in ss_start]
+
+    # ---- velocity profile and body path (heading frame velocity rotated by the heading)
+    if walking:
+        acc0 = starts[0]
+        acc1 = acc0 + p.ramp_steps * p.step_time
+        # the path stops in the middle of the second-to-last support, so the last two
+        # footholds are side by side
+        dec1 = ss_start[n_steps - 1] + 0.5 * swing_t
+        dec0 = max(acc1, dec1 - p.ramp_steps * p.step_time)
+        ramp = _smoothstep((t - acc0) / (acc1 - acc0)) * (1.0 - _smoothstep((t - dec0) / max(dec1 - dec0, 1e-9)))
+    else:
+        ramp = np.zeros(n)
+        acc1 = dec0 = 0.0
+    fine = 10  # integrate the path on a finer grid
+    tf = np.arange(n * fine) * dt / fine
+    rf = np.interp(tf, t, ramp)
+    heading_f = np.concatenate([[0.0], np.cumsum(yaw_rate * 0.5 * (rf[1:] + rf[:-1]) * dt / fine)])
+    vel_f = np.stack([np.cos(heading_f) * speed_x - np.sin(heading_f) * speed_y,
+                      np.sin(heading_f) * speed_x + np.cos(heading_f) * speed_y], -1) * rf[:, None]
+    path_f = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * (vel_f[1:] + vel_f[:-1]) * dt / fine, 0)])
+
+    def path_at(time):
+        return np.array([np.interp(time, tf, path_f[:, 0]), np.interp(time, tf, path_f[:, 1])])
+
+    def heading_at(time):
+        return float(np.interp(time, tf, heading_f))
+
+    heading = heading_f[::fine][:n]
+    side = np.array([1.0, -1.0])  # left, right
+
+    def foothold(foot, time):
+        h = heading_at(time)
+        xy = path_at(time) + _rot2(h) @ np.array([0.0, side[foot] * half_w])
+        return xy, h
+
+    # ---- footholds: the foot swinging in step k lands for its next single support
+    if speed_y > 1e-9 or (abs(speed_y) <= 1e-9 and yaw_rate > 1e-9):
+        first_swing = 0  # step left first when going left
+    else:
+        first_swing = 1
+    holds = [[foothold(0, 0.0)], [foothold(1, 0.0)]]  # per foot: list of (xy, yaw)
+    swings = []  # (foot, step index)
+    for k in range(n_steps):
+        foot = (first_swing + k) % 2
+        t_ref = ss_start[k + 1] + 0.5 * swing_t if k + 1 < n_steps else duration
+        holds[foot].append(foothold(foot, min(t_ref, duration)))
+        swings.append(foot)
+
+    foot_xy = np.zeros((2, n, 2))
+    foot_z = np.zeros((2, n))
+    foot_yaw = np.zeros((2, n))
+    contact = np.ones((2, n), dtype=bool)
+    count = [0, 0]
+    for foot in (0, 1):
+        foot_xy[foot] = holds[foot][0][0]
+        foot_yaw[foot] = holds[foot][0][1]
+    h0, h1 = p.swing_horizontal
+    for k, foot in enumerate(swings):
+        (xy_a, yaw_a), (xy_b, yaw_b) = holds[foot][count[foot]], holds[foot][count[foot] + 1]
+        count[foot] += 1
+        s = (t - ss_start[k]) / swing_t
+        during = (s > 0) & (s < 1)
+        after = s >= 1
+        sh = _smoothstep((s - h0) / (h1 - h0))
+        foot_xy[foot][during] = xy_a + sh[during, None] * (xy_b - xy_a)
+        foot_yaw[foot][during] = yaw_a + sh[during] * (yaw_b - yaw_a)
+        foot_xy[foot][after] = xy_b
+        foot_yaw[foot][after] = yaw_b
+        sc = np.clip(s, 0, 1)
+        foot_z[foot][during] = p.clearance * 16.0 * sc[during] ** 2 * (1 - sc[during]) ** 2
+        contact[foot][during] = False
+
+    # ---- ZMP: stance foot in single support, linear between feet in double support
+    def zmp_of(foot, xy, yaw):
+        return xy + _rot2(yaw) @ np.array([p.zmp_offset_x, 0.0])
+
+    zmp = np.zeros((n, 2))
+    if walking:
+        mid0 = 0.5 * (holds[0][0][0] + holds[1][0][0])
+        prev = mid0
+        count = [0, 0]
+        support_pts = []  # ZMP while step k's stance foot supports
+        for k, foot in enumerate(swings):
+            stance = 1 - foot
+            xy, yaw = holds[stance][count[stance]]
+            support_pts.append(zmp_of(stance, xy, yaw))
+            count[foot] += 1
+        zmp[:] = mid0
+        for k in range(n_steps):
+            a = prev
+            b = support_pts[k]
+            w = np.clip((t - starts[k]) / ds[k], 0, 1)
+            sel = t >= starts[k]
+            zmp[sel] = a + w[sel, None] * (b - a)
+            prev = b
+        end_mid = 0.5 * (holds[0][-1][0] + holds[1][-1][0])
+        w = _smoothstep((t - ss_end[-1]) / max(0.5 * p.final_time, p.double_support))
+        sel = t >= ss_end[-1]
+        zmp[sel] = prev + w[sel, None] * (end_mid - prev)
+    else:
+        zmp[:] = 0.5 * (holds[0][0][0] + holds[1][0][0])
+        zmp[:, 0] += p.zmp_offset_x
+        zmp[:, 1] += p.stand_sway * np.sin(2 * np.pi * t / p.stand_sway_period)
+
+    zc = com_height if com_height is not None else pelvis_height - 0.08
+    com = _lipm_com(zmp, dt, np.sqrt(GRAVITY / zc), pad=int(2.0 * fps))
+
+    foot_pos = np.concatenate([foot_xy, (foot_z - SOLE_Z)[..., None]], -1)
+    speed = np.hypot(speed_x, speed_y)
+    lean = np.full(n, p.lean_base) + p.lean * speed * ramp
+    # arm counter-swing: left arm forward (negative pitch) when the right foot is ahead
+    arm = np.zeros((2, n))
+    if walking:
+        rel = np.einsum("tij,tj->ti", np.stack([_rot2(-h) for h in heading]), foot_xy[0] - foot_xy[1])[:, 0]
+        swing = np.clip(p.arm_swing * rel, -p.arm_swing_max, p.arm_swing_max)
+        arm = np.stack([swing, -swing])
+    if walking:
+        stride = 2 * p.step_time
+        n_str = int((dec0 - acc1) // stride)
+        steady = (acc1, acc1 + n_str * stride) if n_str > 0 else (acc1, acc1)
+    else:
+        steady = (0.0, 0.0)
+    return GaitPlan(t=t, foot_pos=foot_pos, foot_yaw=foot_yaw, contact=contact, zmp=zmp, com=com,
+                    heading=heading, pelvis_height=pelvis_height, lean=lean, steady=steady, fps=fps,
+                    arm_pitch=arm)
+
+
+# ---------------------------------------------------------------------------- IK
+def _quat_yaw_pitch(yaw: float, pitch: float) -> np.ndarray:
+    qz = np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+    qy = np.array([np.cos(pitch / 2), 0, np.sin(pitch / 2), 0])
+    out = np.zeros(4)
+    mujoco.mju_mulQuat(out, qz, qy)
+    return out
+
+
+class _GaitIK:
+    """mink IK on the robot: feet poses, CoM (horizontal), pelvis height + orientation, posture."""
+
+    def __init__(self, robot: Robot, params: GaitParams):
+        import mink
+
+        self.mink = mink
+        self.robot = robot
+        self.params = params
+        model = robot.model
+        self.config = mink.Configuration(model)
+        self.feet = [mink.FrameTask(b, "body", position_cost=10.0, orientation_cost=10.0) for b in FOOT_BODIES]
+        self.pelvis = mink.FrameTask("pelvis", "body", position_cost=np.array([0.0, 0.0, 5.0]),
+                                     orientation_cost=5.0)
+        self.com = mink.ComTask(cost=np.array([5.0, 5.0, 0.0]))
+        cost = np.full(model.nv, 1e-4)
+        cost[:6] = 0.0  # floating base
+        self.upper = np.array([i for i, j in enumerate(JOINT_NAMES) if not ("hip" in j or "knee" in j or "ankle" in j)])
+        cost[robot.dof_adr[self.upper]] = 100.0  # arms and waist are set directly
+        self.posture = mink.PostureTask(model, cost=cost)
+        self.limits = [mink.ConfigurationLimit(model, gain=0.95)]
+        self.tasks = [*self.feet, self.pelvis, self.com, self.posture]
+
+    def solve(self, q0: np.ndarray, foot_pos, foot_yaw, com_xy, pelvis_z, pelvis_yaw, pelvis_pitch,
+              upper_joints, iters: int) -> np.ndarray:
+        mink = self.mink
+        r = self.robot
+        q = q0.copy()
+        q[r.qpos_adr[self.upper]] = upper_joints
+        self.config.update(q)
+        posture = r.default_qpos.copy()
+        posture[r.qpos_adr[self.upper]] = upper_joints
+        self.posture.set_target(posture)
+        for f in (0, 1):
+            self.feet[f].set_target(mink.SE3(np.concatenate([_quat_yaw_pitch(foot_yaw[f], 0.0), foot_pos[f]])))
+        self.com.set_target(np.array([com_xy[0], com_xy[1], 0.0]))
+        quat = _quat_yaw_pitch(pelvis_yaw, pelvis_pitch)
+        for _ in range(iters):
+            # the pelvis task only weights height: keep its horizontal target at the pelvis
+            pel = self.config.data.xpos[r.root_body_id]
+            self.pelvis.set_target(mink.SE3(np.concatenate([quat, [pel[0], pel[1], pelvis_z]])))
+            err = max(np.abs(self.feet[0].compute_error(self.config)).max(),
+                      np.abs(self.feet[1].compute_error(self.config)).max(),
+                      np.abs(self.pelvis.compute_error(self.config)[2:]).max(),
+                      np.abs(self.com.compute_error(self.config)[:2]).max())
+            if err < self.params.ik_tol:
+                break
+            vel = mink.solve_ik(self.config, self.tasks, 1.0, "daqp", damping=1e-9, limits=self.limits)
+            self.config.integrate_inplace(vel, 1.0)
+            q = self.config.q.copy()
+            q[r.qpos_adr[self.upper]] = upper_joints
+            q[r.qpos_adr] = np.clip(q[r.qpos_adr], r.joint_lower, r.joint_upper)
+            self.config.update(q)
+        return self.config.q.copy()
+
+
+def _solve_plan(plan: GaitPlan, robot: Robot, params: GaitParams) -> np.ndarray:
+    """(T, nq) qpos following the plan."""
+    ik = _GaitIK(robot, params)
+    n = len(plan.t)
+    sp = [robot.joint_names.index(j) for j in ("left_shoulder_pitch_joint", "right_shoulder_pitch_joint")]
+    upper = robot.default_joint_pos[ik.upper].copy()
+    sp_upper = [list(ik.upper).index(i) for i in sp]
+    q = robot.default_qpos.copy()
+    q[0:2] = plan.com[0]
+    q[3:7] = _quat_yaw_pitch(plan.heading[0], plan.lean[0])
+    out = np.zeros((n, robot.model.nq))
+    for i in range(n):
+        u = upper.copy()
+        u[sp_upper[0]] += plan.arm_pitch[0, i]
+        u[sp_upper[1]] += plan.arm_pitch[1, i]
+        iters = params.ik_max_iters * (10 if i == 0 else 1)
+        q = ik.solve(q, plan.foot_pos[:, i], plan.foot_yaw[:, i], plan.com[i], plan.pelvis_height,
+                     plan.heading[i], plan.lean[i], u, iters)
+        out[i] = q
+    return out
+
+
+def _clip_from_qpos(name: str, qpos: np.ndarray, robot: Robot, fps: float) -> MotionClip:
+    quat = qpos[:, 3:7].copy()
+    for i in range(1, len(quat)):  # continuous hemisphere
+        if np.dot(quat[i], quat[i - 1]) < 0:
+            quat[i] = -quat[i]
+    return MotionClip(name, fps, qpos[:, 0:3], quat, qpos[:, robot.qpos_adr])
+
+
+def generate_gait(name: str, speed_x: float = 0.0, speed_y: float = 0.0, yaw_rate: float = 0.0,
+                  duration: float = 8.0, pelvis_height: float = 0.75, *, params: GaitParams | None = None,
+                  robot: Robot | None = None, fps: float = FPS, **overrides) -> MotionClip:
+    """One walking (or standing, with all speeds 0) clip on our G1.
+
+    Args:
+        name: clip name.
+        speed_x, speed_y: commanded velocity in the heading frame (m/s), reached after a
+            ramp from standing and ramped back to standing before the end.
+        yaw_rate: commanded turning rate (rad/s).
+        duration: clip length (s).
+        pelvis_height: pelvis height above the ground while walking (m).
+        params: gait shape (`GaitParams`); `overrides` change single fields of it.
+        robot: the model to solve IK on (default `Robot.default()`).
+    """
+    robot = robot or Robot.default()
+    params = dataclasses.replace(params or DEFAULT_PARAMS, **overrides)
+    plan = plan_gait(speed_x, speed_y, yaw_rate, duration, pelvis_height, params, fps)
+    qpos = _solve_plan(plan, robot, params)
+    return _clip_from_qpos(name, qpos, robot, fps)
+
+
+# ---------------------------------------------------------------------------- replay
+def reference_qvel(clip: MotionClip, robot: Robot) -> np.ndarray:
+    """(T, nv) generalized velocities of a clip by finite differences (forward at frame 0)."""
+    qpos = clip.qpos(robot)
+    nv = robot.model.nv
+    dt = 1.0 / clip.fps
+    v = np.zeros((len(qpos), nv))
+    for i in range(len(qpos) - 1):
+        mujoco.mj_differentiatePos(robot.model, v[i], dt, qpos[i], qpos[i + 1])
+    if len(qpos) > 1:
+        v[1:-1] = 0.5 * (v[:-2] + v[1:-1])  # central differences inside
+    return v
+
+
+def open_loop_survival(clip: MotionClip, robot: Robot | None = None, max_time: float | None = None,
+                       substeps: int = 6, min_pelvis_height: float = 0.5, min_link_height: float = 0.2) -> float:
+    """Seconds an open-loop PD replay of `clip` stays up.
+
+    The robot starts in the clip's frame-0 state (velocity by finite differences) and gets
+    the reference joint angles as position targets every control step (``substeps``
+    physics steps of the model's timestep); it has fallen when the pelvis is below
+    `min_pelvis_height` or any non-foot link below `min_link_height`. Returns the time of
+    the fall, or the replayed time (at most `max_time`) when it never falls.
+    """
+    robot = robot or Robot.default()
+    m = robot.model
+    d = mujoco.MjData(m)
+    qpos = clip.qpos(robot)
+    d.qpos[:] = qpos[0]
+    d.qvel[:] = reference_qvel(clip, robot)[0]
+    mujoco.mj_forward(m, d)
+    n = clip.num_frames
+    if max_time is not None:
+        n = min(n, int(round(max_time * clip.fps)) + 1)
+    ctrl_dt = substeps * m.opt.timestep
+    body_ids = robot.body_ids[robot.non_foot_body_idx]
+    for i in range(n - 1):
+        d.ctrl[robot.actuator_ids] = clip.joint_pos[i + 1]
+        for _ in range(substeps):
+            mujoco.mj_step(m, d)
+        if d.xpos[robot.root_body_id, 2] < min_pelvis_height or d.xpos[body_ids, 2].min() < min_link_height:
+            return (i + 1) * ctrl_dt
+    return (n - 1) * ctrl_dt
+
+
+# ---------------------------------------------------------------------------- stand calibration
+def _stand_clip(spec: ClipSpec, robot: Robot, params: GaitParams, offset: float, static: bool) -> MotionClip:
+    p = dataclasses.replace(params, zmp_offset_x=params.zmp_offset_x + offset)
+    if static:
+        p = dataclasses.replace(p, stand_sway=0.0)
+        plan = plan_gait(0, 0, 0, 2.0 / FPS, spec.pelvis_height, p, FPS)
+        qpos = _solve_plan(plan, robot, p)[:1]
+        n = int(round(spec.duration * FPS))
+        return _clip_from_qpos(spec.name, np.repeat(qpos, n, 0), robot, FPS)
+    plan = plan_gait(0, 0, 0, spec.duration, spec.pelvis_height, p, FPS)
+    return _clip_from_qpos(spec.name, _solve_plan(plan, robot, p), robot, FPS)
+
+
+def calibrate_stand(spec: ClipSpec, robot: Robot, params: GaitParams, iters: int = 40) -> float:
+    """Forward CoM offset (m) whose static pose an open-loop PD replay keeps balanced.
+
+    The servos sag under gravity and the sagged pose is an unstable equilibrium in pitch;
+    bisection on the direction of the fall finds the offset that balances it.
+    """
+    lo, hi = -0.03, 0.05
+
+    def falls_forward(offset):
+        clip = _stand_clip(spec, robot, params, offset, static=True)
+        m = robot.model
+        d = mujoco.MjData(m)
+        d.qpos[:] = clip.qpos(robot)[0]
+        d.ctrl[robot.actuator_ids] = clip.joint_pos[0]
+        x0 = None
+        for i in range(int(spec.duration * FPS) * 6):
+            mujoco.mj_step(m, d)
+            if i == 180:
+                x0 = d.subtree_com[robot.root_body_id, 0]
+            if d.xpos[robot.root_body_id, 2] < 0.6:
+                break
+        return d.subtree_com[robot.root_body_id, 0] > x0
+
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        if falls_forward(mid):
+            hi = mid
+        else:
+            lo = mid
+        if hi - lo < 1e-7:
+            break
+    return 0.5 * (lo + hi)
+
+
+# ---------------------------------------------------------------------------- library + cache
+def _generate_spec(spec: ClipSpec, robot: Robot, params: GaitParams) -> MotionClip:
+    p = spec.params(params)
+    if spec.speed_x == spec.speed_y == spec.yaw_rate == 0.0:
+        offset = calibrate_stand(spec, robot, p)
+        return _stand_clip(spec, robot, p, offset, static=False)
+    return generate_gait(spec.name, spec.speed_x, spec.speed_y, spec.yaw_rate, spec.duration,
+                         spec.pelvis_height, params=p, robot=robot)
+
+
+def _cache_key(robot: Robot, specs, params: GaitParams) -> str:
+    h = hashlib.sha256()
+    h.update(GENERATOR_VERSION.encode())
+    h.update(mujoco.__version__.encode())
+    h.update(json.dumps([dataclasses.asdict(s) for s in specs], sort_keys=True).encode())
+    h.update(json.dumps(dataclasses.asdict(params), sort_keys=True).encode())
+    with open(robot.source, "rb") as f:
+        h.update(f.read())
+    return h.hexdigest()[:20]
+
+
+def default_cache_dir() -> str:
+    return os.environ.get("MUGEN_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "mugen")
+
+
+def builtin_clips(robot: Robot | None = None, cache_dir: str | os.PathLike | None = None) -> list[MotionClip]:
+    """The built-in ``g1_walk`` library (`BUILTIN_CLIP_NAMES`, 30 fps), generated once and cached.
+
+    The cache is ``builtin_<hash>.npz`` in `cache_dir`, ``$MUGEN_CACHE_DIR`` or
+    ``~/.cache/mugen``; the hash covers the generator version, its parameters, the model
+    file and the MuJoCo version, so a change of any of them regenerates.
+    """
+    robot = robot or Robot.default()
+    cache_dir = os.fspath(cache_dir) if cache_dir is not None else default_cache_dir()
+    path = os.path.join(cache_dir, f"builtin_{_cache_key(robot, BUILTIN_SPECS, DEFAULT_PARAMS)}.npz")
+    if os.path.isfile(path):
+        try:
+            with np.load(path) as z:
+                names = [str(s) for s in z["names"]]
+                if tuple(names) == BUILTIN_CLIP_NAMES:
+                    return [MotionClip(nm, float(z["fps"]), z[f"{i}_root_pos"], z[f"{i}_root_quat"],
+                                       z[f"{i}_joint_pos"]) for i, nm in enumerate(names)]
+        except (OSError, KeyError, ValueError):
+            pass  # unreadable cache: regenerate
+    clips = [_generate_spec(s, robot, DEFAULT_PARAMS) for s in BUILTIN_SPECS]
+    arrays = {"names": np.array(BUILTIN_CLIP_NAMES), "fps": np.array(FPS)}
+    for i, c in enumerate(clips):
+        arrays[f"{i}_root_pos"] = c.root_pos
+        arrays[f"{i}_root_quat"] = c.root_quat
+        arrays[f"{i}_joint_pos"] = c.joint_pos
+    os.makedirs(cache_dir, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=cache_dir, prefix=".builtin_", suffix=".npz.tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return clips
+
+
+def builtin_clip(name: str, robot: Robot | None = None, cache_dir: str | os.PathLike | None = None) -> MotionClip:
+    """One clip of the built-in library by name (see `BUILTIN_CLIP_NAMES`)."""
+    if name not in BUILTIN_CLIP_NAMES:
+        raise KeyError(f"unknown built-in clip {name!r}; valid names: {', '.join(BUILTIN_CLIP_NAMES)}")
+    return builtin_clips(robot, cache_dir)[BUILTIN_CLIP_NAMES.index(name)]

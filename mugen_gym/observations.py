@@ -1,0 +1,88 @@
+"""The two observation groups of the paper (App. Observation Space), as pure torch functions.
+
+Both the env and the trainer's world-model rollouts call these, so the teacher sees the
+same features from simulated and from predicted states (and gradients flow through them).
+
+Teacher (global space, privileged), per frame, ``TEACHER_FRAME_DIM = 24 * 15 + 1``:
+
+| features | size | frame |
+|---|---|---|
+| body position minus root position | 24 x 3 | root heading (yaw) frame |
+| body orientation, 6-D | 24 x 6 | root heading frame |
+| body linear velocity | 24 x 3 | root heading frame |
+| body angular velocity | 24 x 3 | root heading frame |
+| root height | 1 | world |
+
+The teacher's goal is the reference's next frame in the same layout but expressed in the
+*robot's* root heading frame and relative to the robot's root position, so drift shows.
+
+Student (local space, what the robot senses), per frame, ``STUDENT_FRAME_DIM = 52``:
+projected gravity (3) and root angular velocity (3), both in the pelvis frame, joint
+positions minus the default pose (23), joint velocities (23). Its goal,
+``STUDENT_GOAL_DIM = 55``: the reference's next joint positions minus default (23) and
+joint velocities (23), and its root linear velocity, angular velocity and projected
+gravity in the reference's own pelvis frame (3 + 3 + 3): no global position, no height.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from mugen_gym.kinematics import BodyStates
+from mugen_gym.rotations import quat_conj, quat_mul, quat_rotate_inv, quat_to_rot6d, yaw_quat
+
+NUM_BODIES = 24
+NUM_JOINTS = 23
+TEACHER_FRAME_DIM = NUM_BODIES * 15 + 1
+STUDENT_FRAME_DIM = 6 + 2 * NUM_JOINTS
+STUDENT_GOAL_DIM = 2 * NUM_JOINTS + 9
+_GRAVITY = (0.0, 0.0, -1.0)
+
+
+def heading_frame_features(body: BodyStates, origin: Tensor, heading: Tensor) -> Tensor:
+    """Bodies in the frame at `origin` (..., 3) with yaw `heading` (..., 4), flattened, plus root height."""
+    h = heading.unsqueeze(-2).expand_as(body.quat)
+    pos = quat_rotate_inv(h, body.pos - origin.unsqueeze(-2))
+    rot = quat_to_rot6d(quat_mul(quat_conj(h), body.quat))
+    lin = quat_rotate_inv(h, body.lin_vel)
+    ang = quat_rotate_inv(h, body.ang_vel)
+    feats = torch.cat([pos, rot, lin, ang], dim=-1).flatten(-2)
+    return torch.cat([feats, body.pos[..., 0, 2:3]], dim=-1)
+
+
+def teacher_state(body: BodyStates) -> Tensor:
+    """The teacher's state features (..., TEACHER_FRAME_DIM) of simulated or predicted states."""
+    return heading_frame_features(body, body.pos[..., 0, :], yaw_quat(body.quat[..., 0, :]))
+
+
+def teacher_goal(reference: BodyStates, robot: BodyStates) -> Tensor:
+    """The reference frame as seen from the robot's root heading frame (..., TEACHER_FRAME_DIM)."""
+    return heading_frame_features(reference, robot.pos[..., 0, :], yaw_quat(robot.quat[..., 0, :]))
+
+
+def projected_gravity(root_quat: Tensor) -> Tensor:
+    g = torch.tensor(_GRAVITY, dtype=root_quat.dtype, device=root_quat.device).expand(*root_quat.shape[:-1], 3)
+    return quat_rotate_inv(root_quat, g)
+
+
+def student_state(joint_pos: Tensor, joint_vel: Tensor, root_quat: Tensor, root_ang_vel_world: Tensor,
+                  default_joint_pos: Tensor, noise: dict[str, Tensor] | None = None) -> Tensor:
+    """The student's proprioception (..., STUDENT_FRAME_DIM), with optional sensor noise."""
+    gravity = projected_gravity(root_quat)
+    ang_vel = quat_rotate_inv(root_quat, root_ang_vel_world)
+    jp, jv = joint_pos - default_joint_pos, joint_vel
+    if noise is not None:
+        gravity, ang_vel = gravity + noise["gravity"], ang_vel + noise["ang_vel"]
+        jp, jv = jp + noise["joint_pos"], jv + noise["joint_vel"]
+    return torch.cat([gravity, ang_vel, jp, jv], dim=-1)
+
+
+def student_goal(ref_joint_pos: Tensor, ref_joint_vel: Tensor, ref_body: BodyStates,
+                 default_joint_pos: Tensor) -> Tensor:
+    """What a robot can be told of the next reference frame (..., STUDENT_GOAL_DIM)."""
+    q = ref_body.quat[..., 0, :]
+    return torch.cat([ref_joint_pos - default_joint_pos, ref_joint_vel,
+                      quat_rotate_inv(q, ref_body.lin_vel[..., 0, :]),
+                      quat_rotate_inv(q, ref_body.ang_vel[..., 0, :]),
+                      projected_gravity(q)], dim=-1)

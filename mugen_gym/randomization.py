@@ -1,0 +1,96 @@
+"""Domain randomization, exactly the terms and ranges of the paper's Tab. domain.
+
+Physical terms (friction, torso payload, Kp and Kd scales) are drawn once per episode
+and written into that env's `MjModel`; observation noise is uniform, drawn every step,
+and added to the student's observations only (the teacher is privileged). Every term
+can be switched off in `RandomizationConfig`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+import mujoco
+import numpy as np
+import torch
+from torch import Tensor
+
+
+@dataclass
+class Range:
+    low: float
+    high: float
+    enabled: bool = True
+
+    def sample(self, rng: np.random.Generator, n: int, neutral: float) -> np.ndarray:
+        if not self.enabled:
+            return np.full(n, neutral)
+        return rng.uniform(self.low, self.high, n)
+
+
+@dataclass
+class RandomizationConfig:
+    """Paper Tab. domain. Physical terms per episode; noise terms (rad, rad/s, m/s^2) per step."""
+
+    friction: Range = field(default_factory=lambda: Range(0.6, 1.0))
+    torso_payload: Range = field(default_factory=lambda: Range(-2.0, 2.0))  # kg on torso_link
+    kp_scale: Range = field(default_factory=lambda: Range(0.9, 1.1))
+    kd_scale: Range = field(default_factory=lambda: Range(0.9, 1.1))
+    joint_pos_noise: Range = field(default_factory=lambda: Range(-0.05, 0.05))
+    joint_vel_noise: Range = field(default_factory=lambda: Range(-0.5, 0.5))
+    ang_vel_noise: Range = field(default_factory=lambda: Range(-0.5, 0.5))
+    gravity_noise: Range = field(default_factory=lambda: Range(-0.05, 0.05))
+
+    @classmethod
+    def off(cls) -> "RandomizationConfig":
+        cfg = cls()
+        for f in fields(cfg):
+            getattr(cfg, f.name).enabled = False
+        return cfg
+
+
+class DomainRandomizer:
+    """Writes per-episode physical parameters into per-env models; adds observation noise."""
+
+    def __init__(self, cfg: RandomizationConfig, base_model: mujoco.MjModel, robot, num_envs: int):
+        self.cfg = cfg
+        self.torso_id = base_model.body("torso_link").id
+        self.base_mass = float(base_model.body_mass[self.torso_id])
+        self.base_friction = base_model.geom_friction[:, 0].copy()
+        self.act_ids = robot.actuator_ids
+        self.kp = base_model.actuator_gainprm[self.act_ids, 0].copy()
+        self.kd = -base_model.actuator_biasprm[self.act_ids, 2].copy()
+        #: current per-env parameters, for logging and tests
+        self.params = {k: np.ones(num_envs) for k in ("friction", "kp_scale", "kd_scale")}
+        self.params["torso_payload"] = np.zeros(num_envs)
+
+    def randomize(self, models: list[mujoco.MjModel], env_ids: np.ndarray, rng: np.random.Generator) -> None:
+        """Draw new physical parameters for `env_ids` (at their episode start)."""
+        n = len(env_ids)
+        c = self.cfg
+        draws = {"friction": c.friction.sample(rng, n, 1.0), "torso_payload": c.torso_payload.sample(rng, n, 0.0),
+                 "kp_scale": c.kp_scale.sample(rng, n, 1.0), "kd_scale": c.kd_scale.sample(rng, n, 1.0)}
+        for k, v in draws.items():
+            self.params[k][env_ids] = v
+        for j, e in enumerate(env_ids):  # per-episode, on reset only: not a per-step loop
+            m = models[e]
+            # all geoms, floor included: MuJoCo takes the max of the two geoms' friction
+            m.geom_friction[:, 0] = self.base_friction * 0 + draws["friction"][j]
+            m.body_mass[self.torso_id] = self.base_mass + draws["torso_payload"][j]
+            kp = self.kp * draws["kp_scale"][j]
+            m.actuator_gainprm[self.act_ids, 0] = kp
+            m.actuator_biasprm[self.act_ids, 1] = -kp
+            m.actuator_biasprm[self.act_ids, 2] = -self.kd * draws["kd_scale"][j]
+
+    def noise(self, shape_joint: tuple[int, ...], generator: torch.Generator | None, device) -> dict[str, Tensor]:
+        """Uniform observation noise for one step: joint_pos, joint_vel (N, 23), ang_vel, gravity (N, 3)."""
+        n, nj = shape_joint
+        c = self.cfg
+
+        def u(r: Range, shape):
+            if not r.enabled:
+                return torch.zeros(shape, device=device)
+            return torch.rand(shape, generator=generator, device=device) * (r.high - r.low) + r.low
+
+        return {"joint_pos": u(c.joint_pos_noise, (n, nj)), "joint_vel": u(c.joint_vel_noise, (n, nj)),
+                "ang_vel": u(c.ang_vel_noise, (n, 3)), "gravity": u(c.gravity_noise, (n, 3))}

@@ -1,0 +1,95 @@
+"""Batched MuJoCo simulation: N copies of the robot stepped together by `mujoco.rollout`.
+
+`mujoco.rollout` runs the substeps of all envs in C++ on a thread pool (it releases the
+GIL), so one control step of N envs is one call and no Python loop over envs. Each env
+has its own `MjModel` copy, which is where per-env domain randomization (friction,
+payload, gains) lives. States are MuJoCo's ``mjSTATE_FULLPHYSICS`` vectors
+``[time, qpos, qvel]`` kept in one (N, nstate) array.
+
+Blow-ups (non-finite state, absurd velocities, or MuJoCo's silent reset of a diverged
+`MjData` to ``qpos0``, seen as a teleport of the root) are reported per env by `step`, so
+the env can reset just those envs.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+class BatchedSim:
+    """Steps `num_envs` copies of `model` with piecewise-constant controls.
+
+    Args:
+        model: compiled model (its timestep is set to ``control_dt / substeps``).
+        num_envs: number of envs.
+        control_dt: policy period (paper: 1/30 s). substeps: physics steps per control step (6).
+        nthread: rollout threads (default: all cores).
+        max_joint_speed: |qvel| above this (rad/s or m/s) counts as a blow-up.
+        max_root_jump: a root move larger than this (m) in one control step counts as one.
+    """
+
+    def __init__(self, model: mujoco.MjModel, num_envs: int, control_dt: float = 1 / 30, substeps: int = 6,
+                 nthread: int | None = None, max_joint_speed: float = 200.0, max_root_jump: float = 0.5):
+        self.num_envs = num_envs
+        self.substeps = substeps
+        self.base_model = copy.copy(model)
+        self.base_model.opt.timestep = control_dt / substeps
+        self.models = [copy.copy(self.base_model) for _ in range(num_envs)]
+        self.nthread = max(1, min(nthread or os.cpu_count() or 1, num_envs))
+        self._datas = [mujoco.MjData(self.base_model) for _ in range(self.nthread)]
+        self._pool = rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+        self.nq, self.nv, self.nu = model.nq, model.nv, model.nu
+        self.nstate = mujoco.mj_stateSize(model, _STATE)
+        self.state = np.zeros((num_envs, self.nstate))
+        self.state[:, 1:1 + self.nq] = model.qpos0
+        self._out = np.zeros((num_envs, substeps, self.nstate))
+        self._ctrl = np.zeros((num_envs, substeps, self.nu))
+        self.max_joint_speed = max_joint_speed
+        self.max_root_jump = max_root_jump
+        self.version = 0  # bumped whenever the state changes, for callers' caches
+
+    @property
+    def qpos(self) -> np.ndarray:
+        """(N, nq) view of the generalized positions."""
+        return self.state[:, 1:1 + self.nq]
+
+    @property
+    def qvel(self) -> np.ndarray:
+        """(N, nv) view of the generalized velocities."""
+        return self.state[:, 1 + self.nq:1 + self.nq + self.nv]
+
+    def set_state(self, env_ids: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        self.state[env_ids, 0] = 0.0
+        self.state[env_ids, 1:1 + self.nq] = qpos
+        self.state[env_ids, 1 + self.nq:1 + self.nq + self.nv] = qvel
+        self.version += 1
+
+    def step(self, ctrl: np.ndarray) -> np.ndarray:
+        """Advance all envs one control step with actuator controls `ctrl` (N, nu).
+
+        Returns a (N,) bool array of envs that blew up; their state is left as it was
+        before the step (finite), for the caller to reset.
+        """
+        self._ctrl[:] = ctrl[:, None, :]
+        before = self.state.copy()
+        self._pool.rollout(self.models, self._datas, self.state, self._ctrl, nstep=self.substeps,
+                           state=self._out, skip_checks=True)
+        after = self._out[:, -1]
+        root_jump = np.linalg.norm(after[:, 1:4] - before[:, 1:4], axis=1)
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(after).all(axis=1)
+            bad |= np.abs(self._out[:, :, 1 + self.nq:]).max(axis=(1, 2)) > self.max_joint_speed
+            bad |= root_jump > self.max_root_jump
+        self.state[:] = np.where(bad[:, None], before, after)
+        self.version += 1
+        return bad
+
+    def close(self) -> None:
+        self._pool.close()

@@ -1,0 +1,70 @@
+"""Tracking errors, the paper's metrics and a tracking reward, from simulated vs reference states.
+
+Metrics (paper Sec. ablation study): MJRE, the mean absolute joint angle error (for hinge
+joints the local rotation error between a joint and its reference joint is the angle
+difference), and MVE, the norm of the root linear velocity error. SR is decided per
+episode by the env (no fall before the end).
+
+The reward (for PPO-style baselines; the MuGen teacher is trained on the differentiable
+Eq. 3 instead) follows BeyondMimic's terms (facts.md): ``exp(-err^2 / sigma^2)`` for the
+anchor (torso) position and orientation, and for all bodies' positions, orientations,
+linear and angular velocities relative to the root in the heading frame, minus an action
+rate penalty.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from mugen_gym.kinematics import BodyStates
+from mugen_gym.rotations import quat_angle, quat_conj, quat_mul, quat_rotate_inv, yaw_quat
+
+
+@dataclass
+class RewardConfig:
+    anchor_body: int = 13  # torso_link in BODY_NAMES
+    sigma_anchor_pos: float = 0.3
+    sigma_anchor_ori: float = 0.4
+    sigma_body_pos: float = 0.3
+    sigma_body_ori: float = 0.4
+    sigma_body_lin_vel: float = 1.0
+    sigma_body_ang_vel: float = 3.14
+    action_rate_weight: float = 0.1
+
+
+def _local(body: BodyStates) -> BodyStates:
+    """Bodies relative to the root, in the root heading frame (targets shifted to the robot)."""
+    h = yaw_quat(body.quat[..., 0, :]).unsqueeze(-2).expand_as(body.quat)
+    return BodyStates(quat_rotate_inv(h, body.pos - body.pos[..., :1, :]), quat_mul(quat_conj(h), body.quat),
+                      quat_rotate_inv(h, body.lin_vel), quat_rotate_inv(h, body.ang_vel))
+
+
+def tracking_errors(body: BodyStates, joint_pos: Tensor, ref: BodyStates, ref_joint_pos: Tensor,
+                    anchor_body: int = 13) -> dict[str, Tensor]:
+    """Per-env errors (N,) between the robot and its reference at the same instant."""
+    lb, lr = _local(body), _local(ref)
+    return {
+        "joint_rot": (joint_pos - ref_joint_pos).abs().mean(-1),  # MJRE per step (rad)
+        "root_vel": (body.lin_vel[..., 0, :] - ref.lin_vel[..., 0, :]).norm(dim=-1),  # MVE per step (m/s)
+        "global_body_pos": (body.pos - ref.pos).norm(dim=-1).mean(-1),  # drift included (m)
+        "anchor_pos": (body.pos[..., anchor_body, :] - ref.pos[..., anchor_body, :]).norm(dim=-1),
+        "anchor_ori": quat_angle(body.quat[..., anchor_body, :], ref.quat[..., anchor_body, :]),
+        "body_pos_sq": ((lb.pos - lr.pos) ** 2).sum(-1).mean(-1),
+        "body_ori_sq": (quat_angle(lb.quat, lr.quat) ** 2).mean(-1),
+        "body_lin_vel_sq": ((lb.lin_vel - lr.lin_vel) ** 2).sum(-1).mean(-1),
+        "body_ang_vel_sq": ((lb.ang_vel - lr.ang_vel) ** 2).sum(-1).mean(-1),
+    }
+
+
+def tracking_reward(err: dict[str, Tensor], action: Tensor, last_action: Tensor, cfg: RewardConfig) -> Tensor:
+    """Sum of the exponential tracking terms minus the action-rate penalty, (N,)."""
+    r = (torch.exp(-err["anchor_pos"] ** 2 / cfg.sigma_anchor_pos ** 2)
+         + torch.exp(-err["anchor_ori"] ** 2 / cfg.sigma_anchor_ori ** 2)
+         + torch.exp(-err["body_pos_sq"] / cfg.sigma_body_pos ** 2)
+         + torch.exp(-err["body_ori_sq"] / cfg.sigma_body_ori ** 2)
+         + torch.exp(-err["body_lin_vel_sq"] / cfg.sigma_body_lin_vel ** 2)
+         + torch.exp(-err["body_ang_vel_sq"] / cfg.sigma_body_ang_vel ** 2))
+    return r - cfg.action_rate_weight * ((action - last_action) ** 2).sum(-1)

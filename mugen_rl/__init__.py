@@ -1,0 +1,1 @@
+"""MuGen trainer: world model, VQ teacher/student, runners."""

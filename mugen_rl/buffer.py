@@ -1,0 +1,79 @@
+"""Replay buffer of vector-env steps, sampled as same-episode clips (paper Alg. 1-2).
+
+Records are arbitrary named tensors, so the global-space data (full states, reference
+motion, teacher obs) and the local-space data (student obs) of App. "Pseudo Code" are
+stored side by side and sampled together or separately via ``keys``.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+import torch
+from torch import Tensor
+
+
+class ReplayBuffer:
+    """Ring buffer over time of ``capacity`` steps x ``num_envs`` envs.
+
+    Each slot keeps a global step stamp (-1: never written) and, per env, an episode id.
+    A window of ``length`` slots starting at ring slot s is valid for env e when the stamp
+    at its last slot equals stamp[s] + length - 1 (contiguous in time: it does not span the
+    write seam and is fully written) and the episode ids at its first and last slot agree
+    (ids only grow along time, so the whole window is one episode).
+    """
+
+    def __init__(self, capacity: int, num_envs: int, device: str | torch.device = "cpu"):
+        self.capacity, self.num_envs, self.device = capacity, num_envs, torch.device(device)
+        self.data: dict[str, Tensor] = {}
+        self.stamp = torch.full((capacity,), -1, dtype=torch.long, device=self.device)
+        self.episode = torch.zeros(capacity, num_envs, dtype=torch.long, device=self.device)
+        self._current_episode = torch.arange(num_envs, device=self.device)
+        self._next_episode = num_envs
+        self._steps = 0
+
+    def __len__(self) -> int:
+        """Transitions stored (steps held x envs)."""
+        return min(self._steps, self.capacity) * self.num_envs
+
+    def add(self, step: dict[str, Tensor], episode_start: Tensor) -> None:
+        """Append one step: tensors (num_envs, ...); episode_start (num_envs,) bool marks the
+        first record of a new episode in that env."""
+        if not self.data:
+            for k, v in step.items():
+                self.data[k] = torch.zeros((self.capacity, *v.shape), dtype=v.dtype, device=self.device)
+        if step.keys() != self.data.keys():
+            raise KeyError(f"step keys {sorted(step)} differ from the stored keys {sorted(self.data)}")
+        start = episode_start.to(self.device, torch.bool)
+        new_ids = self._next_episode + torch.cumsum(start.long(), 0) - 1
+        self._current_episode = torch.where(start, new_ids, self._current_episode)
+        self._next_episode += int(start.sum())
+        slot = self._steps % self.capacity
+        for k, v in step.items():
+            self.data[k][slot] = v.to(self.device)
+        self.episode[slot] = self._current_episode
+        self.stamp[slot] = self._steps
+        self._steps += 1
+
+    def valid_starts(self, length: int) -> Tensor:
+        """(capacity, num_envs) bool: clips of ``length`` steps may start here."""
+        if not 1 <= length <= self.capacity:
+            raise ValueError(f"clip length {length} must be in [1, {self.capacity}]")
+        end = (torch.arange(self.capacity, device=self.device) + length - 1) % self.capacity
+        contiguous = (self.stamp >= 0) & (self.stamp[end] == self.stamp + length - 1)
+        return contiguous[:, None] & (self.episode == self.episode[end])
+
+    def num_valid_starts(self, length: int) -> int:
+        return int(self.valid_starts(length).sum())
+
+    def sample(self, batch_size: int, length: int, keys: Iterable[str] | None = None) -> dict[str, Tensor]:
+        """Clips {key: (batch_size, length, ...)} drawn uniformly (with replacement) among
+        valid (start, env) pairs."""
+        pairs = self.valid_starts(length).nonzero()
+        if pairs.shape[0] == 0:
+            raise ValueError(f"no valid clip of length {length}: {self._steps} steps written, "
+                             f"capacity {self.capacity}; collect longer episodes or sample shorter clips")
+        pick = pairs[torch.randint(pairs.shape[0], (batch_size,), device=self.device)]
+        t = (pick[:, :1] + torch.arange(length, device=self.device)) % self.capacity
+        env = pick[:, 1:].expand(-1, length)
+        return {k: self.data[k][t, env] for k in (self.data if keys is None else keys)}

@@ -1,0 +1,278 @@
+"""Policy networks: MLP, latent bottlenecks (VQ / VAE / none), latent policy, code prior.
+
+Paper App. "Network Structure": pi = {Emb_s, Emb_g, E, bottleneck, D}; teacher and student
+are the same class with different input sizes and share one codebook (Sec. "Policy
+Distillation"). Bottleneck losses are returned per sample (shape ``...``) so callers can
+discount them with gamma^t as in Eq. 3.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+ACTIVATIONS = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU}
+
+
+def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str = "elu",
+        last_activation: bool = False) -> nn.Sequential:
+    """Linear layers ``in_dim -> hidden... -> out_dim`` with ``activation`` between them."""
+    dims = [in_dim, *hidden, out_dim]
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
+        layers.append(nn.Linear(a, b))
+        if i < len(dims) - 2 or last_activation:
+            layers.append(ACTIVATIONS[activation]())
+    return nn.Sequential(*layers)
+
+
+class VectorQuantizer(nn.Module):
+    """Nearest-neighbour VQ bottleneck with an EMA codebook (paper Eq. 3, VQ-VAE appendix A.1).
+
+    The codebook, EMA cluster sizes N, EMA sums m and the ``initialized`` flag are buffers:
+    they are learned by EMA, not by the optimizer, and round-trip through ``state_dict``.
+    The codebook moves only in training mode, when ``forward(update=True)`` and not
+    ``frozen`` (the student and the distillation stage use it frozen, Sec. "Skill Embeddings").
+    It is k-means-initialized from the first such batch; codes whose EMA count falls below
+    ``dead_threshold`` are restarted at random current encoder outputs.
+    """
+
+    def __init__(self, num_codes: int, code_dim: int, decay: float = 0.99, commitment: float = 0.05,
+                 dead_threshold: float = 0.5, eps: float = 1e-5, kmeans_iters: int = 10):
+        super().__init__()
+        self.num_codes, self.code_dim = num_codes, code_dim
+        self.in_dim = code_dim
+        self.decay, self.commitment = decay, commitment
+        self.dead_threshold, self.eps, self.kmeans_iters = dead_threshold, eps, kmeans_iters
+        self.frozen = False
+        codebook = torch.randn(num_codes, code_dim)
+        self.register_buffer("codebook", codebook)
+        self.register_buffer("ema_count", torch.ones(num_codes))
+        self.register_buffer("ema_sum", codebook.clone())
+        self.register_buffer("initialized", torch.tensor(False))
+
+    def freeze(self) -> None:
+        self.frozen = True
+
+    def unfreeze(self) -> None:
+        self.frozen = False
+
+    def forward(self, z: Tensor, update: bool = True) -> tuple[Tensor, Tensor, Tensor]:
+        """z (..., D) -> (zq straight-through (..., D), indices (...), commitment loss (...))."""
+        flat = z.detach().reshape(-1, self.code_dim)
+        if self.training and update and not self.frozen:
+            if not bool(self.initialized):
+                self._kmeans_init(flat)
+            idx = self.assign(flat)
+            self._ema_update(flat, idx)
+        else:
+            idx = self.assign(flat)
+        indices = idx.reshape(z.shape[:-1])
+        zq = self.lookup(indices)
+        # Eq. 3 writes beta1 ||sg(E(s, m)) - zq||; with an EMA codebook we use the standard
+        # VQ-VAE commitment beta ||z - sg(zq)||^2 (van den Oord et al. 2017, Eq. 3), which trains E.
+        commit = self.commitment * (z - zq.detach()).pow(2).mean(-1)
+        return z + (zq - z).detach(), indices, commit
+
+    def lookup(self, indices: Tensor) -> Tensor:
+        """Codebook vectors (..., D) for integer indices (...)."""
+        return F.embedding(indices, self.codebook)
+
+    def assign(self, flat: Tensor) -> Tensor:
+        """Index of the nearest code (Euclidean) for each row of flat (N, D)."""
+        return torch.cdist(flat, self.codebook).argmin(-1)
+
+    @torch.no_grad()
+    def _kmeans_init(self, flat: Tensor) -> None:
+        """A few Lloyd iterations from random batch rows; resets the EMA statistics."""
+        n = flat.shape[0]
+        pick = torch.randperm(n, device=flat.device)[:self.num_codes] if n >= self.num_codes \
+            else torch.randint(n, (self.num_codes,), device=flat.device)
+        centroids = flat[pick].clone()
+        for _ in range(self.kmeans_iters):
+            idx = torch.cdist(flat, centroids).argmin(-1)
+            count = torch.bincount(idx, minlength=self.num_codes).to(flat.dtype)
+            sums = torch.zeros_like(centroids).index_add_(0, idx, flat)
+            used = count > 0
+            centroids[used] = sums[used] / count[used, None]
+        self.codebook.copy_(centroids)
+        self.ema_sum.copy_(centroids)
+        self.ema_count.fill_(1.0)
+        self.initialized.fill_(True)
+
+    @torch.no_grad()
+    def _ema_update(self, flat: Tensor, idx: Tensor) -> None:
+        """N <- dN + (1-d)n, m <- dm + (1-d) sum z, e = m / N (Laplace-smoothed); dead-code restart."""
+        d = self.decay
+        count = torch.bincount(idx, minlength=self.num_codes).to(flat.dtype)
+        sums = torch.zeros_like(self.ema_sum).index_add_(0, idx, flat)
+        self.ema_count.mul_(d).add_(count, alpha=1 - d)
+        self.ema_sum.mul_(d).add_(sums, alpha=1 - d)
+        total = self.ema_count.sum()
+        smoothed = (self.ema_count + self.eps) / (total + self.num_codes * self.eps) * total
+        self.codebook.copy_(self.ema_sum / smoothed[:, None])
+        dead = self.ema_count < self.dead_threshold
+        if dead.any():
+            fresh = flat[torch.randint(flat.shape[0], (int(dead.sum()),), device=flat.device)]
+            self.codebook[dead] = fresh
+            self.ema_sum[dead] = fresh
+            self.ema_count[dead] = 1.0
+
+    @torch.no_grad()
+    def metrics(self, indices: Tensor) -> dict[str, float]:
+        """Perplexity exp(H) of the code usage in ``indices`` and the number of dead codes."""
+        p = torch.bincount(indices.flatten(), minlength=self.num_codes).float()
+        p = p / p.sum()
+        entropy = -(p * p.clamp_min(1e-12).log()).sum()
+        return {"perplexity": float(entropy.exp()),
+                "dead_codes": int((self.ema_count < self.dead_threshold).sum())}
+
+
+class GaussianBottleneck(nn.Module):
+    """VAE bottleneck (ablation "VAE-based", App. "Ablation Baselines").
+
+    Input (..., 2D) = (mu, logvar); samples mu + sigma * eps in training, mu in eval.
+    Loss: beta * KL(N(mu, sigma^2) || N(0, I)) = beta * 0.5 * sum(mu^2 + var - 1 - logvar).
+    """
+
+    def __init__(self, code_dim: int, beta: float = 0.05):
+        super().__init__()
+        self.code_dim, self.in_dim, self.beta = code_dim, 2 * code_dim, beta
+
+    def forward(self, h: Tensor, update: bool = True) -> tuple[Tensor, None, Tensor]:
+        mu, logvar = h.chunk(2, dim=-1)
+        kl = 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).sum(-1)
+        zq = mu + torch.randn_like(mu) * (0.5 * logvar).exp() if self.training else mu
+        return zq, None, self.beta * kl
+
+
+class IdentityBottleneck(nn.Module):
+    """No bottleneck (ablation "MLP baseline"): zq = z, zero latent loss."""
+
+    def __init__(self, code_dim: int):
+        super().__init__()
+        self.code_dim = self.in_dim = code_dim
+
+    def forward(self, z: Tensor, update: bool = True) -> tuple[Tensor, None, Tensor]:
+        return z, None, z.new_zeros(z.shape[:-1])
+
+
+def make_bottleneck(kind: str, code_dim: int, **kwargs) -> nn.Module:
+    """"vq" -> VectorQuantizer(kwargs), "vae" -> GaussianBottleneck(kwargs), "none" -> identity."""
+    if kind == "vq":
+        return VectorQuantizer(kwargs.pop("num_codes", 512), code_dim, **kwargs)
+    if kind == "vae":
+        return GaussianBottleneck(code_dim, **kwargs)
+    if kind == "none":
+        return IdentityBottleneck(code_dim)
+    raise ValueError(f"unknown bottleneck {kind!r}; expected 'vq', 'vae' or 'none'")
+
+
+@dataclass
+class PolicyOutput:
+    """mean, std: (..., A) action distribution; z: encoder output (mu for "vae"); zq: the
+    decoder's latent; indices: codes (vq only); latent_loss: (...) commitment or KL."""
+
+    mean: Tensor
+    std: Tensor
+    z: Tensor
+    zq: Tensor
+    indices: Tensor | None
+    latent_loss: Tensor
+
+
+class LatentPolicy(nn.Module):
+    """pi(a | s, g) = D(bottleneck(E(Emb_s(s), Emb_g(g))), Emb_s(s)) (App. "Network Structure").
+
+    Teacher (global-space obs) and student (local-space obs) differ only in state_dim /
+    goal_dim; pass the teacher's ``bottleneck`` module to the student to share the codebook,
+    and ``update_codebook=False`` so the student never moves it. The decoder conditions on
+    the state embedding, so goal information reaches the action only through the bottleneck.
+
+    Defaults: emb 256 and 2x512 encoder/decoder layers match the 512-wide MLPs used for the
+    world model of the same line of work (facts.md); code_dim 64 with 512 codes is a
+    VQ-VAE-scale codebook, large enough for hours of locomotion, small enough to stay used.
+    The std is ``exp(clamp(log_std, *log_std_range))``, initialized near ``init_std``
+    (0.05, the action noise used for rollouts through the world model).
+    """
+
+    def __init__(self, state_dim: int, goal_dim: int, action_dim: int, bottleneck: str | nn.Module = "vq",
+                 emb_dim: int = 256, encoder_hidden: Sequence[int] = (512, 512),
+                 decoder_hidden: Sequence[int] = (512, 512), code_dim: int = 64, num_codes: int = 512,
+                 update_codebook: bool = True, activation: str = "elu",
+                 log_std_range: tuple[float, float] = (-5.0, 1.0), init_std: float = 0.05,
+                 bottleneck_kwargs: dict | None = None):
+        super().__init__()
+        if isinstance(bottleneck, str):
+            kwargs = dict(bottleneck_kwargs or {})
+            if bottleneck == "vq":
+                kwargs.setdefault("num_codes", num_codes)
+            bottleneck = make_bottleneck(bottleneck, code_dim, **kwargs)
+        self.bottleneck = bottleneck
+        self.update_codebook = update_codebook
+        self.log_std_range = log_std_range
+        self.emb_s = mlp(state_dim, [], emb_dim, activation, last_activation=True)
+        self.emb_g = mlp(goal_dim, [], emb_dim, activation, last_activation=True)
+        self.encoder = mlp(2 * emb_dim, encoder_hidden, bottleneck.in_dim, activation)
+        self.decoder = mlp(bottleneck.code_dim + emb_dim, decoder_hidden[:-1], decoder_hidden[-1], activation,
+                           last_activation=True)
+        self.mean_head = nn.Linear(decoder_hidden[-1], action_dim)
+        self.log_std_head = nn.Linear(decoder_hidden[-1], action_dim)
+        for head, bias in ((self.mean_head, 0.0), (self.log_std_head, math.log(init_std))):
+            nn.init.normal_(head.weight, std=0.01)
+            nn.init.constant_(head.bias, bias)
+
+    def encode(self, obs_state: Tensor, obs_goal: Tensor) -> tuple[Tensor, Tensor]:
+        """(state embedding, encoder output E(Emb_s(s), Emb_g(g)))."""
+        e_s = self.emb_s(obs_state)
+        return e_s, self.encoder(torch.cat([e_s, self.emb_g(obs_goal)], dim=-1))
+
+    def decode(self, obs_state: Tensor, zq: Tensor, state_emb: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Action (mean, std) from a latent; used alone with a code prior for generation."""
+        e_s = self.emb_s(obs_state) if state_emb is None else state_emb
+        h = self.decoder(torch.cat([zq, e_s], dim=-1))
+        return self.mean_head(h), self.log_std_head(h).clamp(*self.log_std_range).exp()
+
+    def forward(self, obs_state: Tensor, obs_goal: Tensor) -> PolicyOutput:
+        e_s, h = self.encode(obs_state, obs_goal)
+        zq, indices, latent_loss = self.bottleneck(h, update=self.update_codebook)
+        mean, std = self.decode(obs_state, zq, e_s)
+        z = h[..., :self.bottleneck.code_dim]  # "vae": mu
+        return PolicyOutput(mean, std, z, zq, indices, latent_loss)
+
+    def act(self, obs_state: Tensor, obs_goal: Tensor, deterministic: bool = False) -> tuple[Tensor, PolicyOutput]:
+        """Action a ~ N(mean, std) (reparameterized) and the forward output."""
+        out = self(obs_state, obs_goal)
+        action = out.mean if deterministic else out.mean + out.std * torch.randn_like(out.std)
+        return action, out
+
+
+class PriorEncoder(nn.Module):
+    """Categorical prior p(k | s) over codebook indices (Sec. "Generation Ability")."""
+
+    def __init__(self, state_dim: int, num_codes: int, hidden: Sequence[int] = (512, 512),
+                 activation: str = "elu"):
+        super().__init__()
+        self.net = mlp(state_dim, hidden, num_codes, activation)
+
+    def forward(self, state: Tensor) -> Tensor:
+        """Logits (..., num_codes)."""
+        return self.net(state)
+
+    def loss(self, state: Tensor, target_indices: Tensor) -> Tensor:
+        """Cross-entropy against the teacher's code indices (scalar, mean)."""
+        logits = self(state)
+        return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target_indices.reshape(-1))
+
+    @torch.no_grad()
+    def sample(self, state: Tensor, deterministic: bool = False) -> Tensor:
+        """Code indices (...) sampled from (or the argmax of) the prior."""
+        logits = self(state)
+        if deterministic:
+            return logits.argmax(-1)
+        return torch.distributions.Categorical(logits=logits).sample()
