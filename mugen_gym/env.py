@@ -33,7 +33,7 @@ from gymnasium.vector.utils import batch_space
 from torch import Tensor
 
 from mugen_gym import observations as obs
-from mugen_gym.kinematics import BodyStates, ForwardKinematics
+from mugen_gym.kinematics import BodyState, ForwardKinematics
 from mugen_gym.motion.library import MotionLibrary, RefFrames, align_to
 from mugen_gym.randomization import DomainRandomizer, RandomizationConfig
 from mugen_gym.robot import Robot
@@ -250,7 +250,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         return self._reference(self.ref_frame + 1)
 
     # ------------------------------------------------------------ internals
-    def _robot_state(self) -> tuple[BodyStates, Tensor, Tensor]:
+    def _robot_state(self) -> tuple[BodyState, Tensor, Tensor]:
         """Body states and joint states of s_t, by batched FK (cached until the sim state changes)."""
         if self._state_cache is not None and self._state_cache[0] == self.sim.version:
             return self._state_cache[1]

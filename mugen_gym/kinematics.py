@@ -12,23 +12,72 @@ body's angular velocity in the world frame.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable, Sequence
 
 import mujoco
 import numpy as np
 import torch
 from torch import Tensor
 
-from mugen_gym.rotations import quat_mul, quat_rotate, axis_angle_to_quat
+from mugen_gym.rotations import axis_angle_to_quat, quat_conj, quat_mul, quat_rotate, quat_rotate_inv, yaw_quat
 
 
 @dataclass
-class BodyStates:
-    """World-frame states of the robot's bodies, in `robot.BODY_NAMES` order."""
+class BodyState:
+    """World-frame states of the robot's bodies (paper App. Observation Space, global space).
 
-    pos: Tensor  # (..., B, 3)
-    quat: Tensor  # (..., B, 4) w, x, y, z
-    lin_vel: Tensor  # (..., B, 3)
-    ang_vel: Tensor  # (..., B, 3)
+    Attributes (leading batch dims ``...``; bodies in `robot.BODY_NAMES` order, root first):
+        pos: (..., B, 3) positions (m); quat: (..., B, 4) orientations, w x y z;
+        lin_vel: (..., B, 3) linear velocities (m/s); ang_vel: (..., B, 3) angular velocities (rad/s).
+    """
+
+    pos: Tensor
+    quat: Tensor
+    lin_vel: Tensor
+    ang_vel: Tensor
+
+    FIELDS = ("pos", "quat", "lin_vel", "ang_vel")
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.pos.shape[:-2]
+
+    @property
+    def num_bodies(self) -> int:
+        return self.pos.shape[-2]
+
+    def heading(self) -> Tensor:
+        """(..., 4) yaw-only quaternion of the root."""
+        return yaw_quat(self.quat[..., 0, :])
+
+    def in_frame(self, frame_quat: Tensor, origin: Tensor) -> "BodyState":
+        """The same states seen from a frame at `origin` (..., 3) with orientation `frame_quat` (..., 4)."""
+        q = frame_quat.unsqueeze(-2).expand_as(self.quat)
+        return BodyState(quat_rotate_inv(q, self.pos - origin.unsqueeze(-2)), quat_mul(quat_conj(q), self.quat),
+                         quat_rotate_inv(q, self.lin_vel), quat_rotate_inv(q, self.ang_vel))
+
+    def map(self, fn: Callable[[Tensor], Tensor]) -> "BodyState":
+        return BodyState(*(fn(getattr(self, f)) for f in self.FIELDS))
+
+    def detach(self) -> "BodyState":
+        return self.map(Tensor.detach)
+
+    def __getitem__(self, idx) -> "BodyState":
+        """Index the batch dims only (the body and component dims are kept)."""
+        return self.map(lambda t: t[idx])
+
+    @staticmethod
+    def stack(states: Sequence["BodyState"], dim: int = 0) -> "BodyState":
+        """Stack along a new batch dim ``dim`` (0 <= dim <= len(batch_shape))."""
+        return BodyState(*(torch.stack([getattr(s, f) for s in states], dim=dim) for f in BodyState.FIELDS))
+
+    def to_dict(self, prefix: str = "state") -> dict[str, Tensor]:
+        """Flat named tensors ``{prefix}.pos`` ... for the replay buffer."""
+        return {f"{prefix}.{f}": getattr(self, f) for f in self.FIELDS}
+
+    @staticmethod
+    def from_dict(d: dict[str, Tensor], prefix: str = "state") -> "BodyState":
+        return BodyState(*(d[f"{prefix}.{f}"] for f in BodyState.FIELDS))
 
 
 class ForwardKinematics:
@@ -69,7 +118,7 @@ class ForwardKinematics:
 
     def __call__(self, root_pos: Tensor, root_quat: Tensor, joint_pos: Tensor,
                  root_lin_vel: Tensor | None = None, root_ang_vel_world: Tensor | None = None,
-                 joint_vel: Tensor | None = None) -> BodyStates:
+                 joint_vel: Tensor | None = None) -> BodyState:
         """Body states for a batch (...,) of configurations.
 
         Args:
@@ -96,9 +145,9 @@ class ForwardKinematics:
             quat.append(q_k)
             lin.append(v_k)
             ang.append(w_k)
-        return BodyStates(torch.stack(pos, -2), torch.stack(quat, -2), torch.stack(lin, -2), torch.stack(ang, -2))
+        return BodyState(torch.stack(pos, -2), torch.stack(quat, -2), torch.stack(lin, -2), torch.stack(ang, -2))
 
-    def from_qpos_qvel(self, qpos: Tensor, qvel: Tensor, qpos_adr, dof_adr) -> BodyStates:
+    def from_qpos_qvel(self, qpos: Tensor, qvel: Tensor, qpos_adr, dof_adr) -> BodyState:
         """Body states from MuJoCo's generalized coordinates (..., nq) and velocities (..., nv)."""
         root_quat = qpos[..., 3:7]
         return self(qpos[..., 0:3], root_quat, qpos[..., qpos_adr],

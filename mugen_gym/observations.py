@@ -29,8 +29,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from mugen_gym.kinematics import BodyStates
-from mugen_gym.rotations import quat_conj, quat_mul, quat_rotate_inv, quat_to_rot6d, yaw_quat
+from mugen_gym.kinematics import BodyState
+from mugen_gym.rotations import quat_rotate_inv, quat_to_rot6d
 
 NUM_BODIES = 24
 NUM_JOINTS = 23
@@ -40,25 +40,21 @@ STUDENT_GOAL_DIM = 2 * NUM_JOINTS + 9
 _GRAVITY = (0.0, 0.0, -1.0)
 
 
-def heading_frame_features(body: BodyStates, origin: Tensor, heading: Tensor) -> Tensor:
+def heading_frame_features(body: BodyState, origin: Tensor, heading: Tensor) -> Tensor:
     """Bodies in the frame at `origin` (..., 3) with yaw `heading` (..., 4), flattened, plus root height."""
-    h = heading.unsqueeze(-2).expand_as(body.quat)
-    pos = quat_rotate_inv(h, body.pos - origin.unsqueeze(-2))
-    rot = quat_to_rot6d(quat_mul(quat_conj(h), body.quat))
-    lin = quat_rotate_inv(h, body.lin_vel)
-    ang = quat_rotate_inv(h, body.ang_vel)
-    feats = torch.cat([pos, rot, lin, ang], dim=-1).flatten(-2)
+    b = body.in_frame(heading, origin)
+    feats = torch.cat([b.pos, quat_to_rot6d(b.quat), b.lin_vel, b.ang_vel], dim=-1).flatten(-2)
     return torch.cat([feats, body.pos[..., 0, 2:3]], dim=-1)
 
 
-def teacher_state(body: BodyStates) -> Tensor:
+def teacher_state(body: BodyState) -> Tensor:
     """The teacher's state features (..., TEACHER_FRAME_DIM) of simulated or predicted states."""
-    return heading_frame_features(body, body.pos[..., 0, :], yaw_quat(body.quat[..., 0, :]))
+    return heading_frame_features(body, body.pos[..., 0, :], body.heading())
 
 
-def teacher_goal(reference: BodyStates, robot: BodyStates) -> Tensor:
+def teacher_goal(reference: BodyState, robot: BodyState) -> Tensor:
     """The reference frame as seen from the robot's root heading frame (..., TEACHER_FRAME_DIM)."""
-    return heading_frame_features(reference, robot.pos[..., 0, :], yaw_quat(robot.quat[..., 0, :]))
+    return heading_frame_features(reference, robot.pos[..., 0, :], robot.heading())
 
 
 def projected_gravity(root_quat: Tensor) -> Tensor:
@@ -78,7 +74,7 @@ def student_state(joint_pos: Tensor, joint_vel: Tensor, root_quat: Tensor, root_
     return torch.cat([gravity, ang_vel, jp, jv], dim=-1)
 
 
-def student_goal(ref_joint_pos: Tensor, ref_joint_vel: Tensor, ref_body: BodyStates,
+def student_goal(ref_joint_pos: Tensor, ref_joint_vel: Tensor, ref_body: BodyState,
                  default_joint_pos: Tensor) -> Tensor:
     """What a robot can be told of the next reference frame (..., STUDENT_GOAL_DIM)."""
     q = ref_body.quat[..., 0, :]

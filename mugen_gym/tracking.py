@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from mugen_gym.kinematics import BodyStates
-from mugen_gym.rotations import quat_angle, quat_conj, quat_mul, quat_rotate_inv, yaw_quat
+from mugen_gym.kinematics import BodyState
+from mugen_gym.rotations import quat_angle
 
 
 @dataclass
@@ -35,14 +35,12 @@ class RewardConfig:
     action_rate_weight: float = 0.1
 
 
-def _local(body: BodyStates) -> BodyStates:
+def _local(body: BodyState) -> BodyState:
     """Bodies relative to the root, in the root heading frame (targets shifted to the robot)."""
-    h = yaw_quat(body.quat[..., 0, :]).unsqueeze(-2).expand_as(body.quat)
-    return BodyStates(quat_rotate_inv(h, body.pos - body.pos[..., :1, :]), quat_mul(quat_conj(h), body.quat),
-                      quat_rotate_inv(h, body.lin_vel), quat_rotate_inv(h, body.ang_vel))
+    return body.in_frame(body.heading(), body.pos[..., 0, :])
 
 
-def tracking_errors(body: BodyStates, joint_pos: Tensor, ref: BodyStates, ref_joint_pos: Tensor,
+def tracking_errors(body: BodyState, joint_pos: Tensor, ref: BodyState, ref_joint_pos: Tensor,
                     anchor_body: int = 13) -> dict[str, Tensor]:
     """Per-env errors (N,) between the robot and its reference at the same instant."""
     lb, lr = _local(body), _local(ref)

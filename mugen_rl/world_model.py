@@ -13,6 +13,7 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
+from mugen_gym.observations import teacher_state
 from mugen_gym.rotations import integrate_quat, quat_rotate, quat_rotate_inv
 from mugen_rl.networks import mlp
 from mugen_rl.state import FEATURES_PER_BODY, BodyState, state_errors, state_l1
@@ -43,12 +44,12 @@ class WorldModel(nn.Module):
     @staticmethod
     def features(state: BodyState, action: Tensor) -> Tensor:
         """(..., B*15 + 1 + A) un-normalized network input."""
-        return torch.cat([state.to_heading_frame(), action], dim=-1)
+        return torch.cat([teacher_state(state), action], dim=-1)
 
     @staticmethod
     def deltas(state: BodyState, next_state: BodyState) -> Tensor:
         """(..., B*6) per-body (dv, dw) in the heading frame of ``state``: the regression target."""
-        h = state.heading().expand_as(state.quat)
+        h = state.heading().unsqueeze(-2).expand_as(state.quat)
         dv = quat_rotate_inv(h, next_state.lin_vel - state.lin_vel)
         dw = quat_rotate_inv(h, next_state.ang_vel - state.ang_vel)
         return torch.cat([dv, dw], dim=-1).flatten(-2)
@@ -67,7 +68,7 @@ class WorldModel(nn.Module):
         """One differentiable step: v' = v + dv, w' = w + dw, p' = p + v' dt, q' = q (+) w' dt."""
         x = (self.features(state, action) - self.in_mean) / self.in_std
         d = (self.net(x) * self.out_std + self.out_mean).unflatten(-1, (self.num_bodies, 6))
-        h = state.heading().expand_as(state.quat)
+        h = state.heading().unsqueeze(-2).expand_as(state.quat)
         lin_vel = state.lin_vel + quat_rotate(h, d[..., :3])
         ang_vel = state.ang_vel + quat_rotate(h, d[..., 3:])
         return BodyState(state.pos + lin_vel * self.dt, integrate_quat(state.quat, ang_vel, self.dt),

@@ -6,7 +6,9 @@ import torch
 
 from mugen_gym.rotations import axis_angle_to_quat, integrate_quat, quat_mul, quat_normalize, quat_rotate
 from mugen_rl.networks import LatentPolicy
-from mugen_rl.state import BodyState, state_errors, state_l1
+from mugen_gym.kinematics import BodyState
+from mugen_gym.observations import teacher_state
+from mugen_rl.state import state_errors, state_l1
 from mugen_rl.world_model import WorldModel
 
 
@@ -30,9 +32,9 @@ def tiny_model(bodies=3, action_dim=4, hidden=(32, 32), dt=1 / 30) -> WorldModel
 
 def test_heading_features_shape_and_invariance():
     s = random_state(2, 5, bodies=4)
-    f = s.to_heading_frame()
+    f = teacher_state(s)
     assert f.shape == (2, 5, 4 * 15 + 1)
-    torch.testing.assert_close(yaw_shift(s, 1.3, (2.0, -1.0)).to_heading_frame(), f, atol=1e-5, rtol=0)
+    torch.testing.assert_close(teacher_state(yaw_shift(s, 1.3, (2.0, -1.0))), f, atol=1e-5, rtol=0)
     torch.testing.assert_close(f[..., -1], s.pos[..., 0, 2])  # root height kept
     torch.testing.assert_close(f[..., :3], torch.zeros(2, 5, 3))  # root relative position
 
@@ -128,7 +130,7 @@ def test_policy_gradient_through_24_step_rollout():
                       decoder_hidden=[16, 16], code_dim=4, num_codes=8)
     s, goal, target = random_state(8), torch.randn(8, 7), random_state(8, seed=5)
     for _ in range(24):
-        a, _ = pi.act(s.to_heading_frame(), goal)
+        a, _ = pi.act(teacher_state(s), goal)
         s = wm(s, a)
     state_l1(s, target, (2, 1, 0.5 / 3, 0.5 / 3)).mean().backward()
     for name in ("emb_s.0.weight", "emb_g.0.weight", "encoder.0.weight", "decoder.0.weight", "mean_head.weight"):
@@ -141,7 +143,7 @@ def synthetic_transitions(n: int, dt: float, seed: int):
     the action; spin changes by a heading-frame action term. Finite-difference consistent."""
     s = random_state(n, bodies=2, seed=seed)
     a = torch.randn(n, 3, generator=torch.Generator().manual_seed(seed + 100))
-    h = s.heading().expand_as(s.quat)
+    h = s.heading().unsqueeze(-2).expand_as(s.quat)
     push = quat_rotate(h, a[:, None, :].expand(n, 2, 3))
     lin_vel = s.lin_vel + dt * (torch.tensor([0.0, 0.0, -9.81]) + 5.0 * push)
     ang_vel = s.ang_vel + dt * 3.0 * push

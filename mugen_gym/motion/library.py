@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from mugen_gym.kinematics import BodyStates, ForwardKinematics
+from mugen_gym.kinematics import BodyState, ForwardKinematics
 from mugen_gym.motion.clip import MotionClip, MotionFormatError
 from mugen_gym.robot import JOINT_NAMES, Robot
 from mugen_gym.rotations import angular_velocity, quat_mul, quat_normalize, quat_rotate
@@ -42,7 +42,7 @@ def default_cache_dir() -> Path:
 class RefFrames:
     """A batch of reference frames: body states plus joint angles and velocities."""
 
-    body: BodyStates
+    body: BodyState
     joint_pos: Tensor  # (..., 23)
     joint_vel: Tensor  # (..., 23)
 
@@ -182,7 +182,7 @@ class MotionLibrary:
 
     def frames(self, idx: Tensor) -> RefFrames:
         """Reference frames at global indices `idx` (any shape)."""
-        return RefFrames(BodyStates(self.body_pos[idx], self.body_quat[idx], self.body_lin_vel[idx],
+        return RefFrames(BodyState(self.body_pos[idx], self.body_quat[idx], self.body_lin_vel[idx],
                                     self.body_ang_vel[idx]), self.joint_pos[idx], self.joint_vel[idx])
 
 
@@ -222,9 +222,9 @@ def _content_hash(clips: list[MotionClip], robot: Robot, fps: float) -> str:
     return h.hexdigest()[:20]
 
 
-def align_to(body: BodyStates, yaw_q: Tensor, offset: Tensor) -> BodyStates:
+def align_to(body: BodyState, yaw_q: Tensor, offset: Tensor) -> BodyState:
     """Rigidly move reference states: rotate by the heading `yaw_q` (..., 4) about the world
     origin, then translate by `offset` (..., 3). Starts a new segment where the robot stands."""
     q = yaw_q.unsqueeze(-2).expand(*body.pos.shape[:-1], 4)
-    return BodyStates(quat_rotate(q, body.pos) + offset.unsqueeze(-2), quat_mul(q, body.quat),
+    return BodyState(quat_rotate(q, body.pos) + offset.unsqueeze(-2), quat_mul(q, body.quat),
                       quat_rotate(q, body.lin_vel), quat_rotate(q, body.ang_vel))
