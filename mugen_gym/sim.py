@@ -49,6 +49,7 @@ class BatchedSim:
         self.nstate = mujoco.mj_stateSize(model, _STATE)
         self.state = np.zeros((num_envs, self.nstate))
         self.state[:, 1:1 + self.nq] = model.qpos0
+        self._rest_state = self.state[0].copy()  # where a blown-up env waits for its reset
         self._out = np.zeros((num_envs, substeps, self.nstate))
         self._ctrl = np.zeros((num_envs, substeps, self.nu))
         self.max_joint_speed = max_joint_speed
@@ -74,8 +75,8 @@ class BatchedSim:
     def step(self, ctrl: np.ndarray) -> np.ndarray:
         """Advance all envs one control step with actuator controls `ctrl` (N, nu).
 
-        Returns a (N,) bool array of envs that blew up; their state is left as it was
-        before the step (finite), for the caller to reset.
+        Returns a (N,) bool array of envs that blew up; their state is set to the model's
+        rest state (finite) for the caller to reset them.
         """
         self._ctrl[:] = ctrl[:, None, :]
         before = self.state.copy()
@@ -84,10 +85,13 @@ class BatchedSim:
         after = self._out[:, -1]
         root_jump = np.linalg.norm(after[:, 1:4] - before[:, 1:4], axis=1)
         with np.errstate(invalid="ignore"):
-            bad = ~np.isfinite(after).all(axis=1)
+            bad = ~np.isfinite(after).all(axis=1) | ~np.isfinite(before).all(axis=1)
             bad |= np.abs(self._out[:, :, 1 + self.nq:]).max(axis=(1, 2)) > self.max_joint_speed
             bad |= root_jump > self.max_root_jump
-        self.state[:] = np.where(bad[:, None], before, after)
+            # MuJoCo silently resets a diverged MjData (time back to 0): the clock shows it
+            bad |= np.abs(after[:, 0] - before[:, 0] - self.substeps * self.base_model.opt.timestep) > 1e-9
+        self.state[:] = after
+        self.state[bad] = self._rest_state
         self.version += 1
         return bad
 

@@ -73,7 +73,8 @@ class GaitParams:
     ramp_steps: float = 2.0  # speed ramp up and down, in steps
     arm_swing: float = 0.8  # shoulder pitch per metre of fore-aft foot separation
     arm_swing_max: float = 0.45
-    stand_sway: float = 0.006  # lateral CoM sway amplitude of `stand`
+    sway_gain: float = 1.0  # scales the lateral CoM sway of the LIPM solution
+    stand_sway: float = 0.0  # lateral CoM sway amplitude of `stand` (open-loop unstable: keep tiny)
     stand_sway_period: float = 4.0
     ik_max_iters: int = 8  # per frame (the first frame gets 10x)
     ik_tol: float = 1e-6
@@ -306,6 +307,12 @@ def plan_gait(speed_x: float = 0.0, speed_y: float = 0.0, yaw_rate: float = 0.0,
 
     zc = com_height if com_height is not None else pelvis_height - 0.08
     com = _lipm_com(zmp, dt, np.sqrt(GRAVITY / zc), pad=int(2.0 * fps))
+    if p.sway_gain != 1.0:  # scale the lateral deviation from the path, in the heading frame
+        path = path_f[::fine][:n]
+        c, s_ = np.cos(heading), np.sin(heading)
+        rel = com - path
+        lat = -s_ * rel[:, 0] + c * rel[:, 1]
+        com = com + (p.sway_gain - 1.0) * lat[:, None] * np.stack([-s_, c], -1)
 
     foot_pos = np.concatenate([foot_xy, (foot_z - SOLE_Z)[..., None]], -1)
     speed = np.hypot(speed_x, speed_y)

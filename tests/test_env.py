@@ -1,0 +1,159 @@
+"""`MuGenG1Tracking-v0`: Gymnasium contract, episodes, randomization, blow-ups, rsl-rl."""
+
+import copy
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+
+import mugen_gym  # noqa: F401  (registers the env)
+from mugen_gym.env import EnvConfig, MuGenG1TrackingVecEnv
+from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
+from mugen_gym.randomization import RandomizationConfig
+
+
+def quiet_cfg(**kw) -> EnvConfig:
+    cfg = EnvConfig(randomization=RandomizationConfig.off(), **kw)
+    cfg.reset_noise.scale = 0.0
+    return cfg
+
+
+def test_single_env_passes_gymnasium_checker(tiny_library):
+    env = gym.make("MuGenG1Tracking-v0", motion_lib=tiny_library)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    assert obs["teacher"].shape == (2 * TEACHER_FRAME_DIM,)
+    assert obs["student"].shape == (6 * STUDENT_FRAME_DIM + STUDENT_GOAL_DIM,)
+    env.close()
+
+
+def test_make_vec_gives_one_batched_env(tiny_library):
+    env = gym.make_vec("MuGenG1Tracking-v0", num_envs=8, motion_lib=tiny_library)
+    assert isinstance(env.unwrapped, MuGenG1TrackingVecEnv) and env.num_envs == 8
+    obs, _ = env.reset(seed=1)
+    assert obs["student"].shape == (8, 367) and obs["teacher"].shape == (8, 722)
+    obs, rew, term, trunc, info = env.step(np.zeros((8, 23), np.float32))
+    assert rew.shape == (8,) and info["mjre"].shape == (8,) and np.isfinite(rew).all()
+    env.close()
+
+
+def test_reset_puts_the_robot_on_its_reference(robot, tiny_library):
+    env = MuGenG1TrackingVecEnv(4, motion_lib=tiny_library, cfg=quiet_cfg())
+    env.reset(seed=0)
+    ref = env._reference(env.ref_frame)
+    state = env.sim_state()
+    assert torch.allclose(state["pos"], ref.body.pos, atol=1e-5)
+    assert torch.allclose(state["joint_pos"], ref.joint_pos, atol=1e-6)
+    # the teacher's goal is the next reference frame, seen from the robot: it moved forward by v dt
+    goal = env.reference_goal()
+    assert torch.all(goal.body.pos[:, 0, 0] - ref.body.pos[:, 0, 0] >= -1e-6)
+    env.close()
+
+
+def test_fall_terminates_and_resets(tiny_library):
+    env = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=quiet_cfg())
+    env.reset(seed=0)
+    env.sim.qpos[1, 2] = 0.12  # pelvis (a non-foot link) below h_0 = 0.2 m
+    env.sim.version += 1
+    _, _, term, trunc, info = env.step_tensors(torch.zeros(3, 23))
+    assert term.tolist() == [False, True, False] and not trunc.any()
+    assert info["log"]["Episode/survival"] == 0.0
+    assert env.episode_length.tolist() == [1, 0, 1]
+    env.close()
+
+
+def test_simulator_blow_up_resets_only_that_env(tiny_library):
+    env = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=quiet_cfg())
+    env.reset(seed=0)
+    env.step_tensors(torch.zeros(3, 23))
+    env.sim.state[2, 10] = np.nan
+    obs, rew, term, trunc, info = env.step_tensors(torch.zeros(3, 23))
+    assert info["sim_reset"].tolist() == [False, False, True]
+    assert trunc[2] and not term.any() and rew[2] == 0.0
+    assert info["log"]["Episode/sim_resets"] == 1.0
+    assert env.episode_length.tolist() == [2, 2, 0]
+    assert all(torch.isfinite(v).all() for v in obs.values())
+    assert np.isfinite(env.sim.state).all()
+    env.close()
+
+
+def test_episode_truncates_at_T(tiny_library):
+    env = MuGenG1TrackingVecEnv(2, motion_lib=tiny_library, cfg=quiet_cfg(max_episode_length=5))
+    env.reset(seed=0)
+    for _ in range(4):
+        _, _, term, trunc, _ = env.step_tensors(torch.zeros(2, 23))
+        assert not trunc.any()
+    _, _, term, trunc, info = env.step_tensors(torch.zeros(2, 23))
+    assert (trunc | term).all()
+    env.close()
+
+
+def test_new_segment_starts_where_the_robot_stands(tiny_library):
+    env = MuGenG1TrackingVecEnv(2, motion_lib=tiny_library, cfg=quiet_cfg(segment_length=4))
+    env.reset(seed=3)
+    for _ in range(4):
+        env.step_tensors(torch.zeros(2, 23))
+    # a new segment was drawn at step 4 and placed under the robot
+    ref = env._reference(env.ref_frame)
+    root = torch.as_tensor(env.sim.qpos[:, :2], dtype=torch.float32)
+    assert torch.allclose(ref.body.pos[:, 0, :2], root, atol=1e-4)
+    assert (env.segment_end - env.ref_frame == 4).all() or (env.segment_end == tiny_library.clip_length[env.ref_clip] - 1).any()
+    env.close()
+
+
+def test_domain_randomization_follows_the_paper_ranges(tiny_library):
+    env = MuGenG1TrackingVecEnv(16, motion_lib=tiny_library)
+    env.reset(seed=0)
+    p = env.randomizer.params
+    assert ((0.6 <= p["friction"]) & (p["friction"] <= 1.0)).all() and p["friction"].std() > 0
+    assert ((-2 <= p["torso_payload"]) & (p["torso_payload"] <= 2)).all()
+    assert ((0.9 <= p["kp_scale"]) & (p["kp_scale"] <= 1.1)).all()
+    m, base = env.sim.models[5], env.sim.base_model
+    torso = base.body("torso_link").id
+    assert m.body_mass[torso] == pytest.approx(base.body_mass[torso] + p["torso_payload"][5])
+    a = env.robot.actuator_ids[3]
+    assert m.actuator_gainprm[a, 0] == pytest.approx(base.actuator_gainprm[a, 0] * p["kp_scale"][5])
+    assert m.geom_friction[0, 0] == pytest.approx(p["friction"][5])
+    noise = env.randomizer.noise((1000, 23), None, "cpu")
+    assert noise["joint_vel"].abs().max() <= 0.5 and noise["joint_vel"].abs().max() > 0.4
+    env.close()
+    off = MuGenG1TrackingVecEnv(4, motion_lib=tiny_library, cfg=quiet_cfg())
+    off.reset(seed=0)
+    assert (off.randomizer.params["kp_scale"] == 1).all()
+    off.close()
+
+
+def test_noise_reaches_only_the_student(tiny_library):
+    cfg = EnvConfig()
+    cfg.reset_noise.scale = 0.0
+    env = MuGenG1TrackingVecEnv(2, motion_lib=tiny_library, cfg=cfg)
+    env.reset(seed=0)
+    clean = copy.deepcopy(env.sim.state)
+    o1 = env.observations()
+    env._push_history(torch.arange(2))  # resample noise for the same state
+    o2 = env.observations()
+    assert np.array_equal(clean, env.sim.state)
+    assert torch.allclose(o1["teacher"], o2["teacher"]) and not torch.allclose(o1["student"], o2["student"])
+    env.close()
+
+
+def test_rsl_rl_ppo_runs_on_the_adapter(tiny_library, tmp_path):
+    from rsl_rl.runners import OnPolicyRunner
+
+    from mugen_gym.rsl_rl_env import RslRlVecEnv
+
+    env = RslRlVecEnv(MuGenG1TrackingVecEnv(4, motion_lib=tiny_library))
+    cfg = {
+        "num_steps_per_env": 8, "save_interval": 50, "obs_groups": {"actor": ["student"], "critic": ["teacher"]},
+        "algorithm": {"class_name": "PPO", "num_learning_epochs": 1, "num_mini_batches": 2},
+        "actor": {"class_name": "MLPModel", "hidden_dims": [32, 32], "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0}},
+        "critic": {"class_name": "MLPModel", "hidden_dims": [32, 32]},
+    }
+    runner = OnPolicyRunner(env, cfg, log_dir=None, device="cpu")
+    runner.learn(2)
+    assert runner.current_learning_iteration == 1
+    policy = runner.get_inference_policy()
+    assert policy(env.get_observations()).shape == (4, 23)
+    env.close()
