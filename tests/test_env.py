@@ -157,3 +157,17 @@ def test_rsl_rl_ppo_runs_on_the_adapter(tiny_library, tmp_path):
     policy = runner.get_inference_policy()
     assert policy(env.get_observations()).shape == (4, 23)
     env.close()
+
+
+def test_rgb_array_shows_robot_and_ghost(tiny_library):
+    env = MuGenG1TrackingVecEnv(1, motion_lib=tiny_library, render_mode="rgb_array")
+    env.reset(seed=0)
+    try:
+        frame = env.render()
+    except Exception as err:  # no OpenGL on this machine (e.g. no libEGL)
+        pytest.skip(f"offscreen OpenGL unavailable: {err}")
+    finally:
+        env.close()
+    assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8
+    ghost = (frame[..., 2].astype(int) - frame[..., 0] > 60).sum()  # the blue-ish ghost is visible
+    assert ghost > 500

@@ -67,6 +67,8 @@ class GaitParams:
     zmp_offset_x: float = 0.0  # ZMP ahead of the ankle in single support
     lean: float = 0.0  # pelvis forward pitch while walking (scaled by speed / 1 m/s)
     lean_base: float = 0.0  # pelvis forward pitch at any speed
+    stance_roll: float = 0.0  # pelvis roll toward the stance leg in single support (hikes the swing hip)
+    stance_knee: float | None = 0.1  # pelvis as high as a stance knee this straight allows (None: constant)
     stand_time: float = 0.3  # standing at the start, before the first weight shift
     shift_time: float = 0.4  # first weight shift onto the stance foot
     final_time: float = 0.8  # standing at the end, after the last step
@@ -141,6 +143,7 @@ class GaitPlan:
     steady: tuple[float, float]
     fps: float = FPS
     arm_pitch: np.ndarray = field(default=None)  # (2, T) shoulder pitch offsets (left, right)
+    roll: np.ndarray = field(default=None)  # (T,) pelvis roll
 
 
 def _smoothstep(s):
@@ -323,6 +326,10 @@ def plan_gait(speed_x: float = 0.0, speed_y: float = 0.0, yaw_rate: float = 0.0,
         rel = np.einsum("tij,tj->ti", np.stack([_rot2(-h) for h in heading]), foot_xy[0] - foot_xy[1])[:, 0]
         swing = np.clip(p.arm_swing * rel, -p.arm_swing_max, p.arm_swing_max)
         arm = np.stack([swing, -swing])
+    path = path_f[::fine][:n]
+    rel = zmp - path
+    lat = -np.sin(heading) * rel[:, 0] + np.cos(heading) * rel[:, 1]
+    roll = -p.stance_roll * np.clip(lat / half_w, -1.0, 1.0)
     if walking:
         stride = 2 * p.step_time
         n_str = int((dec0 - acc1) // stride)
@@ -331,15 +338,18 @@ def plan_gait(speed_x: float = 0.0, speed_y: float = 0.0, yaw_rate: float = 0.0,
         steady = (0.0, 0.0)
     return GaitPlan(t=t, foot_pos=foot_pos, foot_yaw=foot_yaw, contact=contact, zmp=zmp, com=com,
                     heading=heading, pelvis_height=pelvis_height, lean=lean, steady=steady, fps=fps,
-                    arm_pitch=arm)
+                    arm_pitch=arm, roll=roll)
 
 
 # ---------------------------------------------------------------------------- IK
-def _quat_yaw_pitch(yaw: float, pitch: float) -> np.ndarray:
+def _quat_yaw_pitch(yaw: float, pitch: float, roll: float = 0.0) -> np.ndarray:
+    """Rz(yaw) Ry(pitch) Rx(roll) as a quaternion (w, x, y, z)."""
     qz = np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
     qy = np.array([np.cos(pitch / 2), 0, np.sin(pitch / 2), 0])
-    out = np.zeros(4)
-    mujoco.mju_mulQuat(out, qz, qy)
+    qx = np.array([np.cos(roll / 2), np.sin(roll / 2), 0, 0])
+    a, out = np.zeros(4), np.zeros(4)
+    mujoco.mju_mulQuat(a, qz, qy)
+    mujoco.mju_mulQuat(out, a, qx)
     return out
 
 
@@ -365,9 +375,34 @@ class _GaitIK:
         self.posture = mink.PostureTask(model, cost=cost)
         self.limits = [mink.ConfigurationLimit(model, gain=0.95)]
         self.tasks = [*self.feet, self.pelvis, self.com, self.posture]
+        # leg reach: hip-roll axis to ankle-pitch axis with the stance knee at `stance_knee`
+        self.hip_jnt = [model.joint(f"{s}_hip_roll_joint").id for s in ("left", "right")]
+        self.ankle_jnt = [model.joint(f"{s}_ankle_pitch_joint").id for s in ("left", "right")]
+        self.ankle_above_link = float(model.body("left_ankle_roll_link").pos[2])  # < 0
+        self.reach = None
+        if params.stance_knee is not None:
+            d = mujoco.MjData(model)
+            d.qpos[:] = robot.default_qpos
+            d.qpos[robot.qpos_adr[:12]] = 0.0
+            d.qpos[model.joint("left_knee_joint").qposadr[0]] = params.stance_knee
+            mujoco.mj_kinematics(model, d)
+            self.reach = float(np.linalg.norm(d.xanchor[self.hip_jnt[0]] - d.xanchor[self.ankle_jnt[0]]))
+
+    def _reach_height(self, foot_pos, pelvis_z_max: float) -> float:
+        """Highest pelvis z (<= max) at which both legs reach their feet with knees >= stance_knee."""
+        data = self.config.data
+        z = pelvis_z_max
+        pel_z = data.xpos[self.robot.root_body_id, 2]
+        for f in (0, 1):
+            ankle = foot_pos[f] - np.array([0.0, 0.0, self.ankle_above_link])
+            hip = data.xanchor[self.hip_jnt[f]]
+            d2 = (hip[0] - ankle[0]) ** 2 + (hip[1] - ankle[1]) ** 2
+            hip_z = ankle[2] + np.sqrt(max(self.reach ** 2 - d2, 0.0))
+            z = min(z, pel_z + hip_z - hip[2])
+        return z
 
     def solve(self, q0: np.ndarray, foot_pos, foot_yaw, com_xy, pelvis_z, pelvis_yaw, pelvis_pitch,
-              upper_joints, iters: int) -> np.ndarray:
+              pelvis_roll, upper_joints, iters: int) -> np.ndarray:
         mink = self.mink
         r = self.robot
         q = q0.copy()
@@ -379,11 +414,12 @@ class _GaitIK:
         for f in (0, 1):
             self.feet[f].set_target(mink.SE3(np.concatenate([_quat_yaw_pitch(foot_yaw[f], 0.0), foot_pos[f]])))
         self.com.set_target(np.array([com_xy[0], com_xy[1], 0.0]))
-        quat = _quat_yaw_pitch(pelvis_yaw, pelvis_pitch)
+        quat = _quat_yaw_pitch(pelvis_yaw, pelvis_pitch, pelvis_roll)
         for _ in range(iters):
             # the pelvis task only weights height: keep its horizontal target at the pelvis
             pel = self.config.data.xpos[r.root_body_id]
-            self.pelvis.set_target(mink.SE3(np.concatenate([quat, [pel[0], pel[1], pelvis_z]])))
+            z = pelvis_z if self.reach is None else self._reach_height(foot_pos, pelvis_z)
+            self.pelvis.set_target(mink.SE3(np.concatenate([quat, [pel[0], pel[1], z]])))
             err = max(np.abs(self.feet[0].compute_error(self.config)).max(),
                       np.abs(self.feet[1].compute_error(self.config)).max(),
                       np.abs(self.pelvis.compute_error(self.config)[2:]).max(),
@@ -416,7 +452,7 @@ def _solve_plan(plan: GaitPlan, robot: Robot, params: GaitParams) -> np.ndarray:
         u[sp_upper[1]] += plan.arm_pitch[1, i]
         iters = params.ik_max_iters * (10 if i == 0 else 1)
         q = ik.solve(q, plan.foot_pos[:, i], plan.foot_yaw[:, i], plan.com[i], plan.pelvis_height,
-                     plan.heading[i], plan.lean[i], u, iters)
+                     plan.heading[i], plan.lean[i], plan.roll[i], u, iters)
         out[i] = q
     return out
 
