@@ -153,7 +153,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._renderer = None
         self._viewer = None
         self.sim_resets_total = 0
-        self._state_cache = None
+        self._refresh_state()
 
     # ------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -195,6 +195,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         ctrl = np.zeros((self.num_envs, self.sim.nu))
         ctrl[:, self.robot.actuator_ids] = targets.cpu().numpy()
         blown = torch.as_tensor(self.sim.step(ctrl), device=self.device)
+        self._refresh_state()
 
         self.episode_length += 1
         self.ref_frame += 1
@@ -251,15 +252,21 @@ class MuGenG1TrackingVecEnv(VectorEnv):
 
     # ------------------------------------------------------------ internals
     def _robot_state(self) -> tuple[BodyState, Tensor, Tensor]:
-        """Body states and joint states of s_t, by batched FK (cached until the sim state changes)."""
-        if self._state_cache is not None and self._state_cache[0] == self.sim.version:
-            return self._state_cache[1]
-        qpos = torch.as_tensor(self.sim.qpos, dtype=torch.float32, device=self.device)
-        qvel = torch.as_tensor(self.sim.qvel, dtype=torch.float32, device=self.device)
+        """Body states and joint states of s_t (kept up to date by `_refresh_state`)."""
+        return self._body, self._joint_pos, self._joint_vel
+
+    def _refresh_state(self, ids: Tensor | None = None) -> None:
+        """Recompute body states by batched FK after the sim state changed (all envs or `ids`)."""
+        rows = slice(None) if ids is None else ids.cpu().numpy()
+        qpos = torch.as_tensor(self.sim.qpos[rows], dtype=torch.float32, device=self.device)
+        qvel = torch.as_tensor(self.sim.qvel[rows], dtype=torch.float32, device=self.device)
         body = self.fk.from_qpos_qvel(qpos, qvel, self._qpos_adr, self._dof_adr)
-        result = (body, qpos[:, self._qpos_adr], qvel[:, self._dof_adr])
-        self._state_cache = (self.sim.version, result)
-        return result
+        if ids is None:
+            self._body, self._joint_pos, self._joint_vel = body, qpos[:, self._qpos_adr], qvel[:, self._dof_adr]
+            return
+        for field in BodyState.FIELDS:
+            getattr(self._body, field)[ids] = getattr(body, field)
+        self._joint_pos[ids], self._joint_vel[ids] = qpos[:, self._qpos_adr], qvel[:, self._dof_adr]
 
     def _reference(self, frame: Tensor, ids: Tensor | slice = slice(None)) -> RefFrames:
         """Reference frames at `frame` of the envs `ids`, placed like their segments."""
@@ -313,6 +320,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         qvel[:, 3:6] = quat_rotate_inv(root_quat, ref.body.ang_vel[:, 0]).cpu().numpy()
         qvel[:, self._dof_adr] = ref.joint_vel.cpu().numpy()
         self.sim.set_state(ids_np, qpos, qvel)
+        self._refresh_state(ids)
         self.randomizer.randomize(self.sim.models, ids_np, self._rng)
         self.episode_length[ids] = 0
         self.last_action[ids] = 0.0

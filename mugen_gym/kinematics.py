@@ -108,13 +108,27 @@ class ForwardKinematics:
             self.parent.append(index[p])
             self.joint_col.append(joint_of_body[b])
         kw = dict(device=device, dtype=dtype)
-        self.offset_pos = torch.tensor(m.body_pos[ids], **kw)
-        self.offset_quat = torch.tensor(m.body_quat[ids], **kw)
         axes = np.zeros((len(ids), 3))
         for k, col in enumerate(self.joint_col):
             if col >= 0:
                 axes[k] = m.jnt_axis[m.joint(robot.joint_names[col]).id]
-        self.axis = torch.tensor(axes, **kw)
+        # Bodies grouped by depth: each level is one batched step (6 levels for the G1, not 23 bodies).
+        depth = [0] * len(ids)
+        for k in range(1, len(ids)):
+            depth[k] = depth[self.parent[k]] + 1
+        order = sorted(range(len(ids)), key=lambda k: (depth[k], k))  # bodies in level order
+        where = {k: i for i, k in enumerate(order)}  # position of body k in the level order
+        self.levels = []
+        for d in range(1, max(depth) + 1):
+            bodies = [k for k in order if depth[k] == d]
+            self.levels.append({
+                "parent": torch.tensor([where[self.parent[k]] for k in bodies], device=device),
+                "col": torch.tensor([self.joint_col[k] for k in bodies], device=device),
+                "offset_pos": torch.tensor(m.body_pos[[ids[k] for k in bodies]], **kw),
+                "offset_quat": torch.tensor(m.body_quat[[ids[k] for k in bodies]], **kw),
+                "axis": torch.tensor(axes[bodies], **kw),
+            })
+        self.unorder = torch.tensor([where[k] for k in range(len(ids))], device=device)
 
     def __call__(self, root_pos: Tensor, root_quat: Tensor, joint_pos: Tensor,
                  root_lin_vel: Tensor | None = None, root_ang_vel_world: Tensor | None = None,
@@ -131,21 +145,21 @@ class ForwardKinematics:
         v_root = zeros3 if root_lin_vel is None else root_lin_vel
         w_root = zeros3 if root_ang_vel_world is None else root_ang_vel_world
         qd = torch.zeros_like(joint_pos) if joint_vel is None else joint_vel
-        pos, quat, lin, ang = [root_pos], [root_quat], [v_root], [w_root]
-        for k in range(1, len(self.parent)):
-            p, col = self.parent[k], self.joint_col[k]
-            axis = self.axis[k]
-            p_k = pos[p] + quat_rotate(quat[p], self.offset_pos[k].expand_as(pos[p]))
-            q_fixed = quat_mul(quat[p], self.offset_quat[k].expand_as(quat[p]))
-            q_k = quat_mul(q_fixed, axis_angle_to_quat(axis * joint_pos[..., col:col + 1]))
-            axis_w = quat_rotate(q_fixed, axis.expand_as(p_k))
-            w_k = ang[p] + axis_w * qd[..., col:col + 1]
-            v_k = lin[p] + torch.cross(ang[p], p_k - pos[p], dim=-1)
-            pos.append(p_k)
-            quat.append(q_k)
-            lin.append(v_k)
-            ang.append(w_k)
-        return BodyState(torch.stack(pos, -2), torch.stack(quat, -2), torch.stack(lin, -2), torch.stack(ang, -2))
+        # (..., bodies so far, k) in level order; each level reads its parents from them
+        pos, quat, lin, ang = (x.unsqueeze(-2) for x in (root_pos, root_quat, v_root, w_root))
+        for lv in self.levels:
+            pp, pq, pl, pa = (x[..., lv["parent"], :] for x in (pos, quat, lin, ang))
+            q_joint, qd_joint = joint_pos[..., lv["col"]].unsqueeze(-1), qd[..., lv["col"]].unsqueeze(-1)
+            p_k = pp + quat_rotate(pq, lv["offset_pos"].expand_as(pp))
+            q_fixed = quat_mul(pq, lv["offset_quat"].expand_as(pq))
+            axis = lv["axis"].expand_as(pp)
+            q_k = quat_mul(q_fixed, axis_angle_to_quat(axis * q_joint))
+            w_k = pa + quat_rotate(q_fixed, axis) * qd_joint
+            v_k = pl + torch.cross(pa, p_k - pp, dim=-1)
+            pos, quat = torch.cat([pos, p_k], -2), torch.cat([quat, q_k], -2)
+            lin, ang = torch.cat([lin, v_k], -2), torch.cat([ang, w_k], -2)
+        u = self.unorder
+        return BodyState(pos[..., u, :], quat[..., u, :], lin[..., u, :], ang[..., u, :])
 
     def from_qpos_qvel(self, qpos: Tensor, qvel: Tensor, qpos_adr, dof_adr) -> BodyState:
         """Body states from MuJoCo's generalized coordinates (..., nq) and velocities (..., nv)."""

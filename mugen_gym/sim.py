@@ -54,7 +54,6 @@ class BatchedSim:
         self._ctrl = np.zeros((num_envs, substeps, self.nu))
         self.max_joint_speed = max_joint_speed
         self.max_root_jump = max_root_jump
-        self.version = 0  # bumped whenever the state changes, for callers' caches
 
     @property
     def qpos(self) -> np.ndarray:
@@ -70,7 +69,6 @@ class BatchedSim:
         self.state[env_ids, 0] = 0.0
         self.state[env_ids, 1:1 + self.nq] = qpos
         self.state[env_ids, 1 + self.nq:1 + self.nq + self.nv] = qvel
-        self.version += 1
 
     def step(self, ctrl: np.ndarray) -> np.ndarray:
         """Advance all envs one control step with actuator controls `ctrl` (N, nu).
@@ -92,7 +90,6 @@ class BatchedSim:
             bad |= np.abs(after[:, 0] - before[:, 0] - self.substeps * self.base_model.opt.timestep) > 1e-9
         self.state[:] = after
         self.state[bad] = self._rest_state
-        self.version += 1
         return bad
 
     def close(self) -> None:

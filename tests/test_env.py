@@ -56,7 +56,7 @@ def test_fall_terminates_and_resets(tiny_library):
     env = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=quiet_cfg())
     env.reset(seed=0)
     env.sim.qpos[1, 2] = 0.12  # pelvis (a non-foot link) below h_0 = 0.2 m
-    env.sim.version += 1
+    env._refresh_state()
     _, _, term, trunc, info = env.step_tensors(torch.zeros(3, 23))
     assert term.tolist() == [False, True, False] and not trunc.any()
     assert info["log"]["Episode/survival"] == 0.0
@@ -68,7 +68,7 @@ def test_simulator_blow_up_resets_only_that_env(tiny_library):
     env = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=quiet_cfg())
     env.reset(seed=0)
     env.step_tensors(torch.zeros(3, 23))
-    env.sim.state[2, 10] = np.nan
+    env.sim.state[2, 10] = np.nan  # a diverged simulation
     obs, rew, term, trunc, info = env.step_tensors(torch.zeros(3, 23))
     assert info["sim_reset"].tolist() == [False, False, True]
     assert trunc[2] and not term.any() and rew[2] == 0.0

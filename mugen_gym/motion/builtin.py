@@ -34,6 +34,7 @@ hash of the generator version, its parameters, the model file and the MuJoCo ver
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import json
@@ -362,7 +363,11 @@ class _GaitIK:
         self.mink = mink
         self.robot = robot
         self.params = params
-        model = robot.model
+        model = copy.copy(robot.model)
+        if params.stance_knee is not None:  # keep the IK off the hyperextended-knee branch
+            for side in ("left", "right"):
+                jid = model.joint(f"{side}_knee_joint").id
+                model.jnt_range[jid, 0] = max(model.jnt_range[jid, 0], params.stance_knee - 0.05)
         self.config = mink.Configuration(model)
         self.feet = [mink.FrameTask(b, "body", position_cost=10.0, orientation_cost=10.0) for b in FOOT_BODIES]
         self.pelvis = mink.FrameTask("pelvis", "body", position_cost=np.array([0.0, 0.0, 5.0]),

@@ -1,0 +1,190 @@
+"""The training configuration in one place (mjlab-style): defaults, task overrides, merging.
+
+A resolved config is a plain JSON-able dict. `resolve_config(task, *overrides)` starts
+from `DEFAULT_CONFIG`, merges the task's ``runner`` and ``env`` overrides
+(`mugen_gym.tasks.get_task(task)`) and then each override dict in turn, with
+`deep_merge`, which refuses keys the defaults do not have (a typo is an error, not a
+silently ignored setting). The ``env`` section holds every `mugen_gym.env.EnvConfig` field.
+
+Sizing. The paper's Tab. hyper (1024 envs; batch sizes 512 / 1024 / 1024 sequences;
+512-wide networks) is for a GPU. The defaults below are sized for a 2-core CPU and a
+training run of about an hour: see the comments next to each value. The paper's method
+constants (clip lengths 24 / 24 / 32, lr 2e-4, gamma 1, W_W, W_T, beta_1..beta_4) are kept.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from typing import Any
+
+#: Algorithms and their policy bottleneck: "mlp" / "vae" are the paper's ablation baselines
+#: (App. "Ablation Baselines"), the same algorithm with another bottleneck. "ppo" (rsl-rl's
+#: OnPolicyRunner) is reserved for a later model-free baseline.
+ALGO_BOTTLENECK = {"mugen": "vq", "vae": "vae", "mlp": "none"}
+KNOWN_ALGOS = (*ALGO_BOTTLENECK, "ppo")
+FORMAT_VERSION = 1
+
+
+class ConfigError(ValueError):
+    """A configuration the user wrote is invalid (unknown key, wrong type)."""
+
+
+def _env_defaults() -> dict:
+    from mugen_gym.env import EnvConfig
+
+    return dataclasses.asdict(EnvConfig())
+
+
+DEFAULT_CONFIG: dict[str, Any] = {
+    "algo": "mugen",
+    "task": None,
+    "seed": 1,
+    "device": "cpu",
+    "run_name": "",
+    "motion_dir": None,  # LAFAN1 tasks: folder of Unitree's retargeted CSVs
+    "motion_lib": None,  # a saved MotionLibrary .npz to train on instead of the task's motions
+    # 64 envs x 24 steps = 1536 transitions per iteration: the "1-2 k newly collected
+    # transitions" per round of updates of facts.md; 64 MuJoCo envs step at ~1000 steps/s on
+    # 2 cores, so collection is ~1.5 s of an iteration.
+    "num_envs": 64,
+    "num_steps_per_env": 24,
+    # 300 iterations = 460 k transitions; an iteration takes ~10 s here (see README/report),
+    # so a run is under an hour.
+    "max_iterations": 300,
+    "save_interval": 50,
+    # buff_len 256 (Tab. hyper) steps per env: 64 x 256 = 16 k transitions, the last ~10
+    # iterations (~110 MB of records).
+    "buffer_steps": 256,
+    "schedule": {
+        # pretrain [0, 50): world model + teacher; warmup [50, 150): + student;
+        # distill [150, 250): teacher hands over linearly; post >= 250: student only.
+        "milestones": [50, 150, 250],
+        "smooth_transition": True,  # False: teacher probability jumps to 0 at ms2 (paper's ablation)
+    },
+    "policy": {
+        "bottleneck": None,  # None: from "algo" (ALGO_BOTTLENECK)
+        # half the width of networks.LatentPolicy's defaults: the CPU does 4x fewer FLOPs per
+        # layer, and the 24-step rollouts through the world model dominate the update time
+        "emb_dim": 128,
+        "encoder_hidden": [256, 256],
+        "decoder_hidden": [256, 256],
+        "code_dim": 32,
+        "num_codes": 256,  # a few gaits x phases; 512 would stay mostly dead on g1_walk
+        "activation": "elu",
+        "ema_decay": 0.99,  # facts.md VQ practice
+        "dead_threshold": 0.5,
+        "vae_beta": 0.05,  # KL weight of the "vae" baseline (not given by the paper)
+    },
+    "world_model": {
+        "hidden": [256, 256, 256],  # facts.md uses 4 x 512; 3 x 256 for the CPU
+        "activation": "elu",
+        "in_std_floor": 0.1,
+    },
+    "prior": {"hidden": [256, 256], "activation": "elu"},
+    "algorithm": {
+        "optimizer": "adam",  # "adam" or "radam" (facts.md)
+        "learning_rate": 2e-4,  # Tab. hyper
+        "max_grad_norm": 1.0,  # facts.md
+        "max_nonfinite_skips": 20,  # raise after this many consecutive non-finite gradients
+        "gamma": 1.0,  # Tab. hyper
+        # Eq. 2: l_W = 24, W_W = [2, 1, 10, 5]. Batch sizes: Tab. hyper's 512 / 1024 / 1024
+        # are GPU-sized; 64 sequences keep an update at tens of ms on 2 cores.
+        "wm_horizon": 24,
+        "wm_weights": [2.0, 1.0, 10.0, 5.0],
+        "wm_batch_size": 64,
+        "num_wm_updates": 4,
+        # Eq. 3: l_T = 24, W_T = [2, 1, 0.5/3, 0.5/3] * 0.1
+        "teacher_horizon": 24,
+        "teacher_weights": [0.2, 0.1, 0.5 / 30, 0.5 / 30],
+        "teacher_batch_size": 64,
+        "num_teacher_updates": 4,
+        "beta_commit": 0.05,  # beta_1
+        "beta_smooth": 0.01,  # beta_2 of Tab. hyper (smoothness ||a_t - a_{t-1}||)
+        "beta_l2": 0.001,  # beta_3 of Tab. hyper (||a_t||)
+        "action_noise_std": 0.05,  # N(0, 0.05) on the mean, in rollouts and in the env (facts.md)
+        # Eq. 4: l_S = 32, beta_4 = 1
+        "student_horizon": 32,
+        "student_batch_size": 32,  # x 32 steps = 1024 samples per minibatch
+        "num_student_updates": 4,
+        "beta_align": 1.0,
+        # code prior (Sec. "Generation Ability"), trained on the side at a low rate
+        "prior_batch_size": 256,
+        "num_prior_updates": 1,
+        "init_samples": 4096,  # records for the world-model normalization and the k-means codebook init
+    },
+    "logger": "tensorboard",
+    "env": None,  # filled with the EnvConfig fields by default_config()
+}
+
+
+def default_config() -> dict:
+    """A deep copy of `DEFAULT_CONFIG` with the ``env`` section filled from `EnvConfig`."""
+    cfg = copy.deepcopy(DEFAULT_CONFIG)
+    cfg["env"] = _env_defaults()
+    return cfg
+
+
+def deep_merge(base: dict, override: dict | None, path: str = "") -> dict:
+    """A new dict: `base` with `override` merged in recursively.
+
+    Every key of `override` must exist in `base` (``ConfigError`` naming the dotted key
+    otherwise); a dict may only replace a dict, and then merges into it.
+    """
+    out = copy.deepcopy(base)
+    for k, v in (override or {}).items():
+        where = f"{path}{k}"
+        if k not in base:
+            known = ", ".join(sorted(map(str, base)))
+            raise ConfigError(f"unknown config key {where!r} (known at this level: {known})")
+        if isinstance(base[k], dict):
+            if not isinstance(v, dict):
+                raise ConfigError(f"config key {where!r} must be a dict, got {type(v).__name__}")
+            out[k] = deep_merge(base[k], v, where + ".")
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def resolve_config(task: str | None = None, *overrides: dict | None) -> dict:
+    """Defaults <- task (``runner``, ``env``) <- each override; validated; ``task`` set."""
+    cfg = default_config()
+    if task is not None:
+        from mugen_gym.tasks import get_task
+
+        t = get_task(task)
+        cfg = deep_merge(cfg, t.runner)
+        cfg = deep_merge(cfg, {"env": t.env})
+        cfg["task"] = task
+    for o in overrides:
+        cfg = deep_merge(cfg, o)
+    return validate_config(cfg)
+
+
+def validate_config(cfg: dict) -> dict:
+    """Checks values and fills derived ones (the bottleneck from ``algo``); returns cfg."""
+    if cfg["algo"] not in KNOWN_ALGOS:
+        raise ConfigError(f"unknown algo {cfg['algo']!r}; known: {', '.join(KNOWN_ALGOS)}")
+    if cfg["algo"] == "ppo":
+        raise ConfigError("algo 'ppo' (rsl-rl's OnPolicyRunner baseline) is not wired up yet")
+    if cfg["policy"]["bottleneck"] is None:
+        cfg["policy"]["bottleneck"] = ALGO_BOTTLENECK[cfg["algo"]]
+    ms = cfg["schedule"]["milestones"]
+    if len(ms) != 3 or not all(isinstance(m, int) for m in ms) or not 0 <= ms[0] <= ms[1] < ms[2]:
+        raise ConfigError(f"schedule.milestones must be 3 integers 0 <= ms1 <= ms2 < ms3, got {ms}")
+    for k in ("num_envs", "num_steps_per_env", "save_interval", "buffer_steps"):
+        if not isinstance(cfg[k], int) or cfg[k] < 1:
+            raise ConfigError(f"{k} must be a positive integer, got {cfg[k]!r}")
+    a = cfg["algorithm"]
+    need = max(a["wm_horizon"] + 1, a["teacher_horizon"], a["student_horizon"])
+    if cfg["buffer_steps"] < need:
+        raise ConfigError(f"buffer_steps {cfg['buffer_steps']} is shorter than the longest clip ({need} steps)")
+    if a["optimizer"] not in ("adam", "radam"):
+        raise ConfigError(f"algorithm.optimizer must be 'adam' or 'radam', got {a['optimizer']!r}")
+    from mugen_gym.env import EnvConfig
+
+    try:
+        EnvConfig.from_dict(cfg["env"])
+    except KeyError as e:
+        raise ConfigError(f"env: {e.args[0]}") from None
+    return cfg

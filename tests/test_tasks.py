@@ -1,0 +1,38 @@
+"""The task registry: names, motion sets of the paper's tables, clear errors."""
+
+import pytest
+
+from mugen_gym.tasks import UnknownTaskError, get_task, task_names
+
+
+def test_registry_names():
+    assert task_names() == ["g1_walk", "g1_lafan1_ablation", "g1_lafan1_locomotion"]
+    with pytest.raises(UnknownTaskError, match="unknown task 'g1_fly'; known tasks: g1_walk, "):
+        get_task("g1_fly")
+
+
+def test_lafan1_task_without_data_says_how_to_get_it(monkeypatch, tmp_path):
+    monkeypatch.delenv("MUGEN_MOTION_DIR", raising=False)
+    with pytest.raises(FileNotFoundError, match="LAFAN1.*--motion-dir DIR or set MUGEN_MOTION_DIR"):
+        get_task("g1_lafan1_ablation").clips()
+    with pytest.raises(FileNotFoundError, match="is not a directory"):
+        get_task("g1_lafan1_ablation").clips(motion_dir=str(tmp_path / "missing"))
+
+
+def test_ablation_sets_match_paper_table(shared_dir):
+    """Tab. dataset2: 6105 training frames; test segments 111 + 460 + 428 and the 1590-frame walk_straight."""
+    task = get_task("g1_lafan1_ablation")
+    motions = str(shared_dir / "motions/lafan1_g1")
+    train = task.clips("train", motions)
+    assert sum(c.num_frames for c in train) == 6105
+    test = task.clips("test", motions)
+    assert [c.num_frames for c in test] == [111, 460, 428, 1590]
+    assert train[0].name == "walk1_subject1[100:1170]"
+
+
+def test_locomotion_task_lists_the_14_clips(shared_dir, monkeypatch):
+    task = get_task("g1_lafan1_locomotion")
+    assert len(task.train_motions) == 14
+    monkeypatch.setenv("MUGEN_MOTION_DIR", str(shared_dir / "motions/lafan1_g1"))
+    frames = {c.name: c.num_frames for c in task.clips()}
+    assert frames["run1_subject2"] == 7135 and frames["walk4_subject1"] == 4918
