@@ -73,25 +73,22 @@ class EnvConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "EnvConfig":
-        """Build from a plain (e.g. JSON) dict; unknown keys are an error naming the key."""
+        """Build from a plain (e.g. JSON) dict of overrides; an unknown key is an error naming it."""
         cfg = cls()
-        for k, v in (d or {}).items():
-            if not hasattr(cfg, k):
-                raise KeyError(f"EnvConfig has no field {k!r}")
-            sub = getattr(cfg, k)
-            if isinstance(v, dict) and hasattr(sub, "__dataclass_fields__"):
-                for kk, vv in v.items():
-                    if not hasattr(sub, kk):
-                        raise KeyError(f"EnvConfig.{k} has no field {kk!r}")
-                    cur = getattr(sub, kk)
-                    if isinstance(vv, dict) and hasattr(cur, "__dataclass_fields__"):
-                        for kkk, vvv in vv.items():
-                            setattr(cur, kkk, vvv)
-                    else:
-                        setattr(sub, kk, vv)
-            else:
-                setattr(cfg, k, v)
+        _apply_overrides(cfg, d or {}, "EnvConfig")
         return cfg
+
+
+def _apply_overrides(obj, overrides: dict, path: str) -> None:
+    """Set dataclass fields from a nested dict, recursing into nested dataclasses."""
+    for key, value in overrides.items():
+        if not hasattr(obj, key):
+            raise KeyError(f"{path} has no field {key!r}")
+        current = getattr(obj, key)
+        if isinstance(value, dict) and hasattr(current, "__dataclass_fields__"):
+            _apply_overrides(current, value, f"{path}.{key}")
+        else:
+            setattr(obj, key, value)
 
 
 class MuGenG1TrackingVecEnv(VectorEnv):

@@ -171,3 +171,10 @@ def test_rgb_array_shows_robot_and_ghost(tiny_library):
     assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8
     ghost = (frame[..., 2].astype(int) - frame[..., 0] > 60).sum()  # the blue-ish ghost is visible
     assert ghost > 500
+
+
+def test_env_config_from_dict():
+    cfg = EnvConfig.from_dict({"segment_length": None, "randomization": {"friction": {"enabled": False}}})
+    assert cfg.segment_length is None and not cfg.randomization.friction.enabled and cfg.randomization.kp_scale.enabled
+    with pytest.raises(KeyError, match="EnvConfig.randomization has no field 'fricton'"):
+        EnvConfig.from_dict({"randomization": {"fricton": 1}})

@@ -1,0 +1,358 @@
+"""The MuGen algorithm: the updates of the world model, teacher, student and code prior.
+
+One job: given minibatches of replayed clips, update the modules (paper Alg. 2), and say
+which stage of the schedule an iteration is in (Sec. "Training Schedule", Alg. 1). The
+runner (`mugen_rl.runner`) collects data, samples clips and logs.
+
+Records in a clip (keys of `mugen_rl.buffer.ReplayBuffer` batches, shapes (B, L, ...)):
+``state.{pos,quat,lin_vel,ang_vel}`` s_t, ``ref.*`` the reference m_{t+1} seen at t,
+``action`` a_t (applied in the env), ``obs.teacher`` o^T_t, ``obs.student`` o^S_t. The
+next state of record t is record t+1's state (clips never cross an episode boundary).
+
+The bottleneck is a config choice ("vq": MuGen; "vae" / "none": the paper's VAE and MLP
+baselines), everything else is shared.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from typing import Iterator
+
+import torch
+from torch import Tensor, nn
+
+from mugen_gym.kinematics import BodyState
+from mugen_gym.observations import TEACHER_FRAME_DIM, teacher_goal, teacher_state
+from mugen_rl.networks import LatentPolicy, PriorEncoder, VectorQuantizer
+from mugen_rl.state import state_l1
+from mugen_rl.world_model import WorldModel
+
+STAGES = ("pretrain", "warmup", "distill", "post")
+
+
+def stage_of(it: int, milestones) -> str:
+    """Stage of iteration `it` (Sec. "Training Schedule"): pretrain it < ms1; warmup
+    ms1 <= it < ms2; distill ms2 <= it < ms3; post it >= ms3."""
+    ms1, ms2, ms3 = milestones
+    if it < ms1:
+        return "pretrain"
+    if it < ms2:
+        return "warmup"
+    if it < ms3:
+        return "distill"
+    return "post"
+
+
+def teacher_probability(it: int, milestones, smooth_transition: bool = True) -> float:
+    """P(teacher acts) at iteration `it` (Alg. 1, TakeOver): 1 before ms2, then linearly
+    1 - (it - ms2) / (ms3 - ms2) down to 0 at ms3; without the smooth transition (the
+    paper's ablation) it drops to 0 at ms2."""
+    _, ms2, ms3 = milestones
+    if it < ms2:
+        return 1.0
+    if it >= ms3 or not smooth_transition:
+        return 0.0
+    return 1.0 - (it - ms2) / (ms3 - ms2)
+
+
+class NonFiniteGradientError(RuntimeError):
+    pass
+
+
+@contextlib.contextmanager
+def eval_mode(*modules: nn.Module) -> Iterator[None]:
+    """Temporarily in eval mode (the VQ codebook does not move in eval mode)."""
+    previous = [m.training for m in modules]
+    for m in modules:
+        m.eval()
+    try:
+        yield
+    finally:
+        for m, p in zip(modules, previous):
+            m.train(p)
+
+
+@contextlib.contextmanager
+def frozen(module: nn.Module) -> Iterator[None]:
+    """Parameters without gradients (gradients still flow through the module's outputs)."""
+    previous = [p.requires_grad for p in module.parameters()]
+    module.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p, r in zip(module.parameters(), previous):
+            p.requires_grad_(r)
+
+
+class MuGen:
+    """World model W, teacher pi^T = {E^T, B, D^T}, student pi^S = {E^S, B, D^S}, prior.
+
+    Args:
+        teacher_dims: (state_dim, goal_dim) of the teacher obs ((#HT+1) frames, goal).
+        student_dims: (state_dim, goal_dim) of the student obs.
+        action_dim: number of actions.
+        cfg: a resolved config (`mugen_rl.config`); uses ``policy``, ``world_model``,
+            ``prior``, ``algorithm`` and ``schedule``.
+    """
+
+    def __init__(self, teacher_dims: tuple[int, int], student_dims: tuple[int, int], action_dim: int,
+                 cfg: dict, device: str | torch.device = "cpu", num_bodies: int = 24):
+        self.cfg, self.device = cfg, torch.device(device)
+        self.a = cfg["algorithm"]
+        self.teacher_dims, self.student_dims, self.action_dim = tuple(teacher_dims), tuple(student_dims), action_dim
+        if teacher_dims[0] % TEACHER_FRAME_DIM:
+            raise ValueError(f"teacher state dim {teacher_dims[0]} is not a multiple of {TEACHER_FRAME_DIM}")
+        self.teacher_frames = teacher_dims[0] // TEACHER_FRAME_DIM  # #HT + 1
+        p = cfg["policy"]
+        kind = p["bottleneck"]
+        bkw = {"vq": {"decay": p["ema_decay"], "commitment": self.a["beta_commit"],
+                      "dead_threshold": p["dead_threshold"]},
+               "vae": {"beta": p["vae_beta"]}, "none": {}}[kind]
+        net = dict(emb_dim=p["emb_dim"], encoder_hidden=p["encoder_hidden"], decoder_hidden=p["decoder_hidden"],
+                   code_dim=p["code_dim"], num_codes=p["num_codes"], activation=p["activation"])
+        self.teacher = LatentPolicy(*teacher_dims, action_dim, bottleneck=kind, bottleneck_kwargs=bkw,
+                                    **net).to(self.device)
+        # the student shares the teacher's bottleneck module (the codebook) and never moves it
+        self.student = LatentPolicy(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,
+                                    update_codebook=False, **net).to(self.device)
+        w = cfg["world_model"]
+        self.world_model = WorldModel(num_bodies, action_dim, w["hidden"], activation=w["activation"],
+                                      in_std_floor=w["in_std_floor"]).to(self.device)
+        self.prior = None
+        if self.codebook is not None:
+            self.prior = PriorEncoder(student_dims[0], p["num_codes"], cfg["prior"]["hidden"],
+                                      cfg["prior"]["activation"]).to(self.device)
+        opt = {"adam": torch.optim.Adam, "radam": torch.optim.RAdam}[self.a["optimizer"]]
+        lr = self.a["learning_rate"]
+        self.modules = {"world_model": self.world_model, "teacher": self.teacher, "student": self.student}
+        if self.prior is not None:
+            self.modules["prior"] = self.prior
+        self.optimizers = {k: opt(m.parameters(), lr=lr) for k, m in self.modules.items()}
+        self.initialized = False  # world-model normalization and codebook init done
+        self.nonfinite_skips = {k: 0 for k in self.modules}  # total skipped steps
+        self._consecutive_skips = {k: 0 for k in self.modules}
+        self.stage = "pretrain"
+
+    # ------------------------------------------------------------------ schedule
+    @property
+    def codebook(self) -> VectorQuantizer | None:
+        b = self.teacher.bottleneck
+        return b if isinstance(b, VectorQuantizer) else None
+
+    def stage_of(self, it: int) -> str:
+        return stage_of(it, self.cfg["schedule"]["milestones"])
+
+    def teacher_probability(self, it: int) -> float:
+        s = self.cfg["schedule"]
+        return teacher_probability(it, s["milestones"], s["smooth_transition"])
+
+    def set_stage(self, stage: str) -> None:
+        """From distill on, the codebook is frozen (Sec. "Skill Embeddings")."""
+        if stage not in STAGES:
+            raise ValueError(f"unknown stage {stage!r}")
+        self.stage = stage
+        if self.codebook is not None:
+            (self.codebook.freeze if stage in ("distill", "post") else self.codebook.unfreeze)()
+
+    def updates_of(self, stage: str) -> dict[str, int]:
+        """Minibatch updates per iteration by stage (Alg. 1): W and pi^T before ms2, pi^S from ms1."""
+        a = self.a
+        n = {"world_model": 0, "teacher": 0, "student": 0, "prior": 0}
+        if stage in ("pretrain", "warmup"):
+            n["world_model"], n["teacher"] = a["num_wm_updates"], a["num_teacher_updates"]
+        if stage != "pretrain":
+            n["student"] = a["num_student_updates"]
+            n["prior"] = a["num_prior_updates"] if self.prior is not None else 0
+        return n
+
+    # ------------------------------------------------------------------ acting
+    def split_teacher(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        return obs[..., :self.teacher_dims[0]], obs[..., self.teacher_dims[0]:]
+
+    def split_student(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        return obs[..., :self.student_dims[0]], obs[..., self.student_dims[0]:]
+
+    @torch.no_grad()
+    def act(self, obs_teacher: Tensor, obs_student: Tensor, p_teacher: float,
+            noise_std: float | None = None) -> tuple[Tensor, Tensor]:
+        """Actions for all envs: per env, the teacher with probability `p_teacher`, else the
+        student (Alg. 1, TakeOver); the policy mean plus N(0, noise_std) (config's
+        ``action_noise_std`` by default). Returns (actions (N, A), teacher_acted (N,) bool)."""
+        n = obs_teacher.shape[0]
+        noise_std = self.a["action_noise_std"] if noise_std is None else noise_std
+        use_teacher = torch.rand(n, device=obs_teacher.device) < p_teacher
+        with eval_mode(self.teacher, self.student):
+            if bool(use_teacher.all()):
+                actions = self.teacher(*self.split_teacher(obs_teacher)).mean
+            elif not bool(use_teacher.any()):
+                actions = self.student(*self.split_student(obs_student)).mean
+            else:
+                a_t = self.teacher(*self.split_teacher(obs_teacher)).mean
+                a_s = self.student(*self.split_student(obs_student)).mean
+                actions = torch.where(use_teacher[:, None], a_t, a_s)
+        if noise_std > 0:
+            actions = actions + noise_std * torch.randn_like(actions)
+        return actions, use_teacher
+
+    # ------------------------------------------------------------------ init
+    @torch.no_grad()
+    def initialize(self, transitions: dict[str, Tensor]) -> None:
+        """Once, from the first buffer data (clips of 2 records, (B, 2, ...)): fix the world
+        model's normalization (facts.md) and k-means-initialize the codebook from the
+        teacher's encoder outputs on recorded teacher obs."""
+        states = BodyState.from_dict(transitions, "state")
+        self.world_model.set_normalization(states[:, 0], transitions["action"][:, 0], states[:, 1])
+        if self.codebook is not None and not bool(self.codebook.initialized):
+            self.teacher.train()
+            self.teacher(*self.split_teacher(transitions["obs.teacher"][:, 0]))  # k-means on first training batch
+        self.initialized = True
+
+    # ------------------------------------------------------------------ updates
+    def update_world_model(self, batch: dict[str, Tensor]) -> dict[str, float]:
+        """Eq. 2 on clips of l_W + 1 records: autoregressive l_W-step prediction from the real
+        s_0 with the recorded actions, L_W = sum_t gamma^t ||W_W (s_{t+1} - s^W_{t+1})||_1."""
+        states = BodyState.from_dict(batch, "state")
+        actions = batch["action"][:, :-1]
+        target = states[:, 1:]
+        self.world_model.train()
+        pred = self.world_model.rollout(states[:, 0], actions)
+        loss = WorldModel.loss(pred, target, self.a["wm_weights"], self.a["gamma"])
+        self._step("world_model", loss)
+        err = WorldModel.step_errors(pred, target)  # (T, 4)
+        weighted = (err * torch.as_tensor(self.a["wm_weights"], device=err.device)).sum(-1)
+        out = {"world_model": float(loss)}
+        for h in (1, 8, 24):
+            if h <= weighted.shape[0]:
+                out[f"wm_error_h{h}"] = float(weighted[h - 1])
+        out["wm_pos_error_last"] = float(err[-1, 0])
+        return out
+
+    def update_teacher(self, batch: dict[str, Tensor]) -> dict[str, float]:
+        """Eq. 3 on clips of l_T records: from the real s_0, l_T steps through the frozen world
+        model (gradients flow through it to the teacher; its parameters get none). Per step:
+        obs = [teacher_state(s_t) history, teacher_goal(m_{t+1}, s_t)] recomputed from the
+        predicted state, a_t = mean + N(0, sigma), s_{t+1} = W(s_t, a_t); loss
+        ||W_T (s_{t+1} - m_{t+1})||_1 + latent (beta_1 commitment / KL) + beta_2 ||a_t - a_{t-1}||
+        + beta_3 ||a_t||. The codebook follows the encoder outputs by EMA (training mode)."""
+        a = self.a
+        s = BodyState.from_dict(batch, "state")[:, 0]
+        refs = BodyState.from_dict(batch, "ref")
+        horizon = refs.pos.shape[1]
+        # history frames of s_0 as recorded (#HT + 1 frames; the last one is teacher_state(s_0))
+        hist = batch["obs.teacher"][:, 0, :self.teacher_dims[0]].unflatten(-1, (self.teacher_frames, -1))
+        noise = a["action_noise_std"]
+        # Tab. hyper: beta_2 = 0.01 weighs the smoothness term and beta_3 = 0.001 the L2 term (Eq. 3 swaps them)
+        terms = {k: torch.zeros((), device=self.device) for k in ("rec", "latent", "smooth", "l2")}
+        indices, prev_action = [], None
+        self.teacher.train()
+        with frozen(self.world_model):
+            for t in range(horizon):
+                ref = refs[:, t]
+                if t > 0:
+                    hist = torch.cat([hist[:, 1:], teacher_state(s).unsqueeze(1)], 1)
+                out = self.teacher(hist.flatten(1), teacher_goal(ref, s))
+                action = out.mean + noise * torch.randn_like(out.mean) if noise > 0 else \
+                    out.mean + out.std * torch.randn_like(out.std)
+                s = self.world_model(s, action)
+                g = a["gamma"] ** t
+                terms["rec"] = terms["rec"] + g * state_l1(s, ref, a["teacher_weights"]).mean()
+                terms["latent"] = terms["latent"] + g * out.latent_loss.mean()
+                terms["l2"] = terms["l2"] + g * a["beta_l2"] * action.norm(dim=-1).mean()
+                if prev_action is not None:
+                    terms["smooth"] = terms["smooth"] + g * a["beta_smooth"] * (action - prev_action).norm(dim=-1).mean()
+                prev_action = action
+                if out.indices is not None:
+                    indices.append(out.indices)
+            loss = terms["rec"] + terms["latent"] + terms["smooth"] + terms["l2"]
+            self._step("teacher", loss)
+        result = {"teacher": float(loss), **{f"teacher_{k}": float(v) for k, v in terms.items()},
+                  "teacher_final_rec": float(state_l1(s.detach(), refs[:, -1], a["teacher_weights"]).mean())}
+        if indices and self.codebook is not None:
+            m = self.codebook.metrics(torch.stack(indices))
+            result["codebook_perplexity"], result["codebook_dead_codes"] = m["perplexity"], m["dead_codes"]
+        return result
+
+    def update_student(self, batch: dict[str, Tensor]) -> dict[str, float]:
+        """Eq. 4 on clips of l_S records: sum_t gamma^t (||a^S_t - a^T_t||_2 + beta_4
+        ||E^S(s_t, g_t) - E^T(s^full_t, m_t)||_2) with the teacher frozen (no gradient, eval
+        mode: the codebook does not move) on the recorded obs; a = policy means, E = the
+        encoder outputs before the bottleneck."""
+        obs_t, obs_s = batch["obs.teacher"], batch["obs.student"]
+        with torch.no_grad(), eval_mode(self.teacher):
+            target = self.teacher(*self.split_teacher(obs_t))
+        self.student.train()
+        out = self.student(*self.split_student(obs_s))
+        discount = self.a["gamma"] ** torch.arange(obs_s.shape[1], device=obs_s.device, dtype=obs_s.dtype)
+        bc = ((out.mean - target.mean).norm(dim=-1).mean(0) * discount).sum()
+        align = ((out.z - target.z).norm(dim=-1).mean(0) * discount).sum()
+        loss = bc + self.a["beta_align"] * align
+        self._step("student", loss)
+        result = {"student": float(loss), "student_bc": float(bc), "student_align": float(align)}
+        if target.indices is not None:
+            result["student_code_agreement"] = float((out.indices == target.indices).float().mean())
+        return result
+
+    def update_prior(self, batch: dict[str, Tensor]) -> dict[str, float]:
+        """Code prior p(k | s) on the student's proprioception (its obs without the goal),
+        cross-entropy against the teacher's code indices (Sec. "Generation Ability")."""
+        if self.prior is None:
+            return {}
+        with torch.no_grad(), eval_mode(self.teacher):
+            labels = self.teacher(*self.split_teacher(batch["obs.teacher"])).indices
+        self.prior.train()
+        state, _ = self.split_student(batch["obs.student"])
+        loss = self.prior.loss(state, labels)
+        self._step("prior", loss)
+        with torch.no_grad():
+            acc = (self.prior(state).argmax(-1) == labels).float().mean()
+        return {"prior": float(loss), "prior_accuracy": float(acc)}
+
+    def _step(self, name: str, loss: Tensor) -> None:
+        """Backward, clip to max_grad_norm, step; a non-finite loss or gradient skips the step
+        (counted) and raises after ``max_nonfinite_skips`` consecutive skips."""
+        opt = self.optimizers[name]
+        opt.zero_grad(set_to_none=True)
+        params = [p for p in self.modules[name].parameters() if p.requires_grad]
+        if torch.isfinite(loss):
+            loss.backward()
+            norm = nn.utils.clip_grad_norm_(params, self.a["max_grad_norm"])
+            finite = bool(torch.isfinite(norm))
+        else:
+            finite = False
+        if finite:
+            opt.step()
+            self._consecutive_skips[name] = 0
+            return
+        opt.zero_grad(set_to_none=True)
+        self.nonfinite_skips[name] += 1
+        self._consecutive_skips[name] += 1
+        if self._consecutive_skips[name] >= self.a["max_nonfinite_skips"]:
+            raise NonFiniteGradientError(f"{name}: {self._consecutive_skips[name]} consecutive updates with a "
+                                         f"non-finite loss or gradient (loss {float(loss)})")
+
+    # ------------------------------------------------------------------ state
+    def train_mode(self) -> None:
+        for m in self.modules.values():
+            m.train()
+
+    def eval_mode(self) -> None:
+        for m in self.modules.values():
+            m.eval()
+
+    def state_dict(self) -> dict:
+        """Module state dicts (incl. codebook EMA buffers, world-model normalization), optimizers."""
+        return {"models": {k: m.state_dict() for k, m in self.modules.items()},
+                "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
+                "initialized": self.initialized, "nonfinite_skips": dict(self.nonfinite_skips)}
+
+    def load_state_dict(self, state: dict, load_optimizers: bool = True) -> None:
+        missing = set(self.modules) ^ set(state["models"])
+        if missing:
+            raise ValueError(f"checkpoint modules {sorted(state['models'])} differ from {sorted(self.modules)}")
+        for k, m in self.modules.items():
+            m.load_state_dict(state["models"][k])
+        if load_optimizers:
+            for k, o in self.optimizers.items():
+                o.load_state_dict(state["optimizers"][k])
+        self.initialized = bool(state["initialized"])
+        self.nonfinite_skips.update(state.get("nonfinite_skips", {}))
