@@ -14,22 +14,30 @@ ships a small gait generator and the clip list below. A clip is made in three st
 2. **Centre of mass** (LIPM). The ZMP sits on the stance foot during single support and
    moves linearly between the feet in double support; the CoM solves the linear inverted
    pendulum ``c'' = w^2 (c - p)``, ``w^2 = g / z_c``, as a boundary-value problem over the
-   whole clip (padded with standing), so the lateral sway is in phase with stance and the
-   reference is dynamically consistent.
+   whole clip (padded with standing), so the lateral sway is in phase with stance. The
+   LIPM ignores the swinging limbs, so up to `GaitParams.zmp_iterations` times the CoM is
+   shifted by the LIPM response to the gap between the planned and the whole-body ZMP of
+   the solved motion (`multibody_zmp`); a correction the IK cannot reach is dropped.
 3. **Whole-body IK** on our MJCF with mink, frame by frame, warm-started from the previous
-   frame: the two ``*_ankle_roll_link`` frames (pose), the whole-body CoM (horizontal), the
-   pelvis (height and orientation: the heading plus a small forward lean), a posture task
-   toward the default pose, and `mink.ConfigurationLimit` for the joint ranges. Arms
-   counter-swing (shoulder pitch against the same-side leg) and the waist are set directly.
+   frame: the two ``*_ankle_roll_link`` frames (pose; a swing foot may tilt where the ankle
+   range runs out), the whole-body CoM (horizontal), the pelvis (height and orientation:
+   the heading plus a forward lean), a posture task toward the default pose, and
+   `mink.ConfigurationLimit`. The pelvis is lowered where a leg would otherwise straighten
+   past `GaitParams.stance_knee`. Arms counter-swing (shoulder pitch against the same-side
+   leg); arms and waist are set directly.
 
-The robot's PD servos are soft (``kp = J w^2``), and an open-loop replay of a standing pose
-falls unless the pose is balanced for the *sagged* equilibrium; the stand pose's forward
-CoM offset is therefore calibrated by bisection on an open-loop replay
-(`open_loop_survival`), and the walking gaits were tuned by hand so that their open-loop
-replay stays up for several seconds (see `tests/test_builtin_motions.py`).
+Open-loop replay (`open_loop_survival`: ctrl = reference joints, no feedback). The servos
+are soft (``kp = J w^2``: ankles 28.5 N m/rad, hip roll 99), so the body sags under gravity
+(knees ~0.2 rad when bent, the stance hip roll ~0.25 rad in single support) and every phase
+of the gait is unstable with an e-folding time of ~0.3 s. `stand` is a static pose whose
+forward CoM offset is calibrated by bisection on the replay (`calibrate_stand`), and it
+holds its whole 5 s; the walking clips survive the weight shift and first step only (about
+1.2-1.4 s; ~1 s crouched), and no setting of the gait parameters we searched (a few hundred
+random draws of step time, double support, width, sway, lean, clearance, height) made
+``walk_fwd_0.6`` hold 3 s. Balance while walking is the tracking policy's job.
 
-Generation takes a while, so `builtin_clips` caches the library as an ``.npz`` keyed by a
-hash of the generator version, its parameters, the model file and the MuJoCo version.
+Generation takes ~1 s per clip, and `builtin_clips` caches the library as an ``.npz`` keyed
+by a hash of the generator version, its parameters, the model file and the MuJoCo version.
 """
 
 from __future__ import annotations
@@ -61,26 +69,29 @@ class GaitParams:
     """Gait shape shared by all clips (times in s, lengths in m, angles in rad)."""
 
     step_time: float = 0.45  # one step; a stride (gait cycle) is two steps
-    double_support: float = 0.12  # double-support part of each step
+    double_support: float = 0.1  # double-support part of each step
     clearance: float = 0.07  # peak sole height of the swing foot
-    swing_horizontal: tuple[float, float] = (0.15, 0.85)  # part of swing with horizontal motion
+    swing_horizontal: tuple[float, float] = (0.1, 0.9)  # part of swing with horizontal motion
     step_width: float = 0.22  # lateral distance between the feet
     zmp_offset_x: float = 0.0  # ZMP ahead of the ankle in single support
-    lean: float = 0.0  # pelvis forward pitch while walking (scaled by speed / 1 m/s)
+    lean: float = 0.05  # pelvis forward pitch per m/s of walking speed
     lean_base: float = 0.0  # pelvis forward pitch at any speed
-    stance_roll: float = 0.0  # pelvis roll toward the stance leg in single support (hikes the swing hip)
     stance_knee: float | None = 0.1  # pelvis as high as a stance knee this straight allows (None: constant)
     stand_time: float = 0.3  # standing at the start, before the first weight shift
     shift_time: float = 0.4  # first weight shift onto the stance foot
     final_time: float = 0.8  # standing at the end, after the last step
-    ramp_steps: float = 2.0  # speed ramp up and down, in steps
+    ramp_steps: float = 2.0  # speed ramp up and down, in steps (at least)
+    max_accel: float = 0.6  # m/s^2, longest ramp wins
     arm_swing: float = 0.8  # shoulder pitch per metre of fore-aft foot separation
     arm_swing_max: float = 0.45
     sway_gain: float = 1.0  # scales the lateral CoM sway of the LIPM solution
     stand_sway: float = 0.0  # lateral CoM sway amplitude of `stand` (open-loop unstable: keep tiny)
     stand_sway_period: float = 4.0
+    zmp_iterations: int = 2  # multibody ZMP corrections of the LIPM CoM (each one more IK pass)
+    zmp_max_shift: float = 0.03  # largest CoM correction per iteration (m)
     ik_max_iters: int = 8  # per frame (the first frame gets 10x)
     ik_tol: float = 1e-6
+    ik_accept: float = 5e-4  # largest foot / CoM residual (m) a ZMP correction may leave
 
 
 @dataclass(frozen=True)
@@ -104,14 +115,18 @@ DEFAULT_PARAMS = GaitParams()
 BUILTIN_SPECS: tuple[ClipSpec, ...] = (
     ClipSpec("walk_fwd_0.3", speed_x=0.3),
     ClipSpec("walk_fwd_0.6", speed_x=0.6),
-    ClipSpec("walk_fwd_0.9", speed_x=0.9, pelvis_height=0.74, overrides=(("step_time", 0.42),)),
-    ClipSpec("walk_fwd_1.2", speed_x=1.2, pelvis_height=0.72, overrides=(("step_time", 0.4),)),
+    ClipSpec("walk_fwd_0.9", speed_x=0.9, pelvis_height=0.74,
+             overrides=(("step_time", 0.42), ("double_support", 0.08))),
+    # flat feet and the ankle's range (dorsiflexion -0.87 rad) limit the step length: faster
+    # cadence, lower clearance (the swing leg's lift must not unload the stance foot)
+    ClipSpec("walk_fwd_1.2", speed_x=1.2, pelvis_height=0.71,
+             overrides=(("step_time", 0.36), ("double_support", 0.07), ("clearance", 0.06))),
     ClipSpec("walk_back_0.4", speed_x=-0.4),
     ClipSpec("walk_side_left_0.3", speed_y=0.3),
     ClipSpec("walk_side_right_0.3", speed_y=-0.3),
     ClipSpec("turn_left", speed_x=0.3, yaw_rate=0.5),
     ClipSpec("turn_right", speed_x=0.3, yaw_rate=-0.5),
-    ClipSpec("crouch_walk_0.4", speed_x=0.4, pelvis_height=0.63),
+    ClipSpec("crouch_walk_0.4", speed_x=0.4, pelvis_height=0.64, overrides=(("lean_base", 0.3),)),
     ClipSpec("stand", duration=5.0, pelvis_height=0.77),
 )
 BUILTIN_CLIP_NAMES: tuple[str, ...] = tuple(s.name for s in BUILTIN_SPECS)
@@ -144,7 +159,6 @@ class GaitPlan:
     steady: tuple[float, float]
     fps: float = FPS
     arm_pitch: np.ndarray = field(default=None)  # (2, T) shoulder pitch offsets (left, right)
-    roll: np.ndarray = field(default=None)  # (T,) pelvis roll
 
 
 def _smoothstep(s):
@@ -183,7 +197,7 @@ def plan_gait(speed_x: float = 0.0, speed_y: float = 0.0, yaw_rate: float = 0.0,
     dt = 1.0 / fps
     t = np.arange(n) * dt
     walking = abs(speed_x) > 1e-9 or abs(speed_y) > 1e-9 or abs(yaw_rate) > 1e-9
-    half_w = 0.5 * (p.step_width + abs(speed_y) * p.step_time)  # side steps need room to cross
+    half_w = 0.5 * (p.step_width + 0.5 * abs(speed_y) * p.step_time)  # room for side steps
 
     # ---- step schedule: step k = [start_k, start_k + ds_k) double support, then swing
     starts, ds = [], []
@@ -208,12 +222,13 @@ def plan_gait(speed_x: float = 0.0, speed_y: float = 0.0, yaw_rate: float = 0.0,
 
     # ---- velocity profile and body path (heading frame velocity rotated by the heading)
     if walking:
+        ramp_time = max(p.ramp_steps * p.step_time, np.hypot(speed_x, speed_y) / p.max_accel)
         acc0 = starts[0]
-        acc1 = acc0 + p.ramp_steps * p.step_time
+        acc1 = acc0 + ramp_time
         # the path stops in the middle of the second-to-last support, so the last two
         # footholds are side by side
         dec1 = ss_start[n_steps - 1] + 0.5 * swing_t
-        dec0 = max(acc1, dec1 - p.ramp_steps * p.step_time)
+        dec0 = max(acc1, dec1 - ramp_time)
         ramp = _smoothstep((t - acc0) / (acc1 - acc0)) * (1.0 - _smoothstep((t - dec0) / max(dec1 - dec0, 1e-9)))
     else:
         ramp = np.zeros(n)
@@ -246,7 +261,7 @@ def plan_gait(speed_x: float = 0.0, speed_y: float = 0.0, yaw_rate: float = 0.0,
     else:
         first_swing = 1
     holds = [[foothold(0, 0.0)], [foothold(1, 0.0)]]  # per foot: list of (xy, yaw)
-    swings = []  # (foot, step index)
+    swings = []  # the swing foot of each step
     for k in range(n_steps):
         foot = (first_swing + k) % 2
         t_ref = ss_start[k + 1] + 0.5 * swing_t if k + 1 < n_steps else duration
@@ -278,7 +293,7 @@ def plan_gait(speed_x: float = 0.0, speed_y: float = 0.0, yaw_rate: float = 0.0,
         contact[foot][during] = False
 
     # ---- ZMP: stance foot in single support, linear between feet in double support
-    def zmp_of(foot, xy, yaw):
+    def zmp_of(xy, yaw):
         return xy + _rot2(yaw) @ np.array([p.zmp_offset_x, 0.0])
 
     zmp = np.zeros((n, 2))
@@ -290,7 +305,7 @@ def plan_gait(speed_x: float = 0.0, speed_y: float = 0.0, yaw_rate: float = 0.0,
         for k, foot in enumerate(swings):
             stance = 1 - foot
             xy, yaw = holds[stance][count[stance]]
-            support_pts.append(zmp_of(stance, xy, yaw))
+            support_pts.append(zmp_of(xy, yaw))
             count[foot] += 1
         zmp[:] = mid0
         for k in range(n_steps):
@@ -327,10 +342,6 @@ def plan_gait(speed_x: float = 0.0, speed_y: float = 0.0, yaw_rate: float = 0.0,
         rel = np.einsum("tij,tj->ti", np.stack([_rot2(-h) for h in heading]), foot_xy[0] - foot_xy[1])[:, 0]
         swing = np.clip(p.arm_swing * rel, -p.arm_swing_max, p.arm_swing_max)
         arm = np.stack([swing, -swing])
-    path = path_f[::fine][:n]
-    rel = zmp - path
-    lat = -np.sin(heading) * rel[:, 0] + np.cos(heading) * rel[:, 1]
-    roll = -p.stance_roll * np.clip(lat / half_w, -1.0, 1.0)
     if walking:
         stride = 2 * p.step_time
         n_str = int((dec0 - acc1) // stride)
@@ -339,18 +350,16 @@ def plan_gait(speed_x: float = 0.0, speed_y: float = 0.0, yaw_rate: float = 0.0,
         steady = (0.0, 0.0)
     return GaitPlan(t=t, foot_pos=foot_pos, foot_yaw=foot_yaw, contact=contact, zmp=zmp, com=com,
                     heading=heading, pelvis_height=pelvis_height, lean=lean, steady=steady, fps=fps,
-                    arm_pitch=arm, roll=roll)
+                    arm_pitch=arm)
 
 
 # ---------------------------------------------------------------------------- IK
-def _quat_yaw_pitch(yaw: float, pitch: float, roll: float = 0.0) -> np.ndarray:
-    """Rz(yaw) Ry(pitch) Rx(roll) as a quaternion (w, x, y, z)."""
+def _quat_yaw_pitch(yaw: float, pitch: float) -> np.ndarray:
+    """Rz(yaw) Ry(pitch) as a quaternion (w, x, y, z)."""
     qz = np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
     qy = np.array([np.cos(pitch / 2), 0, np.sin(pitch / 2), 0])
-    qx = np.array([np.cos(roll / 2), np.sin(roll / 2), 0, 0])
-    a, out = np.zeros(4), np.zeros(4)
-    mujoco.mju_mulQuat(a, qz, qy)
-    mujoco.mju_mulQuat(out, a, qx)
+    out = np.zeros(4)
+    mujoco.mju_mulQuat(out, qz, qy)
     return out
 
 
@@ -407,7 +416,8 @@ class _GaitIK:
         return z
 
     def solve(self, q0: np.ndarray, foot_pos, foot_yaw, com_xy, pelvis_z, pelvis_yaw, pelvis_pitch,
-              pelvis_roll, upper_joints, iters: int) -> np.ndarray:
+              upper_joints, iters: int, contact=(True, True)) -> np.ndarray:
+        """qpos for one frame, from `q0`; sets `self.residual` (largest foot / CoM error, m)."""
         mink = self.mink
         r = self.robot
         q = q0.copy()
@@ -417,13 +427,16 @@ class _GaitIK:
         posture[r.qpos_adr[self.upper]] = upper_joints
         self.posture.set_target(posture)
         for f in (0, 1):
+            # a swing foot may tilt where the ankle's range cannot keep it flat (deep crouch)
+            self.feet[f].set_orientation_cost(10.0 if contact[f] else 0.1)
             self.feet[f].set_target(mink.SE3(np.concatenate([_quat_yaw_pitch(foot_yaw[f], 0.0), foot_pos[f]])))
         self.com.set_target(np.array([com_xy[0], com_xy[1], 0.0]))
-        quat = _quat_yaw_pitch(pelvis_yaw, pelvis_pitch, pelvis_roll)
+        quat = _quat_yaw_pitch(pelvis_yaw, pelvis_pitch)
         for _ in range(iters):
             # the pelvis task only weights height: keep its horizontal target at the pelvis
             pel = self.config.data.xpos[r.root_body_id]
             z = pelvis_z if self.reach is None else self._reach_height(foot_pos, pelvis_z)
+            self.z_used = z
             self.pelvis.set_target(mink.SE3(np.concatenate([quat, [pel[0], pel[1], z]])))
             err = max(np.abs(self.feet[0].compute_error(self.config)).max(),
                       np.abs(self.feet[1].compute_error(self.config)).max(),
@@ -437,11 +450,19 @@ class _GaitIK:
             q[r.qpos_adr[self.upper]] = upper_joints
             q[r.qpos_adr] = np.clip(q[r.qpos_adr], r.joint_lower, r.joint_upper)
             self.config.update(q)
+        self.residual = max(np.linalg.norm(self.feet[0].compute_error(self.config)[:3]),
+                            np.linalg.norm(self.feet[1].compute_error(self.config)[:3]),
+                            np.linalg.norm(self.com.compute_error(self.config)[:2]))
         return self.config.q.copy()
 
 
-def _solve_plan(plan: GaitPlan, robot: Robot, params: GaitParams) -> np.ndarray:
-    """(T, nq) qpos following the plan."""
+def _solve_plan(plan: GaitPlan, robot: Robot, params: GaitParams,
+                pelvis_z: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
+    """Solve the IK for every frame of the plan.
+
+    Returns (T, nq) qpos, the largest foot / CoM residual (m) and the (T,) pelvis heights
+    targeted (`pelvis_z`, default the plan's height, lowered where a leg is short of reach).
+    """
     ik = _GaitIK(robot, params)
     n = len(plan.t)
     sp = [robot.joint_names.index(j) for j in ("left_shoulder_pitch_joint", "right_shoulder_pitch_joint")]
@@ -451,15 +472,29 @@ def _solve_plan(plan: GaitPlan, robot: Robot, params: GaitParams) -> np.ndarray:
     q[0:2] = plan.com[0]
     q[3:7] = _quat_yaw_pitch(plan.heading[0], plan.lean[0])
     out = np.zeros((n, robot.model.nq))
+    residual = 0.0
+    z_used = np.zeros(n)
+    if pelvis_z is None:
+        pelvis_z = np.full(n, plan.pelvis_height)
     for i in range(n):
         u = upper.copy()
         u[sp_upper[0]] += plan.arm_pitch[0, i]
         u[sp_upper[1]] += plan.arm_pitch[1, i]
         iters = params.ik_max_iters * (10 if i == 0 else 1)
-        q = ik.solve(q, plan.foot_pos[:, i], plan.foot_yaw[:, i], plan.com[i], plan.pelvis_height,
-                     plan.heading[i], plan.lean[i], plan.roll[i], u, iters)
+        q = ik.solve(q, plan.foot_pos[:, i], plan.foot_yaw[:, i], plan.com[i], pelvis_z[i],
+                     plan.heading[i], plan.lean[i], u, iters, plan.contact[:, i])
         out[i] = q
-    return out
+        residual = max(residual, ik.residual)
+        z_used[i] = ik.z_used
+    return out, residual, z_used
+
+
+def _smooth_below(z: np.ndarray, half: int) -> np.ndarray:
+    """A smooth curve nowhere above `z`: a running minimum, then a running mean (+-half)."""
+    pad = np.pad(z, half, mode="edge")
+    low = np.array([pad[i:i + 2 * half + 1].min() for i in range(len(z))])
+    pad = np.pad(low, half, mode="edge")
+    return np.convolve(pad, np.full(2 * half + 1, 1.0 / (2 * half + 1)), mode="valid")
 
 
 def _clip_from_qpos(name: str, qpos: np.ndarray, robot: Robot, fps: float) -> MotionClip:
@@ -488,8 +523,75 @@ def generate_gait(name: str, speed_x: float = 0.0, speed_y: float = 0.0, yaw_rat
     robot = robot or Robot.default()
     params = dataclasses.replace(params or DEFAULT_PARAMS, **overrides)
     plan = plan_gait(speed_x, speed_y, yaw_rate, duration, pelvis_height, params, fps)
-    qpos = _solve_plan(plan, robot, params)
+    qpos, residual, z_used = _solve_plan(plan, robot, params)
+    pelvis_z = None
+    if params.stance_knee is not None and np.ptp(z_used) > 1e-6:
+        # where the reach limit lowered the pelvis, lower it smoothly instead of abruptly
+        pelvis_z = _smooth_below(z_used, half=int(round(0.1 * fps)))
+        qpos, residual, _ = _solve_plan(plan, robot, params, pelvis_z)
+    if speed_x or speed_y or yaw_rate:
+        omega = np.sqrt(GRAVITY / float(np.mean(plan_com_height(qpos, robot))))
+        for _ in range(params.zmp_iterations):
+            # the LIPM ignores the legs' and arms' dynamics: shift the CoM by the LIPM
+            # response to the difference between the planned and the whole-body ZMP
+            err = plan.zmp - multibody_zmp(qpos, robot, fps)
+            shift = _lipm_com(err, 1.0 / fps, omega, pad=int(2.0 * fps))
+            norm = np.linalg.norm(shift, axis=1, keepdims=True)
+            com = plan.com
+            plan.com = com + shift * np.minimum(1.0, params.zmp_max_shift / np.maximum(norm, 1e-12))
+            q_new, res_new, _ = _solve_plan(plan, robot, params, pelvis_z)
+            if res_new > max(residual, params.ik_accept):  # the corrected CoM is out of reach: keep the last
+                plan.com = com
+                break
+            qpos, residual = q_new, res_new
     return _clip_from_qpos(name, qpos, robot, fps)
+
+
+def plan_com_height(qpos: np.ndarray, robot: Robot) -> np.ndarray:
+    """(T,) whole-body CoM height of qpos frames."""
+    m = robot.model
+    d = mujoco.MjData(m)
+    out = np.zeros(len(qpos))
+    for i, q in enumerate(qpos):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        out[i] = d.subtree_com[robot.root_body_id, 2]
+    return out
+
+
+def multibody_zmp(qpos: np.ndarray, robot: Robot, fps: float) -> np.ndarray:
+    """(T, 2) ZMP on flat ground of a qpos trajectory, from its centroidal momentum."""
+    m = robot.model
+    d = mujoco.MjData(m)
+    dt = 1.0 / fps
+    n = len(qpos)
+    qvel = np.zeros((n, m.nv))
+    for i in range(n - 1):
+        mujoco.mj_differentiatePos(m, qvel[i], dt, qpos[i], qpos[i + 1])
+    qvel[1:-1] = 0.5 * (qvel[:-2] + qvel[1:-1])
+    com = np.zeros((n, 3))
+    ang = np.zeros((n, 3))
+    b = robot.root_body_id
+    for i in range(n):
+        d.qpos[:] = qpos[i]
+        d.qvel[:] = qvel[i]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
+        mujoco.mj_subtreeVel(m, d)
+        com[i] = d.subtree_com[b]
+        ang[i] = d.subtree_angmom[b]
+    mass = m.body_subtreemass[b]
+    acc = np.zeros_like(com)  # the stencil of `_lipm_com`, so that corrections converge
+    acc[1:-1] = (com[2:] - 2.0 * com[1:-1] + com[:-2]) / dt ** 2
+    acc[0], acc[-1] = acc[1], acc[-2]
+    dang = np.gradient(ang, dt, axis=0)
+    fz = mass * (acc[:, 2] + GRAVITY)
+    zmp = np.empty((n, 2))
+    zmp[:, 0] = com[:, 0] - com[:, 2] * mass * acc[:, 0] / fz - dang[:, 1] / fz
+    zmp[:, 1] = com[:, 1] - com[:, 2] * mass * acc[:, 1] / fz + dang[:, 0] / fz
+    return zmp
 
 
 # ---------------------------------------------------------------------------- replay
@@ -543,11 +645,11 @@ def _stand_clip(spec: ClipSpec, robot: Robot, params: GaitParams, offset: float,
     if static:
         p = dataclasses.replace(p, stand_sway=0.0)
         plan = plan_gait(0, 0, 0, 2.0 / FPS, spec.pelvis_height, p, FPS)
-        qpos = _solve_plan(plan, robot, p)[:1]
+        qpos = _solve_plan(plan, robot, p)[0][:1]
         n = int(round(spec.duration * FPS))
         return _clip_from_qpos(spec.name, np.repeat(qpos, n, 0), robot, FPS)
     plan = plan_gait(0, 0, 0, spec.duration, spec.pelvis_height, p, FPS)
-    return _clip_from_qpos(spec.name, _solve_plan(plan, robot, p), robot, FPS)
+    return _clip_from_qpos(spec.name, _solve_plan(plan, robot, p)[0], robot, FPS)
 
 
 def calibrate_stand(spec: ClipSpec, robot: Robot, params: GaitParams, iters: int = 40) -> float:
@@ -564,10 +666,12 @@ def calibrate_stand(spec: ClipSpec, robot: Robot, params: GaitParams, iters: int
         d = mujoco.MjData(m)
         d.qpos[:] = clip.qpos(robot)[0]
         d.ctrl[robot.actuator_ids] = clip.joint_pos[0]
-        x0 = None
-        for i in range(int(spec.duration * FPS) * 6):
+        mujoco.mj_forward(m, d)
+        x0 = d.subtree_com[robot.root_body_id, 0]
+        settle = int(round(1.0 / m.opt.timestep))  # measure the drift after the sag transient
+        for i in range(int(round(spec.duration / m.opt.timestep))):
             mujoco.mj_step(m, d)
-            if i == 180:
+            if i == settle:
                 x0 = d.subtree_com[robot.root_body_id, 0]
             if d.xpos[robot.root_body_id, 2] < 0.6:
                 break
@@ -644,7 +748,9 @@ def builtin_clips(robot: Robot | None = None, cache_dir: str | os.PathLike | Non
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    return clips
+    # built from the stored arrays exactly as a cache hit builds them, so both are equal
+    return [MotionClip(c.name, FPS, arrays[f"{i}_root_pos"], arrays[f"{i}_root_quat"], arrays[f"{i}_joint_pos"])
+            for i, c in enumerate(clips)]
 
 
 def builtin_clip(name: str, robot: Robot | None = None, cache_dir: str | os.PathLike | None = None) -> MotionClip:
