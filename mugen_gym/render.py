@@ -41,20 +41,25 @@ def add_ghost(model: mujoco.MjModel, ghost: mujoco.MjData, scene: mujoco.MjvScen
         scene.geoms[i].rgba[:] = GHOST_RGBA
 
 
-def render_env(env, width: int = 640, height: int = 480):
-    """Render env 0 as `env.render_mode` asks."""
+def render_env(env, width: int = 640, height: int = 480, ghost: bool = True):
+    """Render env 0 as `env.render_mode` asks (``ghost=False``: the robot alone)."""
     if env.render_mode is None:
         return None
     model = env.sim.base_model
-    robot, ghost = _robot_data(env), _ghost_data(env)
+    robot, ghost = _robot_data(env), (_ghost_data(env) if ghost else None)
     if env.render_mode == "human":
         from mujoco import viewer
 
         if env._viewer is None:
+            env._viewer_data = robot  # the viewer shows this MjData: later frames are copied into it
             env._viewer = viewer.launch_passive(model, robot)
         with env._viewer.lock():
+            shown = env._viewer_data
+            shown.qpos[:], shown.qvel[:] = robot.qpos, robot.qvel
+            mujoco.mj_forward(model, shown)
             env._viewer.user_scn.ngeom = 0
-            add_ghost(model, ghost, env._viewer.user_scn)
+            if ghost is not None:
+                add_ghost(model, ghost, env._viewer.user_scn)
         env._viewer.sync()
         return None
     if env._renderer is None:
@@ -64,5 +69,6 @@ def render_env(env, width: int = 640, height: int = 480):
     camera.trackbodyid = env.robot.root_body_id
     camera.distance, camera.elevation, camera.azimuth = 3.0, -15.0, 135.0
     env._renderer.update_scene(robot, camera)
-    add_ghost(model, ghost, env._renderer.scene)
+    if ghost is not None:
+        add_ghost(model, ghost, env._renderer.scene)
     return np.asarray(env._renderer.render())

@@ -201,7 +201,14 @@ class MuGen:
         model's normalization (facts.md) and k-means-initialize the codebook from the
         teacher's encoder outputs on recorded teacher obs."""
         states = BodyState.from_dict(transitions, "state")
-        self.world_model.set_normalization(states[:, 0], transitions["action"][:, 0], states[:, 1])
+        wm = self.world_model
+        wm.set_normalization(states[:, 0], transitions["action"][:, 0], states[:, 1])
+        # the first data holds the initial policy's near-zero actions; an action unit is a PD-target
+        # offset of 0.25 effort / kp (~0.1-0.35 rad), and tracking needs O(1) actions: normalize
+        # actions around 0 with a std of at least `wm_action_std_floor` so later actions stay O(1)
+        n = self.action_dim
+        wm.in_mean[-n:] = 0.0
+        wm.in_std[-n:] = wm.in_std[-n:].clamp_min(self.a["wm_action_std_floor"])
         if self.codebook is not None and not bool(self.codebook.initialized):
             self.teacher.train()
             self.teacher(*self.split_teacher(transitions["obs.teacher"][:, 0]))  # k-means on first training batch
@@ -220,10 +227,11 @@ class MuGen:
         self._step("world_model", loss)
         err = WorldModel.step_errors(pred, target)  # (T, 4)
         weighted = (err * torch.as_tensor(self.a["wm_weights"], device=err.device)).sum(-1)
-        out = {"world_model": float(loss)}
+        out = {"world_model": float(loss.detach())}
         for h in (1, 8, 24):
             if h <= weighted.shape[0]:
                 out[f"wm_error_h{h}"] = float(weighted[h - 1])
+        out["wm_error_last"] = float(weighted[-1])  # at the clip's horizon l_W
         out["wm_pos_error_last"] = float(err[-1, 0])
         return out
 
@@ -259,13 +267,14 @@ class MuGen:
                 terms["latent"] = terms["latent"] + g * out.latent_loss.mean()
                 terms["l2"] = terms["l2"] + g * a["beta_l2"] * action.norm(dim=-1).mean()
                 if prev_action is not None:
-                    terms["smooth"] = terms["smooth"] + g * a["beta_smooth"] * (action - prev_action).norm(dim=-1).mean()
+                    smooth = (action - prev_action).norm(dim=-1).mean()
+                    terms["smooth"] = terms["smooth"] + g * a["beta_smooth"] * smooth
                 prev_action = action
                 if out.indices is not None:
                     indices.append(out.indices)
             loss = terms["rec"] + terms["latent"] + terms["smooth"] + terms["l2"]
             self._step("teacher", loss)
-        result = {"teacher": float(loss), **{f"teacher_{k}": float(v) for k, v in terms.items()},
+        result = {"teacher": float(loss.detach()), **{f"teacher_{k}": float(v.detach()) for k, v in terms.items()},
                   "teacher_final_rec": float(state_l1(s.detach(), refs[:, -1], a["teacher_weights"]).mean())}
         if indices and self.codebook is not None:
             m = self.codebook.metrics(torch.stack(indices))
@@ -287,7 +296,8 @@ class MuGen:
         align = ((out.z - target.z).norm(dim=-1).mean(0) * discount).sum()
         loss = bc + self.a["beta_align"] * align
         self._step("student", loss)
-        result = {"student": float(loss), "student_bc": float(bc), "student_align": float(align)}
+        result = {"student": float(loss.detach()), "student_bc": float(bc.detach()),
+                  "student_align": float(align.detach())}
         if target.indices is not None:
             result["student_code_agreement"] = float((out.indices == target.indices).float().mean())
         return result
@@ -305,7 +315,7 @@ class MuGen:
         self._step("prior", loss)
         with torch.no_grad():
             acc = (self.prior(state).argmax(-1) == labels).float().mean()
-        return {"prior": float(loss), "prior_accuracy": float(acc)}
+        return {"prior": float(loss.detach()), "prior_accuracy": float(acc)}
 
     def _step(self, name: str, loss: Tensor) -> None:
         """Backward, clip to max_grad_norm, step; a non-finite loss or gradient skips the step
@@ -328,7 +338,7 @@ class MuGen:
         self._consecutive_skips[name] += 1
         if self._consecutive_skips[name] >= self.a["max_nonfinite_skips"]:
             raise NonFiniteGradientError(f"{name}: {self._consecutive_skips[name]} consecutive updates with a "
-                                         f"non-finite loss or gradient (loss {float(loss)})")
+                                         f"non-finite loss or gradient (loss {float(loss.detach())})")
 
     # ------------------------------------------------------------------ state
     def train_mode(self) -> None:

@@ -45,21 +45,24 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "motion_dir": None,  # LAFAN1 tasks: folder of Unitree's retargeted CSVs
     "motion_lib": None,  # a saved MotionLibrary .npz to train on instead of the task's motions
     # 64 envs x 24 steps = 1536 transitions per iteration: the "1-2 k newly collected
-    # transitions" per round of updates of facts.md; 64 MuJoCo envs step at ~1000 steps/s on
-    # 2 cores, so collection is ~1.5 s of an iteration.
+    # transitions" per round of updates of facts.md; 64 MuJoCo envs step at ~3000 steps/s on
+    # 2 cores, so collection is ~0.5 s of an iteration (the updates are the cost).
     "num_envs": 64,
     "num_steps_per_env": 24,
-    # 300 iterations = 460 k transitions; an iteration takes ~10 s here (see README/report),
-    # so a run is under an hour.
-    "max_iterations": 300,
+    # measured on this 2-core CPU (LAFAN1 walking, 64 envs): a pretrain / warmup iteration
+    # takes ~5.5 s (median; contention from neighbours makes the mean ~8 s), a distill / post
+    # iteration ~1-1.5 s. 300 + 150 iterations: ~30 min, under 45 min when contended.
+    "max_iterations": 450,
     "save_interval": 50,
     # buff_len 256 (Tab. hyper) steps per env: 64 x 256 = 16 k transitions, the last ~10
     # iterations (~110 MB of records).
     "buffer_steps": 256,
     "schedule": {
-        # pretrain [0, 50): world model + teacher; warmup [50, 150): + student;
-        # distill [150, 250): teacher hands over linearly; post >= 250: student only.
-        "milestones": [50, 150, 250],
+        # pretrain [0, 100): world model + teacher; warmup [100, 300): + student;
+        # distill [300, 400): teacher hands over linearly; post >= 400: student only.
+        # The world model is the slow learner (after 50 iterations its one-step error barely
+        # beats a constant-velocity guess), so most of the budget goes to the first two stages.
+        "milestones": [100, 300, 400],
         "smooth_transition": True,  # False: teacher probability jumps to 0 at ms2 (paper's ablation)
     },
     "policy": {
@@ -70,7 +73,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "encoder_hidden": [256, 256],
         "decoder_hidden": [256, 256],
         "code_dim": 32,
-        "num_codes": 256,  # a few gaits x phases; 512 would stay mostly dead on g1_walk
+        "num_codes": 256,  # perplexity ~200 of 256 after 80 iterations on LAFAN1 walking
         "activation": "elu",
         "ema_decay": 0.99,  # facts.md VQ practice
         "dead_threshold": 0.5,
@@ -89,31 +92,37 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "max_nonfinite_skips": 20,  # raise after this many consecutive non-finite gradients
         "gamma": 1.0,  # Tab. hyper
         # Eq. 2: l_W = 24, W_W = [2, 1, 10, 5]. Batch sizes: Tab. hyper's 512 / 1024 / 1024
-        # are GPU-sized; 64 sequences keep an update at tens of ms on 2 cores.
+        # are GPU-sized. On 2 cores an update is overhead-bound (thousands of small ops in a
+        # 24-step rollout): 128 sequences cost ~1.5x 64 (WM ~0.3 s, teacher ~0.55 s per update),
+        # 256 ~2.5x. 8 WM + 4 teacher updates of 128 per 1536 new transitions: ~4.6 s; more
+        # world-model updates because the world model limits the teacher early on.
         "wm_horizon": 24,
         "wm_weights": [2.0, 1.0, 10.0, 5.0],
-        "wm_batch_size": 64,
-        "num_wm_updates": 4,
+        "wm_batch_size": 128,
+        "num_wm_updates": 8,
+        "wm_action_std_floor": 1.0,  # see MuGen.initialize
         # Eq. 3: l_T = 24, W_T = [2, 1, 0.5/3, 0.5/3] * 0.1
         "teacher_horizon": 24,
         "teacher_weights": [0.2, 0.1, 0.5 / 30, 0.5 / 30],
-        "teacher_batch_size": 64,
+        "teacher_batch_size": 128,
         "num_teacher_updates": 4,
         "beta_commit": 0.05,  # beta_1
         "beta_smooth": 0.01,  # beta_2 of Tab. hyper (smoothness ||a_t - a_{t-1}||)
         "beta_l2": 0.001,  # beta_3 of Tab. hyper (||a_t||)
-        "action_noise_std": 0.05,  # N(0, 0.05) on the mean, in rollouts and in the env (facts.md)
+        # a = mean + N(0, 0.05) in world-model rollouts and in the env (facts.md); 0 in rollouts
+        # samples from the policy's own std instead (the env then gets the mean)
+        "action_noise_std": 0.05,
         # Eq. 4: l_S = 32, beta_4 = 1
         "student_horizon": 32,
-        "student_batch_size": 32,  # x 32 steps = 1024 samples per minibatch
-        "num_student_updates": 4,
+        "student_batch_size": 64,  # x 32 steps = 2048 samples per minibatch (~40 ms per update)
+        "num_student_updates": 16,  # cheap: distill / post iterations are mostly env stepping
         "beta_align": 1.0,
         # code prior (Sec. "Generation Ability"), trained on the side at a low rate
         "prior_batch_size": 256,
         "num_prior_updates": 1,
         "init_samples": 4096,  # records for the world-model normalization and the k-means codebook init
     },
-    "logger": "tensorboard",
+    "logger": "tensorboard",  # the only writer for now (rsl-rl's key)
     "env": None,  # filled with the EnvConfig fields by default_config()
 }
 
@@ -179,6 +188,8 @@ def validate_config(cfg: dict) -> dict:
     need = max(a["wm_horizon"] + 1, a["teacher_horizon"], a["student_horizon"])
     if cfg["buffer_steps"] < need:
         raise ConfigError(f"buffer_steps {cfg['buffer_steps']} is shorter than the longest clip ({need} steps)")
+    if cfg["logger"] != "tensorboard":
+        raise ConfigError(f"logger must be 'tensorboard', got {cfg['logger']!r}")
     if a["optimizer"] not in ("adam", "radam"):
         raise ConfigError(f"algorithm.optimizer must be 'adam' or 'radam', got {a['optimizer']!r}")
     from mugen_gym.env import EnvConfig

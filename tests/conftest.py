@@ -44,3 +44,40 @@ def synthetic_clip(robot: Robot, name: str = "glide", speed: float = 0.3, frames
 def tiny_library(robot) -> MotionLibrary:
     """Two synthetic clips (standing and gliding forward), 300 frames each."""
     return MotionLibrary.from_clips([synthetic_clip(robot, "stand", 0.0), synthetic_clip(robot, "glide", 0.3)], robot)
+
+
+def tiny_train_config(**top) -> dict:
+    """Tiny networks, short clips and one update of each kind: an iteration well under a second."""
+    cfg = {
+        "num_steps_per_env": 8, "buffer_steps": 64, "save_interval": 100, "seed": 0,
+        "schedule": {"milestones": [1, 2, 4]},
+        "policy": {"emb_dim": 16, "encoder_hidden": [32], "decoder_hidden": [32, 32], "code_dim": 8,
+                   "num_codes": 16},
+        "world_model": {"hidden": [32, 32]},
+        "prior": {"hidden": [32]},
+        "algorithm": {"wm_horizon": 4, "teacher_horizon": 4, "student_horizon": 4, "wm_batch_size": 8,
+                      "teacher_batch_size": 8, "student_batch_size": 8, "prior_batch_size": 16,
+                      "num_wm_updates": 1, "num_teacher_updates": 1, "num_student_updates": 1,
+                      "num_prior_updates": 1, "init_samples": 64},
+    }
+    cfg.update(top)
+    return cfg
+
+
+@pytest.fixture
+def make_env(robot, tiny_library):
+    """make_env(num_envs=4, **env_overrides) -> RslRlVecEnv on the tiny library (closed at teardown)."""
+    from mugen_gym.env import MuGenG1TrackingVecEnv
+    from mugen_gym.rsl_rl_env import RslRlVecEnv
+
+    envs = []
+
+    def make(num_envs: int = 4, **env_cfg):
+        env = RslRlVecEnv(MuGenG1TrackingVecEnv(num_envs=num_envs, motion_lib=tiny_library, robot=robot,
+                                                cfg=env_cfg or None))
+        envs.append(env)
+        return env
+
+    yield make
+    for e in envs:
+        e.close()

@@ -1,0 +1,469 @@
+"""`MuGenRunner`: collection, updates, logging and checkpoints (shaped like rsl-rl's OnPolicyRunner).
+
+Each iteration (paper Alg. 1): collect ``num_steps_per_env`` steps from every env into
+the replay buffer, the acting policy chosen per env and per step (teacher with the
+schedule's probability P, else student); then the stage's minibatch updates
+(`MuGen.updates_of`). Logs go to TensorBoard under rsl-rl's names (``Loss/...``,
+``Perf/...``, ``Train/...``, the env's ``Episode/...``) plus ``WorldModel/...``,
+``Codebook/...`` and ``Schedule/...``.
+
+Checkpoints (``model_<iter>.pt``, written atomically) hold everything needed to resume
+except the replay buffer, which refills: ``iter`` is the number of completed iterations
+and a resumed `learn` starts there. They load with ``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import random
+import statistics
+import tempfile
+import time
+from collections import deque
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from mugen_gym.kinematics import BodyState
+from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
+from mugen_gym.robot import JOINT_NAMES
+from mugen_rl.algorithm import STAGES, MuGen, eval_mode
+from mugen_rl.buffer import ReplayBuffer
+from mugen_rl.config import FORMAT_VERSION, deep_merge, default_config, validate_config
+
+CHECKPOINT_FORMAT = f"mugen-checkpoint-{FORMAT_VERSION}"
+#: curves kept in memory (and in checkpoints) for curves.png: name -> logged scalar
+CURVES = {
+    "loss/world_model": "Loss/world_model", "loss/teacher": "Loss/teacher", "loss/teacher_rec": "Loss/teacher_rec",
+    "loss/student": "Loss/student", "loss/student_bc": "Loss/student_bc", "SR": "Episode/survival",
+    "MJRE": "Episode/mjre", "MVE": "Episode/mve", "wm_error": "WorldModel/error_horizon",
+    "teacher_prob": "Schedule/teacher_prob", "fps": "Perf/total_fps", "episode_length": "Train/mean_episode_length",
+    "perplexity": "Codebook/perplexity",
+}
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that does not exist or does not fit this runner."""
+
+
+class InferencePolicy(torch.nn.Module):
+    """obs (TensorDict / dict with the role's group, or a tensor) -> deterministic action (mean)."""
+
+    def __init__(self, policy: torch.nn.Module, state_dim: int, group: str):
+        super().__init__()
+        self.policy, self.state_dim, self.group = policy, state_dim, group
+
+    def forward(self, obs) -> Tensor:
+        x = obs if isinstance(obs, Tensor) else obs[self.group]
+        x = x.to(next(self.policy.parameters()).device)
+        with torch.no_grad(), eval_mode(self.policy):
+            return self.policy(x[..., :self.state_dim], x[..., self.state_dim:]).mean
+
+
+class _Logger:
+    """rsl-rl's Logger bookkeeping (episode extras averaged per iteration, reward / length
+    over the last 100 episodes) with a TensorBoard SummaryWriter."""
+
+    def __init__(self, num_envs: int, device: torch.device):
+        self.writer = None
+        self.ep_extras: list[dict] = []
+        self.rewbuffer: deque = deque(maxlen=100)
+        self.lenbuffer: deque = deque(maxlen=100)
+        self.cur_reward_sum = torch.zeros(num_envs, device=device)
+        self.cur_episode_length = torch.zeros(num_envs, device=device)
+
+    def open(self, log_dir: str | None) -> None:
+        if log_dir is not None and self.writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            os.makedirs(log_dir, exist_ok=True)
+            self.writer = SummaryWriter(log_dir=log_dir, flush_secs=10)
+
+    def process_env_step(self, rewards: Tensor, dones: Tensor, extras: dict) -> None:
+        if "log" in extras:
+            self.ep_extras.append(extras["log"])
+        self.cur_reward_sum += rewards
+        self.cur_episode_length += 1
+        ids = dones.nonzero().squeeze(-1)
+        if len(ids):
+            self.rewbuffer.extend(self.cur_reward_sum[ids].tolist())
+            self.lenbuffer.extend(self.cur_episode_length[ids].tolist())
+            self.cur_reward_sum[ids] = 0
+            self.cur_episode_length[ids] = 0
+
+    def episode_scalars(self) -> dict[str, float]:
+        """Each extras key averaged over the steps that reported it; clears the extras."""
+        out: dict[str, list[float]] = {}
+        for e in self.ep_extras:
+            for k, v in e.items():
+                out.setdefault(k if "/" in k else f"Episode/{k}", []).append(float(v))
+        self.ep_extras.clear()
+        scalars = {k: sum(v) / len(v) for k, v in out.items()}
+        if self.rewbuffer:
+            scalars["Train/mean_reward"] = statistics.mean(self.rewbuffer)
+            scalars["Train/mean_episode_length"] = statistics.mean(self.lenbuffer)
+        return scalars
+
+    def write(self, scalars: dict[str, float], it: int) -> None:
+        if self.writer is not None:
+            for k, v in scalars.items():
+                if v is not None and math.isfinite(v):
+                    self.writer.add_scalar(k, v, it)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.flush()
+            self.writer.close()
+            self.writer = None
+
+
+def format_summary(s: dict) -> str:
+    """One plain log line for an iteration summary (see `MuGenRunner.learn`)."""
+    def f(key, fmt="{:.3f}"):
+        v = s["scalars"].get(key)
+        return "-" if v is None or not math.isfinite(v) else fmt.format(v)
+    return (f"[it {s['it'] + 1}/{s['total']}] {s['stage']:<8} P={s['teacher_prob']:.2f} "
+            f"fps={f('Perf/total_fps', '{:.0f}')} wm={f('Loss/world_model')} teacher={f('Loss/teacher')} "
+            f"student={f('Loss/student')} ep_len={f('Train/mean_episode_length', '{:.0f}')} "
+            f"SR={f('Episode/survival', '{:.2f}')} MJRE={f('Episode/mjre')} "
+            f"(collect {s['collect_time']:.1f}s, learn {s['learn_time']:.1f}s)")
+
+
+class MuGenRunner:
+    """Trains MuGen on an `RslRlVecEnv` (``get_observations``, ``step``, ``sim_state``,
+    ``reference_goal``, ``unwrapped``).
+
+    Args:
+        env: the vector env (`mugen_gym.rsl_rl_env.RslRlVecEnv`).
+        train_cfg: a (partial) config, merged into `mugen_rl.config.default_config()`;
+            not mutated. Its ``env`` section is replaced by the env's actual config.
+        log_dir: run directory for TensorBoard, checkpoints and curves.png (None: none).
+        device: torch device of the networks and the replay buffer.
+
+    ``on_iteration``: a callable receiving each iteration's summary dict (``it``, ``total``,
+    ``stage``, ``teacher_prob``, ``collect_time``, ``learn_time``, ``scalars``); by default
+    `format_summary` lines are printed.
+    """
+
+    def __init__(self, env, train_cfg: dict | None, log_dir: str | None = None, device: str = "cpu"):
+        import dataclasses
+
+        self.env = env
+        self.device = torch.device(device)
+        u = env.unwrapped
+        cfg = deep_merge(default_config(), {k: v for k, v in (train_cfg or {}).items() if k != "env"})
+        cfg["env"] = dataclasses.asdict(u.cfg)
+        cfg["num_envs"] = env.num_envs
+        cfg["device"] = str(self.device)
+        self.cfg = validate_config(cfg)
+        self.log_dir = log_dir
+        self.num_envs = env.num_envs
+        self.obs_dims = {"teacher": int(u.teacher_dim), "student": int(u.student_dim),
+                         "actions": int(env.num_actions), "teacher_history": int(u.cfg.teacher_history),
+                         "student_history": int(u.cfg.student_history)}
+        t_state = (u.cfg.teacher_history + 1) * TEACHER_FRAME_DIM
+        s_state = (u.cfg.student_history + 1) * STUDENT_FRAME_DIM
+        if u.teacher_dim != t_state + TEACHER_FRAME_DIM or u.student_dim != s_state + STUDENT_GOAL_DIM:
+            raise ValueError(f"unexpected observation layout {self.obs_dims}")
+        self.alg = MuGen((t_state, TEACHER_FRAME_DIM), (s_state, STUDENT_GOAL_DIM), env.num_actions, self.cfg,
+                         self.device)
+        self.buffer = ReplayBuffer(self.cfg["buffer_steps"], self.num_envs, self.device)
+        self.logger = _Logger(self.num_envs, self.device)
+        self.current_learning_iteration = 0
+        self.history: dict[str, list[float]] = {"iteration": [], **{k: [] for k in CURVES}}
+        self.on_iteration: Callable[[dict], None] | None = None
+        self._reset_env(self.cfg["seed"])
+
+    # ------------------------------------------------------------------ learning
+    def learn(self, num_learning_iterations: int) -> None:
+        """Run iterations current .. current + n - 1; checkpoints every ``save_interval``
+        completed iterations and at the end (with a log dir)."""
+        self.logger.open(self.log_dir)
+        start = self.current_learning_iteration
+        total = start + num_learning_iterations
+        a = self.cfg["algorithm"]
+        need = max(a["wm_horizon"] + 1, a["teacher_horizon"], a["student_horizon"])
+        last_saved = None
+        try:
+            for it in range(start, total):
+                stage = self.alg.stage_of(it)
+                self.alg.set_stage(stage)
+                p = self.alg.teacher_probability(it)
+                t0 = time.time()
+                steps = self.cfg["num_steps_per_env"]
+                held = len(self.buffer) // self.num_envs
+                if held + steps < need:  # first iteration (or after resume): fill up to the longest clip
+                    steps = need - held
+                teacher_frac = self.collect(steps, p)
+                collect_time = time.time() - t0
+                t1 = time.time()
+                losses = self.update(stage)
+                learn_time = time.time() - t1
+                self.current_learning_iteration = it + 1
+                scalars = self._scalars(it, stage, p, teacher_frac, losses, steps, collect_time, learn_time)
+                self.logger.write(scalars, it)
+                self._record_history(it, scalars)
+                summary = {"it": it, "total": total, "stage": stage, "teacher_prob": p,
+                           "collect_time": collect_time, "learn_time": learn_time, "scalars": scalars}
+                (self.on_iteration or (lambda s: print(format_summary(s), flush=True)))(summary)
+                if self.log_dir is not None and (it + 1) % self.cfg["save_interval"] == 0:
+                    self.save(os.path.join(self.log_dir, f"model_{it + 1}.pt"))
+                    last_saved = it + 1
+        finally:
+            if self.log_dir is not None:
+                if last_saved != self.current_learning_iteration and self.current_learning_iteration > start:
+                    self.save(os.path.join(self.log_dir, f"model_{self.current_learning_iteration}.pt"))
+                self.logger.close()
+
+    def collect(self, num_steps: int, p_teacher: float) -> float:
+        """Step all envs `num_steps` times into the buffer; returns the fraction of teacher actions."""
+        teacher_steps = 0
+        with torch.inference_mode():
+            for _ in range(num_steps):
+                obs = self.env.get_observations()
+                state = self.env.sim_state()
+                ref = self.env.reference_goal()
+                ot, os_ = obs["teacher"].to(self.device), obs["student"].to(self.device)
+                actions, use_teacher = self.alg.act(ot, os_, p_teacher)
+                record = {**BodyState(state["pos"], state["quat"], state["lin_vel"], state["ang_vel"]).to_dict("state"),
+                          **ref.body.to_dict("ref"), "action": actions, "obs.teacher": ot, "obs.student": os_,
+                          "teacher_acted": use_teacher}
+                self.buffer.add(record, self._episode_start)
+                _, rewards, dones, extras = self.env.step(actions.to(self.env.device))
+                self._episode_start = dones.to(self.device, torch.bool)
+                self.logger.process_env_step(rewards.to(self.device), dones.to(self.device), extras)
+                teacher_steps += int(use_teacher.sum())
+        return teacher_steps / (num_steps * self.num_envs)
+
+    def update(self, stage: str) -> dict[str, float]:
+        """The stage's minibatch updates from the buffer; returns mean values per key."""
+        a = self.cfg["algorithm"]
+        if not self.alg.initialized:
+            n = min(a["init_samples"], max(1, len(self.buffer)))
+            self.alg.initialize(self.buffer.sample(n, 2))
+        plan = {"world_model": (self.alg.update_world_model, a["wm_batch_size"], a["wm_horizon"] + 1),
+                "teacher": (self.alg.update_teacher, a["teacher_batch_size"], a["teacher_horizon"]),
+                "student": (self.alg.update_student, a["student_batch_size"], a["student_horizon"]),
+                "prior": (self.alg.update_prior, a["prior_batch_size"], 1)}
+        keys = {"world_model": ["state.pos", "state.quat", "state.lin_vel", "state.ang_vel", "action"],
+                "teacher": ["state.pos", "state.quat", "state.lin_vel", "state.ang_vel", "ref.pos", "ref.quat",
+                            "ref.lin_vel", "ref.ang_vel", "obs.teacher"],
+                "student": ["obs.teacher", "obs.student"], "prior": ["obs.teacher", "obs.student"]}
+        sums: dict[str, list[float]] = {}
+        skipped = 0
+        for name, n in self.alg.updates_of(stage).items():
+            fn, batch_size, length = plan[name]
+            if n and self.buffer.num_valid_starts(length) == 0:
+                skipped += n  # no clip of that length yet (episodes too short)
+                continue
+            for _ in range(n):
+                for k, v in fn(self.buffer.sample(batch_size, length, keys[name])).items():
+                    sums.setdefault(k, []).append(v)
+        out = {k: sum(v) / len(v) for k, v in sums.items()}
+        out["skipped_updates"] = float(skipped)
+        return out
+
+    def _scalars(self, it, stage, p, teacher_frac, losses, steps, collect_time, learn_time) -> dict[str, float]:
+        names = {"wm_error_h1": "WorldModel/error_h1", "wm_error_h8": "WorldModel/error_h8",
+                 "wm_error_h24": "WorldModel/error_h24", "wm_error_last": "WorldModel/error_horizon",
+                 "wm_pos_error_last": "WorldModel/pos_error_last",
+                 "codebook_perplexity": "Codebook/perplexity", "codebook_dead_codes": "Codebook/dead_codes",
+                 "student_code_agreement": "Codebook/student_agreement", "prior_accuracy": "Codebook/prior_accuracy",
+                 "skipped_updates": "Train/skipped_updates", "teacher_final_rec": "Teacher/final_step_rec"}
+        s = {names.get(k, f"Loss/{k}"): v for k, v in losses.items()}
+        s["Loss/learning_rate"] = self.cfg["algorithm"]["learning_rate"]
+        s.update(self.logger.episode_scalars())
+        if "Codebook/perplexity" not in s and self.alg.codebook is not None:
+            s.update(self._codebook_metrics())
+        n = steps * self.num_envs
+        s["Perf/total_fps"] = n / max(collect_time + learn_time, 1e-9)
+        s["Perf/collection_time"] = collect_time
+        s["Perf/learning_time"] = learn_time
+        s["Schedule/teacher_prob"] = p
+        s["Schedule/teacher_fraction"] = teacher_frac
+        s["Schedule/stage"] = float(STAGES.index(stage))
+        s["Train/nonfinite_skips"] = float(sum(self.alg.nonfinite_skips.values()))
+        return s
+
+    @torch.no_grad()
+    def _codebook_metrics(self) -> dict[str, float]:
+        """Code usage of the teacher on recent recorded obs (when the teacher is not updated)."""
+        if len(self.buffer) == 0:
+            return {}
+        obs = self.buffer.sample(min(2048, len(self.buffer)), 1, ["obs.teacher"])["obs.teacher"]
+        with eval_mode(self.alg.teacher):
+            idx = self.alg.teacher(*self.alg.split_teacher(obs)).indices
+        m = self.alg.codebook.metrics(idx)
+        return {"Codebook/perplexity": m["perplexity"], "Codebook/dead_codes": float(m["dead_codes"])}
+
+    def _record_history(self, it: int, scalars: dict[str, float]) -> None:
+        self.history["iteration"].append(float(it))
+        for k, tag in CURVES.items():
+            self.history.setdefault(k, []).append(float(scalars.get(tag, float("nan"))))
+
+    # ------------------------------------------------------------------ inference
+    def get_inference_policy(self, role: str = "student", device: str | None = None) -> InferencePolicy:
+        """A callable obs -> deterministic action of the ``"student"`` or ``"teacher"``. On the
+        training device it shares the live networks; on another device it is a copy."""
+        if role not in ("student", "teacher"):
+            raise ValueError(f"role must be 'student' or 'teacher', got {role!r}")
+        policy = self.alg.student if role == "student" else self.alg.teacher
+        dims = self.alg.student_dims if role == "student" else self.alg.teacher_dims
+        if device is not None and torch.device(device) != self.device:
+            policy = copy.deepcopy(policy).to(device)
+        return InferencePolicy(policy, dims[0], role)
+
+    # ------------------------------------------------------------------ checkpoints
+    def save(self, path: str) -> None:
+        """Write a checkpoint atomically (temp file in the same folder + os.replace); also curves.png."""
+        ckpt = {
+            "format": CHECKPOINT_FORMAT,
+            "iter": self.current_learning_iteration,
+            "algorithm": self.alg.state_dict(),
+            "rng": _rng_state(),
+            "config": copy.deepcopy(self.cfg),
+            "obs_dims": dict(self.obs_dims),
+            "joint_names": list(JOINT_NAMES),
+            "history": {k: list(v) for k, v in self.history.items()},
+        }
+        folder = os.path.dirname(os.path.abspath(path))
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp_", suffix=".pt")
+        try:
+            _chmod_default(tmp)
+            with os.fdopen(fd, "wb") as f:
+                torch.save(ckpt, f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        self.plot_curves(os.path.join(folder, "curves.png"))
+
+    def load(self, path: str, load_optimizer: bool = True) -> dict:
+        """Restore a checkpoint (networks, codebook, normalization, optimizers, iteration,
+        RNG states, curves); the env is reset. Returns the checkpoint dict."""
+        ckpt = load_checkpoint(path)
+        if ckpt["obs_dims"] != self.obs_dims:
+            raise CheckpointError(f"{path}: checkpoint made for obs dims {ckpt['obs_dims']}, env has {self.obs_dims}")
+        if list(ckpt["joint_names"]) != list(JOINT_NAMES):
+            raise CheckpointError(f"{path}: checkpoint made for joints {ckpt['joint_names']}, "
+                                  f"env has {list(JOINT_NAMES)}")
+        try:
+            self.alg.load_state_dict(ckpt["algorithm"], load_optimizers=load_optimizer)
+        except (RuntimeError, ValueError, KeyError) as e:
+            first = str(e).strip().splitlines()[0]
+            raise CheckpointError(f"{path}: networks do not match this config (policy / world_model / prior "
+                                  f"sizes differ?): {first}") from None
+        self.current_learning_iteration = int(ckpt["iter"])
+        self.history = {k: list(v) for k, v in ckpt.get("history", {}).items()} or self.history
+        _set_rng_state(ckpt["rng"])
+        self._reset_env(self.cfg["seed"] + self.current_learning_iteration)
+        return ckpt
+
+    def plot_curves(self, path: str) -> None:
+        """Training curves (losses, SR, MJRE, world-model error, teacher probability) as a PNG."""
+        plot_history(self.history, path)
+
+    # ------------------------------------------------------------------ internals
+    def _reset_env(self, seed: int) -> None:
+        # the env is always driven in inference mode: its state tensors become inference
+        # tensors once stepped there, and in-place updates outside it would then fail
+        with torch.inference_mode():
+            self.env.reset(seed=seed)
+        self._episode_start = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+
+
+def load_checkpoint(path: str) -> dict:
+    """A checkpoint dict (``weights_only=True``, on the CPU), with clear errors."""
+    if not os.path.isfile(path):
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unreadable file
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        got = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
+        raise CheckpointError(f"{path}: not a MuGen checkpoint of format {CHECKPOINT_FORMAT!r} (got {got!r})")
+    return ckpt
+
+
+def plot_history(history: dict[str, list[float]], path: str) -> None:
+    """curves.png from the in-memory history (written atomically)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    it = history.get("iteration", [])
+    panels = [("losses", ["loss/world_model", "loss/teacher", "loss/student"], True),
+              ("teacher / student terms", ["loss/teacher_rec", "loss/student_bc"], True),
+              ("survival rate", ["SR"], False), ("MJRE (rad) / MVE (m/s)", ["MJRE", "MVE"], False),
+              ("world model error at l_W (W_W-weighted)", ["wm_error"], True),
+              ("teacher probability", ["teacher_prob"], False),
+              ("mean episode length (steps)", ["episode_length"], False),
+              ("codebook perplexity", ["perplexity"], False)]
+    fig, axes = plt.subplots(2, 4, figsize=(18, 7), sharex=True)
+    for ax, (title, keys, log) in zip(axes.flat, panels):
+        for k in keys:
+            y = np.asarray(history.get(k, []), dtype=float)
+            if len(y) == len(it) and np.isfinite(y).any():
+                ax.plot(it, y, label=k, marker=".", markersize=3)
+                if log and (y[np.isfinite(y)] > 0).all():
+                    ax.set_yscale("log")
+        ax.set_title(title)
+        ax.set_xlabel("iteration")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp_", suffix=".png")
+    os.close(fd)
+    try:
+        _chmod_default(tmp)
+        fig.savefig(tmp, dpi=80)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _chmod_default(path: str) -> None:
+    """mkstemp makes 0600 files; give the final file the usual 0666 & ~umask mode."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
+
+
+def _rng_state() -> dict:
+    """torch / numpy / python RNG states as tensors and plain containers (weights_only-safe)."""
+    np_state = np.random.get_state(legacy=False)
+    py_version, py_state, py_gauss = random.getstate()
+    state = {"torch": torch.get_rng_state(),
+             "numpy": {"key": torch.from_numpy(np_state["state"]["key"].astype(np.int64)),
+                       "pos": int(np_state["state"]["pos"]), "has_gauss": int(np_state["has_gauss"]),
+                       "gauss": float(np_state["gauss"])},
+             "python": [py_version, list(py_state), py_gauss]}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"].cpu())
+    n = state["numpy"]
+    np.random.set_state({"bit_generator": "MT19937",
+                         "state": {"key": n["key"].numpy().astype(np.uint32), "pos": n["pos"]},
+                         "has_gauss": n["has_gauss"], "gauss": n["gauss"]})
+    v, s, g = state["python"]
+    random.setstate((v, tuple(s), g))
+    if "cuda" in state and torch.cuda.is_available() and len(state["cuda"]) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all(state["cuda"])

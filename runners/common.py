@@ -1,0 +1,85 @@
+"""Shared plumbing of the evaluation / deployment command-line tools: user errors.
+
+A problem the user can fix (a missing or corrupt file, a checkpoint or motion that does
+not fit) prints one line ``<prog>: error: <message>`` to stderr and exits with status 2,
+no traceback (the convention of ``mugen-train``). This module imports neither torch nor
+mujoco, so ``mugen-deploy`` can use it on a robot computer.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+EXIT_USAGE = 2
+
+
+class UserError(Exception):
+    """A problem with the command line, files or data that the user can fix."""
+
+
+def _user_error_types() -> tuple[type[BaseException], ...]:
+    """UserError, FileNotFoundError and the package's own error types that are already
+    imported (importing them here would pull torch into ``mugen-deploy``)."""
+    types: list[type[BaseException]] = [UserError, FileNotFoundError, IsADirectoryError, PermissionError]
+    for module, names in (("mugen_rl.runner", ["CheckpointError"]), ("mugen_rl.config", ["ConfigError"]),
+                          ("mugen_gym.tasks", ["UnknownTaskError"]), ("mugen_gym.motion.clip", ["MotionFormatError"]),
+                          ("mugen_gym.robot", ["RobotDescriptionError"]),
+                          ("mugen_gym.deploy.sim2sim", ["DeployError"]),
+                          ("mugen_gym.deploy.reference", ["ReferenceFormatError"])):
+        mod = sys.modules.get(module)
+        types += [getattr(mod, n) for n in names if mod is not None and hasattr(mod, n)]
+    return tuple(types)
+
+
+def first_line(err: BaseException) -> str:
+    if isinstance(err, FileNotFoundError) and err.filename and err.strerror:
+        return f"{err.filename}: {err.strerror}"
+    text = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
+    lines = text.strip().splitlines()
+    return lines[0] if lines else type(err).__name__
+
+
+def run_cli(prog: str, fn: Callable[[], int]) -> int:
+    """Run `fn`; user errors become one line on stderr and exit status 2."""
+    try:
+        return fn()
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # noqa: BLE001 - re-raised unless it is a user error
+        if isinstance(e, _user_error_types()):
+            print(f"{prog}: error: {first_line(e)}", file=sys.stderr)
+            return EXIT_USAGE
+        raise
+
+
+def code_walk(codes: list[int], limit: int = 40) -> str:
+    """Run-length summary of a sequence of code indices: ``12 x8 -> 40 x5 -> ...``."""
+    runs: list[list[int]] = []
+    for c in codes:
+        if runs and runs[-1][0] == c:
+            runs[-1][1] += 1
+        else:
+            runs.append([c, 1])
+    text = " -> ".join(f"{c} x{n}" for c, n in runs[:limit])
+    if len(runs) > limit:
+        text += f" -> ... ({len(runs) - limit} more runs)"
+    return f"{len(runs)} runs over {len(codes)} steps, {len({c for c, _ in runs})} distinct codes: {text}"
+
+
+def task_clip(task_name: str, clip: str, motion_dir: str | None = None):
+    """(MotionClip, split) of a task's clip named by its spec (``walk_straight``, as in
+    `mugen_gym.tasks`) or by its clip name (``walk_straight[0:1590]``)."""
+    from mugen_gym.tasks import get_task
+
+    task = get_task(task_name)
+    for split, specs in (("train", task.train_motions), ("test", task.test_motions)):
+        if clip in specs:
+            return task.clips(split, motion_dir)[specs.index(clip)], split
+    for split, specs in (("train", task.train_motions), ("test", task.test_motions)):
+        for c in task.clips(split, motion_dir) if specs else []:
+            if c.name == clip:
+                return c, split
+    raise UserError(f"task {task_name!r} has no clip {clip!r}; its clips: "
+                    f"{', '.join(task.train_motions + task.test_motions)}")

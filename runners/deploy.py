@@ -1,0 +1,135 @@
+"""``mugen-deploy``: sim2sim of an exported ONNX policy on a G1 MJCF (`mugen_gym.deploy.sim2sim`).
+
+    mugen-deploy --onnx policy.onnx (--motion FILE [--clip NAME] | --task T --clip NAME)
+                 [--model PATH] [--seconds S] [--interp-seconds S] [--no-band]
+                 [--armature motors|model] [--viewer] [--json OUT.json]
+                 [--save-reference OUT.npz] [--motion-dir DIR]
+
+``--motion`` takes a reference file (``mugen-reference-1`` ``.npz``, read with numpy
+alone), a MuGen motion library ``.npz`` (with ``--clip``, default its first clip) or a
+LAFAN1 G1 ``.csv``; ``--task T --clip NAME`` takes a clip of a task's train or test
+motions. The last three are turned into a reference by our `MotionLibrary` (this needs
+torch; ``--save-reference`` keeps the result for a robot computer without it).
+``--model`` is our MJCF by default; e.g. ``../shared/robots/unitree_g1/g1_23dof.xml``
+for Unitree's official one (the sim2sim gap). Prints SR, MJRE, MVE. User errors: one
+line, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+from runners.common import UserError, code_walk, run_cli, task_clip
+
+PROG = "mugen-deploy"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="Run an exported MuGen policy in MuJoCo like on the robot.")
+    p.add_argument("--onnx", required=True, help="the policy of mugen-export")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--motion", help="reference .npz, motion library .npz or LAFAN1 G1 .csv")
+    src.add_argument("--task", help="take --clip from this task's motions")
+    p.add_argument("--clip", help="clip name (a motion library's or a task's)")
+    p.add_argument("--model", help="robot MJCF (default: ours; e.g. ../shared/robots/unitree_g1/g1_23dof.xml)")
+    p.add_argument("--seconds", type=float, help="track at most this long (default: the whole clip)")
+    p.add_argument("--interp-seconds", type=float, default=1.0, help="standing pose -> first frame (default 1 s)")
+    p.add_argument("--no-band", action="store_true", help="no elastic band holding the pelvis during interpolation")
+    p.add_argument("--armature", choices=["motors", "model"], default="motors",
+                   help="joint armature: the motors' where the model has none (default), or the model's")
+    p.add_argument("--viewer", action="store_true", help="watch it in MuJoCo's viewer, real time (needs a display)")
+    p.add_argument("--json", metavar="OUT.json", help="write the result as JSON")
+    p.add_argument("--save-reference", metavar="OUT.npz", help="write the reference used (numpy-only format)")
+    p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
+    return p
+
+
+def load_motion(args):
+    """The `Reference` the arguments name (torch only for libraries, CSVs and tasks)."""
+    from mugen_gym.deploy.reference import is_reference_file, load_reference
+
+    if args.motion and args.motion.endswith(".npz") and is_reference_file(args.motion):
+        if args.clip:
+            ref = load_reference(args.motion)
+            if args.clip != ref.name:
+                raise UserError(f"{args.motion} holds the clip {ref.name!r}, not {args.clip!r}")
+        return load_reference(args.motion)
+    from mugen_gym.deploy.reference import reference_from_library
+    from mugen_gym.motion.library import MotionLibrary, default_cache_dir
+    from mugen_gym.robot import Robot
+
+    robot = Robot.default()
+    if args.motion:
+        if not os.path.isfile(args.motion):
+            raise FileNotFoundError(2, "motion file not found", args.motion)
+        if args.motion.endswith(".npz"):
+            lib = MotionLibrary.load(args.motion)
+        elif args.motion.endswith(".csv"):
+            from mugen_gym.motion.csv_io import load_lafan1_csv
+
+            lib = MotionLibrary.from_clips([load_lafan1_csv(args.motion)], robot, cache_dir=default_cache_dir())
+        else:
+            raise UserError(f"{args.motion}: expected a reference / motion library .npz or a LAFAN1 G1 .csv")
+        clip = args.clip or lib.names[0]
+    else:
+        if not args.clip:
+            raise UserError("--task needs --clip NAME")
+        found, _ = task_clip(args.task, args.clip, args.motion_dir)
+        lib = MotionLibrary.from_clips([found], robot, cache_dir=default_cache_dir())
+        clip = found.name
+    if clip not in lib.names:
+        raise UserError(f"no clip {clip!r} in {args.motion}; it has: {', '.join(lib.names)}")
+    return reference_from_library(lib, clip)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mugen_gym.deploy.sim2sim import DeployConfig, OnnxPolicy, Sim2Sim, run_viewer_loop
+
+    if args.seconds is not None and args.seconds <= 0:
+        raise UserError(f"--seconds must be positive, got {args.seconds}")
+    if args.viewer and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
+                                                                  or os.environ.get("WAYLAND_DISPLAY")):
+        raise UserError("--viewer needs a display (DISPLAY is not set); run without it for the numbers")
+    policy = OnnxPolicy(args.onnx)
+    ref = load_motion(args)
+    if args.save_reference:
+        ref.save(args.save_reference)
+        print(f"{PROG}: wrote {args.save_reference}")
+    cfg = DeployConfig(seconds=args.seconds, interp_seconds=args.interp_seconds, band=not args.no_band,
+                       armature=args.armature)
+    sim = Sim2Sim(policy, ref, args.model, cfg)
+    print(f"{PROG}: {ref.name} ({ref.num_frames} frames) on {sim.model_path}: PD {1 / cfg.pd_dt:.0f} Hz, "
+          f"policy {1 / (cfg.pd_dt * cfg.decimation):.0f} Hz, {cfg.interp_seconds:g} s interpolation"
+          + "".join(f"; {n}" for n in sim.notes), flush=True)
+    result = run_viewer_loop(sim) if args.viewer else sim.run()
+    fps = 1 / (cfg.pd_dt * cfg.decimation)
+    fell = "no fall" if result.success else (f"fell after {result.tracked_steps / fps:.2f} s of tracking"
+                                            if result.tracked_steps else "fell during the interpolation")
+
+    def f(v):
+        return "-" if not math.isfinite(v) else f"{v:.4f}"
+
+    print(f"{PROG}: SR {result.SR:.0f} ({fell}), tracked {result.tracked_steps}/{result.total_steps} steps, "
+          f"MJRE {f(result.MJRE)} rad, MVE {f(result.MVE)} m/s")
+    if result.codes:
+        print(f"{PROG}: codes {code_walk(result.codes)}")
+    if args.json:
+        d = result.to_dict()
+        d = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+        with open(args.json, "w") as fh:
+            json.dump(d, fh, indent=2)
+        print(f"{PROG}: wrote {args.json}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_cli(PROG, lambda: run(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,153 @@
+"""``mugen-eval``: SR, MJRE and MVE of a checkpoint by the paper's protocol (Tab. baseline).
+
+    mugen-eval --checkpoint PATH [--task T] [--role student|teacher] [--motions FILE ...]
+               [--num-envs N] [--seed S] [--json OUT.json] [--markdown OUT.md] [--plot DIR]
+               [--motion-dir DIR] [--sets seen unseen] [--max-frames N] [--name NAME]
+               [--no-randomization]
+
+Each clip is tracked by N envs (default 64; the paper uses 1024), each with its own
+domain-randomization draw, from frame 0 to the clip's end, no reset noise, no resets
+(`mugen_rl.evaluation`). Sets: ``seen`` are the motions the checkpoint was trained on
+(``--task``'s train motions, else the checkpoint's ``motion_lib``, else its task's);
+``unseen`` are ``--motions`` (LAFAN1 G1 CSVs or MuGen motion libraries, ``.npz``), else
+the task's test motions. Prints a table; ``--json``, ``--markdown`` (the paper's Tab.
+baseline layout) and ``--plot`` (PNG charts) write files. User errors: one line, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from runners.common import UserError, run_cli
+
+PROG = "mugen-eval"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from mugen_rl.evaluation import DEFAULT_NUM_ENVS, PAPER_NUM_ENVS
+
+    p = argparse.ArgumentParser(prog=PROG, description="Evaluate a MuGen checkpoint (SR, MJRE, MVE).")
+    p.add_argument("--checkpoint", required=True, help="a model_<iter>.pt of mugen-train")
+    p.add_argument("--task", help="task whose train (seen) / test (unseen) motions to use (default: the checkpoint's)")
+    p.add_argument("--role", choices=["student", "teacher"], default="student", help="policy to evaluate")
+    p.add_argument("--motions", nargs="+", metavar="FILE", help="unseen motions: LAFAN1 G1 .csv or motion library .npz")
+    p.add_argument("--num-envs", type=int, default=DEFAULT_NUM_ENVS,
+                   help=f"envs per clip (default {DEFAULT_NUM_ENVS}; the paper uses {PAPER_NUM_ENVS})")
+    p.add_argument("--seed", type=int, default=0, help="seed of the randomization draws (clip i uses seed + i)")
+    p.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")
+    p.add_argument("--markdown", metavar="OUT.md", help="write the paper's Tab. baseline row as Markdown")
+    p.add_argument("--plot", metavar="DIR", help="write per-clip charts, a joint-error heat map, code usage (PNG)")
+    p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
+    p.add_argument("--sets", nargs="+", choices=["seen", "unseen"], default=["seen", "unseen"],
+                   help="which motion sets to evaluate (default both)")
+    p.add_argument("--max-frames", type=int, help="cut clips to N frames (a quick check, not the paper's protocol)")
+    p.add_argument("--name", help="model name in the Markdown row (default: algo, role, iteration)")
+    p.add_argument("--no-randomization", action="store_true", help="no domain randomization (diagnostics)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_cli(PROG, lambda: run(args))
+
+
+def motion_sets(args, policy) -> dict[str, tuple]:
+    """{"seen": (MotionLibrary, source), "unseen": ...} as the module docstring says."""
+    from mugen_gym.motion.library import MotionLibrary
+    from mugen_gym.robot import Robot
+    from mugen_gym.tasks import get_task
+    from mugen_rl.evaluation import load_motion_files
+
+    robot = Robot.default()
+    cfg = policy.config
+    task_name = args.task or cfg.get("task")
+    task = get_task(task_name) if task_name else None
+    motion_dir = args.motion_dir or cfg.get("motion_dir")
+    sets = {}
+    if "seen" in args.sets:
+        if args.task or not cfg.get("motion_lib"):
+            if task is None:
+                raise UserError(f"{args.checkpoint} names no task: pass --task T")
+            sets["seen"] = (task.build_library(robot, motion_dir=motion_dir, split="train"),
+                            f"task {task.name} train motions")
+        else:
+            path = cfg["motion_lib"]
+            if not os.path.isfile(path):
+                raise UserError(f"the checkpoint was trained on the motion library {path}, which is not there; "
+                                f"pass --task T to evaluate on a task's train motions")
+            sets["seen"] = (MotionLibrary.load(path), f"training motion library {path}")
+    if "unseen" in args.sets:
+        if args.motions:
+            sets["unseen"] = (load_motion_files(args.motions, robot), "files " + ", ".join(args.motions))
+        elif task is not None and task.test_motions:
+            sets["unseen"] = (task.build_library(robot, motion_dir=motion_dir, split="test"),
+                              f"task {task.name} test motions")
+        elif args.sets == ["unseen"]:
+            raise UserError(f"no unseen motions: task {task_name!r} has no test motions; pass --motions FILE ...")
+    return sets
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.num_envs < 1:
+        raise UserError(f"--num-envs must be positive, got {args.num_envs}")
+    if args.max_frames is not None and args.max_frames < 2:
+        raise UserError(f"--max-frames must be at least 2, got {args.max_frames}")
+    from rich.console import Console
+
+    from mugen_rl.evaluation import evaluate, load_policy, markdown_table, plot_report, rich_table, write_json
+
+    policy = load_policy(args.checkpoint, args.role)
+    sets = motion_sets(args, policy)
+    console = Console()
+    if not console.is_terminal:
+        console = Console(width=120)  # logs: room for clip names
+    total = sum(min(int(n), args.max_frames or int(n)) - 1 for lib, _ in sets.values() for n in lib.clip_length)
+    clips = sum(lib.num_clips for lib, _ in sets.values())
+    print(f"{PROG}: {policy.role} of {args.checkpoint}: {clips} clips, {args.num_envs} envs each, "
+          f"{total} control steps", file=sys.stderr, flush=True)
+    with _progress(console, total) as on_step:
+        report = evaluate(policy, sets, args.num_envs, args.seed, args.max_frames, not args.no_randomization,
+                          on_step)
+    console.print(rich_table(report))
+    if args.json:
+        write_json(report, args.json)
+        print(f"{PROG}: wrote {args.json}")
+    if args.markdown:
+        name = args.name or f"{policy.config.get('algo')} {policy.role} (it {policy.iteration})"
+        os.makedirs(os.path.dirname(os.path.abspath(args.markdown)), exist_ok=True)
+        with open(args.markdown, "w") as f:
+            f.write(markdown_table(report, name))
+        print(f"{PROG}: wrote {args.markdown}")
+    if args.plot:
+        for path in plot_report(report, args.plot):
+            print(f"{PROG}: wrote {path}")
+    return 0
+
+
+class _progress:
+    """A rich progress bar over control steps on a terminal; nothing otherwise."""
+
+    def __init__(self, console, total: int):
+        self.console, self.total, self.bar = console, total, None
+
+    def __enter__(self):
+        if not self.console.is_terminal:
+            return None
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                            console=self.console, transient=True)
+        self.bar.__enter__()
+        task = self.bar.add_task("evaluating", total=self.total)
+        return lambda clip, step: self.bar.update(task, advance=1, description=clip)
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.__exit__(*exc)
+        return False
+
+
+if __name__ == "__main__":
+    sys.exit(main())

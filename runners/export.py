@@ -1,0 +1,232 @@
+"""``mugen-export``: the student policy, with its history handling, as an ONNX file.
+
+    mugen-export --checkpoint PATH --out policy.onnx [--opset N]
+
+The graph (dynamic batch dimension B; #HS = the checkpoint's student history):
+
+| input | shape | content |
+|---|---|---|
+| ``frame`` | (B, 52) | the current proprioception (layout below) |
+| ``goal`` | (B, 55) | the next reference frame (layout below) |
+| ``history`` | (B, #HS, 52) | the previous frames, oldest first |
+
+| output | shape | content |
+|---|---|---|
+| ``action`` | (B, 23) | the deterministic action (the policy mean) |
+| ``next_history`` | (B, #HS, 52) | ``history[:, 1:] + frame``: feed it back next step |
+| ``code`` | (B,) int64 | the codebook index chosen (VQ checkpoints only) |
+
+PD targets are ``default_joint_pos + action_scale * action``. At start, fill the history
+with the first frame (the env does so at reset). The networks take raw observations
+(the policy has no input normalization), so nothing else happens outside the graph.
+Everything a deployment needs (joint order, default pose, action scale, gains, effort
+limits, control rate, observation layout, history length, frames, format version) is
+embedded in the ONNX ``metadata_props`` (JSON values) and written beside it as
+``<out>.json``. User errors: one line, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import logging
+import os
+import sys
+import tempfile
+import warnings
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from runners.common import UserError, run_cli
+
+PROG = "mugen-export"
+FORMAT = "mugen-onnx-policy-1"
+
+#: The student's observation layout (`mugen_gym.observations`), name -> size, in order.
+FRAME_LAYOUT = (("projected_gravity", 3), ("base_ang_vel", 3), ("joint_pos_rel", 23), ("joint_vel", 23))
+GOAL_LAYOUT = (("ref_joint_pos_rel", 23), ("ref_joint_vel", 23), ("ref_root_lin_vel_local", 3),
+               ("ref_root_ang_vel_local", 3), ("ref_projected_gravity", 3))
+OBS_MEANING = {
+    "projected_gravity": "unit gravity vector (0, 0, -1) in the pelvis frame, from the IMU (pelvis) quaternion",
+    "base_ang_vel": "pelvis angular velocity in the pelvis frame (rad/s), the gyro",
+    "joint_pos_rel": "joint positions minus default_joint_pos (rad), joint_names order",
+    "joint_vel": "joint velocities (rad/s)",
+    "ref_joint_pos_rel": "the next reference frame's joint positions minus default_joint_pos",
+    "ref_joint_vel": "the next reference frame's joint velocities (backward differences at control_dt)",
+    "ref_root_lin_vel_local": "reference pelvis linear velocity in the reference's own pelvis frame (m/s)",
+    "ref_root_ang_vel_local": "reference pelvis angular velocity in the reference's own pelvis frame (rad/s)",
+    "ref_projected_gravity": "unit gravity in the reference's pelvis frame",
+}
+
+
+def _slices(layout) -> dict[str, list[int]]:
+    out, i = {}, 0
+    for name, n in layout:
+        out[name] = [i, i + n]
+        i += n
+    return out
+
+
+class OnnxStudent(nn.Module):
+    """(frame, goal, history) -> (action, next_history[, code]) of a student `LatentPolicy`.
+
+    The same computation as `LatentPolicy.forward` in eval mode; the VQ nearest-code
+    search is written as explicit squared distances (``torch.cdist`` has no ONNX export).
+    """
+
+    def __init__(self, policy: nn.Module, vq: bool):
+        super().__init__()
+        self.policy, self.vq = policy, vq
+
+    def forward(self, frame: Tensor, goal: Tensor, history: Tensor):
+        frames = torch.cat([history, frame.unsqueeze(1)], dim=1)
+        state = frames.flatten(1)
+        e_s, h = self.policy.encode(state, goal)
+        if self.vq:
+            cb = self.policy.bottleneck.codebook
+            dist = (h * h).sum(-1, keepdim=True) - 2.0 * h @ cb.t() + (cb * cb).sum(-1)
+            code = dist.argmin(-1)
+            zq = cb[code]
+        else:
+            zq, _, _ = self.policy.bottleneck(h, update=False)
+        mean, _ = self.policy.decode(state, zq, e_s)
+        if self.vq:
+            return mean, frames[:, 1:], code
+        return mean, frames[:, 1:]
+
+
+def policy_metadata(loaded, robot=None) -> dict:
+    """Everything a deployment needs, JSON-able (see the module docstring)."""
+    from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM
+    from mugen_gym.robot import DEFAULT_ROOT_HEIGHT, FOOT_LIKE_BODIES, Robot
+
+    robot = robot or Robot.default()
+    env = loaded.config["env"]
+    assert sum(n for _, n in FRAME_LAYOUT) == STUDENT_FRAME_DIM and sum(n for _, n in GOAL_LAYOUT) == STUDENT_GOAL_DIM
+    vq = loaded.codebook is not None
+    lst = lambda a: [float(x) for x in np.asarray(a)]  # noqa: E731
+    return {
+        "format": FORMAT,
+        "joint_names": list(robot.joint_names),
+        "default_joint_pos": lst(robot.default_joint_pos),
+        "default_root_height": DEFAULT_ROOT_HEIGHT,
+        "action_scale": lst(robot.action_scale),
+        "action_clip": float(env["action_clip"]),
+        "kp": lst(robot.kp),
+        "kd": lst(robot.kd),
+        "effort_limit": lst(robot.effort_limit),
+        "armature": lst(robot.armature),
+        "joint_lower": lst(robot.joint_lower),
+        "joint_upper": lst(robot.joint_upper),
+        "pd_law": "q_target = default_joint_pos + action_scale * clip(action, -action_clip, action_clip); "
+                  "tau = clip(kp * (q_target - q) - kd * qd, -effort_limit, effort_limit)",
+        "control_dt": float(env["control_dt"]),
+        "control_rate_hz": round(1.0 / float(env["control_dt"]), 6),
+        "history_length": int(loaded.student_history),
+        "history_order": "oldest first; next_history = history[1:] + [frame]; at start fill it with the first frame",
+        "observation": {"frame_dim": STUDENT_FRAME_DIM, "goal_dim": STUDENT_GOAL_DIM,
+                        "frame": _slices(FRAME_LAYOUT), "goal": _slices(GOAL_LAYOUT), "meaning": OBS_MEANING,
+                        "gravity_frame": "pelvis (IMU) frame", "ang_vel_frame": "pelvis (IMU) frame",
+                        "goal_frame": "the reference frame after the current one (t + 1)",
+                        "normalization": "none: raw values"},
+        "inputs": {"frame": ["B", STUDENT_FRAME_DIM], "goal": ["B", STUDENT_GOAL_DIM],
+                   "history": ["B", int(loaded.student_history), STUDENT_FRAME_DIM]},
+        "outputs": {"action": ["B", robot.num_joints],
+                    "next_history": ["B", int(loaded.student_history), STUDENT_FRAME_DIM],
+                    **({"code": ["B"]} if vq else {})},
+        "termination": {"height": float(env["termination_height"]),
+                        "bodies": [b for b in robot.body_names if b not in FOOT_LIKE_BODIES],
+                        "rule": "fallen when any of these bodies is below height (m)"},
+        "source": {"checkpoint": os.path.abspath(loaded.path), "iteration": loaded.iteration,
+                   "algo": loaded.config.get("algo"), "bottleneck": loaded.bottleneck, "num_codes": loaded.num_codes,
+                   "task": loaded.config.get("task")},
+    }
+
+
+def export_onnx(checkpoint: str, out: str, opset: int = 18) -> dict:
+    """Write ``out`` (ONNX, metadata embedded) and ``<out>.json``; returns the metadata."""
+    import onnx
+
+    from mugen_rl.evaluation import load_policy
+
+    loaded = load_policy(checkpoint, "student")
+    meta = policy_metadata(loaded)
+    module = OnnxStudent(loaded.alg.student, loaded.codebook is not None).eval()
+    hs = loaded.student_history
+    b = 2
+    args = (torch.zeros(b, 52), torch.zeros(b, 55), torch.zeros(b, hs, 52))
+    outputs = ["action", "next_history"] + (["code"] if loaded.codebook is not None else [])
+    batch = torch.export.Dim("batch", min=1)
+    folder = os.path.dirname(os.path.abspath(out))
+    os.makedirs(folder, exist_ok=True)
+    quiet = io.StringIO()
+    with torch.no_grad(), warnings.catch_warnings(), contextlib.redirect_stdout(quiet), _quiet_loggers():
+        warnings.simplefilter("ignore")
+        program = torch.onnx.export(module, args, None, input_names=["frame", "goal", "history"],
+                                    output_names=outputs, dynamo=True, opset_version=opset, external_data=False,
+                                    dynamic_shapes={"frame": {0: batch}, "goal": {0: batch}, "history": {0: batch}})
+    model = program.model_proto
+    for key, value in meta.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, json.dumps(value)
+    model.producer_name = "mugen-export"
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp_", suffix=".onnx")
+    os.close(fd)
+    try:
+        onnx.save(model, tmp)
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    with open(sidecar_path(out), "w") as f:
+        json.dump(meta, f, indent=2)
+    return meta
+
+
+def sidecar_path(onnx_path: str) -> str:
+    root, _ = os.path.splitext(onnx_path)
+    return root + ".json"
+
+
+@contextlib.contextmanager
+def _quiet_loggers():
+    names = ["torch.onnx", "torch.export", "torch._dynamo", "torch.fx", "onnxscript", "torch._subclasses"]
+    loggers = [logging.getLogger(n) for n in names]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        for lg, lv in zip(loggers, levels):
+            lg.setLevel(lv)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="Export a checkpoint's student policy to ONNX.")
+    p.add_argument("--checkpoint", required=True, help="a model_<iter>.pt of mugen-train")
+    p.add_argument("--out", required=True, help="the ONNX file to write (metadata also in <out>.json)")
+    p.add_argument("--opset", type=int, default=18, help="ONNX opset (default 18)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+
+    def run() -> int:
+        if not args.out.endswith(".onnx"):
+            raise UserError(f"--out must name a .onnx file, got {args.out}")
+        meta = export_onnx(args.checkpoint, args.out, args.opset)
+        print(f"{PROG}: wrote {args.out} (history {meta['history_length']} frames, "
+              f"{meta['control_rate_hz']:g} Hz) and {sidecar_path(args.out)}")
+        return 0
+
+    return run_cli(PROG, run)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,258 @@
+"""``mugen-train``: train MuGen on a task (paper Alg. 1) and write a run directory.
+
+    mugen-train --task g1_walk [--num-envs N] [--max-iterations N] [--seed S]
+                [--device cpu|cuda] [--run-name X] [--resume PATH|latest]
+                [--log-dir DIR] [--motion-dir DIR] [--motion-lib FILE] [--config FILE.json]
+
+A run directory ``<log-dir>/<task>/<timestamp>[_<run-name>]`` holds ``config.json`` (the
+resolved config), TensorBoard events, checkpoints ``model_<iter>.pt`` (``iter`` = completed
+iterations) and ``curves.png``. ``--max-iterations`` is the total the run should reach:
+``--resume`` continues a run in its own directory (``latest``: the newest checkpoint of
+the newest run of the task) up to that total. ``--config`` merges a JSON file shaped like
+``config.json`` (any subset of its keys, ``env`` included) over the task's defaults.
+Errors a user can fix print one line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import glob
+import json
+import os
+import random
+import re
+import sys
+
+import numpy as np
+import torch
+
+EXIT_USAGE = 2
+
+
+class UserError(Exception):
+    """A problem with the command line, files or data that the user can fix."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mugen-train", description="Train a MuGen teacher-student controller.")
+    p.add_argument("--task", required=True, help="task name (mugen_gym.tasks), e.g. g1_walk")
+    p.add_argument("--num-envs", type=int, help="parallel envs (default: the task's config)")
+    p.add_argument("--max-iterations", type=int, help="total iterations the run should reach")
+    p.add_argument("--seed", type=int, help="random seed")
+    p.add_argument("--device", choices=["cpu", "cuda"], help="torch device of the networks")
+    p.add_argument("--run-name", help="suffix of the run directory name")
+    p.add_argument("--resume", metavar="PATH|latest", help="continue from a checkpoint, or the newest one")
+    p.add_argument("--log-dir", default="runs", help="root of run directories (default: runs/)")
+    p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
+    p.add_argument("--motion-lib", help="a saved MotionLibrary .npz to train on instead of the task's motions")
+    p.add_argument("--config", help="JSON file of config overrides (same shape as a run's config.json)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from mugen_gym.motion.clip import MotionFormatError
+    from mugen_gym.tasks import UnknownTaskError
+    from mugen_rl.config import ConfigError
+    from mugen_rl.runner import CheckpointError
+
+    try:
+        return run(args)
+    except (UserError, ConfigError, CheckpointError, UnknownTaskError, MotionFormatError, FileNotFoundError) as e:
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        print(f"mugen-train: error: {msg}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("mugen-train: interrupted (the last completed iteration was checkpointed)", file=sys.stderr)
+        return 130
+
+
+def run(args: argparse.Namespace) -> int:
+    from mugen_gym.tasks import get_task
+    from mugen_rl.config import deep_merge, default_config, resolve_config, validate_config
+    from mugen_rl.runner import MuGenRunner, load_checkpoint
+
+    get_task(args.task)  # unknown task: a clear error before anything else
+    file_overrides = _read_json(args.config) if args.config else {}
+    cli = {k: v for k, v in {"num_envs": args.num_envs, "max_iterations": args.max_iterations, "seed": args.seed,
+                              "device": args.device, "run_name": args.run_name, "motion_dir": args.motion_dir,
+                              "motion_lib": args.motion_lib}.items() if v is not None}
+    resume_path = None
+    if args.resume:
+        resume_path = find_latest_checkpoint(args.log_dir, args.task) if args.resume == "latest" else args.resume
+        ckpt = load_checkpoint(resume_path)
+        if ckpt["config"].get("task") != args.task:
+            raise UserError(f"{resume_path} is a checkpoint of task {ckpt['config'].get('task')!r}, not {args.task!r}")
+        # defaults first: keys added since the checkpoint was written get their default values
+        cfg = validate_config(deep_merge(deep_merge(deep_merge(default_config(), ckpt["config"]), file_overrides),
+                                         cli))
+        run_dir = os.path.dirname(os.path.abspath(resume_path))
+    else:
+        cfg = resolve_config(args.task, file_overrides, cli)
+        run_dir = None
+    if cfg["device"].startswith("cuda") and not torch.cuda.is_available():
+        raise UserError("--device cuda: no CUDA device is available")
+
+    seed_everything(cfg["seed"])
+    env = make_env(cfg)  # before the run dir: a missing motion set leaves nothing behind
+    try:
+        run_dir = run_dir or make_run_dir(args.log_dir, args.task, cfg["run_name"])
+        with open(os.path.join(run_dir, "config.json"), "w") as f:
+            json.dump(cfg, f, indent=2)
+        print(f"mugen-train: task {args.task}, run dir {run_dir}", flush=True)
+        runner = MuGenRunner(env, cfg, log_dir=run_dir, device=cfg["device"])
+        if resume_path:
+            runner.load(resume_path)
+            print(f"mugen-train: resumed {resume_path} at iteration {runner.current_learning_iteration}", flush=True)
+        remaining = cfg["max_iterations"] - runner.current_learning_iteration
+        if remaining <= 0:
+            print(f"mugen-train: already at iteration {runner.current_learning_iteration} "
+                  f"(max_iterations {cfg['max_iterations']}); nothing to do", flush=True)
+            return 0
+        display = make_display(runner.current_learning_iteration, cfg["max_iterations"], sys.stdout.isatty())
+        runner.on_iteration = display.update
+        with display:
+            runner.learn(remaining)
+        print(f"mugen-train: done, {runner.current_learning_iteration} iterations; checkpoint "
+              f"{os.path.join(run_dir, f'model_{runner.current_learning_iteration}.pt')}", flush=True)
+        return 0
+    finally:
+        env.close()
+
+
+# ---------------------------------------------------------------------- helpers
+def _read_json(path: str) -> dict:
+    if not os.path.isfile(path):
+        raise UserError(f"config file not found: {path}")
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except json.JSONDecodeError as e:
+        raise UserError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: a config file must hold a JSON object")
+    return data
+
+
+def make_run_dir(log_root: str, task: str, run_name: str) -> str:
+    stamp = datetime.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+    name = f"{stamp}_{run_name}" if run_name else stamp
+    base = os.path.join(os.path.abspath(log_root), task, name)
+    path, k = base, 1
+    while os.path.exists(path):
+        path, k = f"{base}-{k}", k + 1
+    os.makedirs(path)
+    return path
+
+
+def _checkpoint_iteration(path: str) -> int:
+    m = re.fullmatch(r"model_(\d+)\.pt", os.path.basename(path))
+    return int(m.group(1)) if m else -1
+
+
+def find_latest_checkpoint(log_root: str, task: str) -> str:
+    """The newest checkpoint (highest iteration) of the newest run (by name: timestamps) with one."""
+    task_dir = os.path.join(log_root, task)
+    runs = sorted(d for d in glob.glob(os.path.join(task_dir, "*")) if os.path.isdir(d))
+    for run in reversed(runs):
+        ckpts = [c for c in glob.glob(os.path.join(run, "model_*.pt")) if _checkpoint_iteration(c) >= 0]
+        if ckpts:
+            return max(ckpts, key=_checkpoint_iteration)
+    raise UserError(f"--resume latest: no checkpoint of task {task!r} under {task_dir}")
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    if torch.cuda.is_available():
+        torch.cuda.manual_seed_all(seed)
+
+
+def make_env(cfg: dict):
+    """The task's vector env behind rsl-rl's VecEnv contract (MuJoCo runs on the CPU)."""
+    from mugen_gym.env import EnvConfig, MuGenG1TrackingVecEnv
+    from mugen_gym.motion.library import MotionLibrary
+    from mugen_gym.rsl_rl_env import RslRlVecEnv
+
+    lib = MotionLibrary.load(cfg["motion_lib"]) if cfg["motion_lib"] else None
+    if lib is None:
+        print(f"mugen-train: loading the motions of {cfg['task']} (built and cached on a task's first use)",
+              flush=True)
+    env = MuGenG1TrackingVecEnv(num_envs=cfg["num_envs"], task=cfg["task"], cfg=EnvConfig.from_dict(cfg["env"]),
+                                motion_lib=lib, motion_dir=cfg["motion_dir"])
+    return RslRlVecEnv(env)
+
+
+class PlainDisplay:
+    """One log line per iteration (stdout is not a terminal)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def update(self, summary: dict) -> None:
+        from mugen_rl.runner import format_summary
+
+        print(format_summary(summary), flush=True)
+
+
+class RichDisplay:
+    """A progress bar and a table of the latest iteration's numbers (rich.live)."""
+
+    COLUMNS = [("steps/s", "Perf/total_fps", "{:.0f}"), ("WM", "Loss/world_model", "{:.2f}"),
+               ("WM h24", "WorldModel/error_h24", "{:.2f}"), ("teacher", "Loss/teacher", "{:.3f}"),
+               ("student", "Loss/student", "{:.3f}"), ("SR", "Episode/survival", "{:.2f}"),
+               ("MJRE", "Episode/mjre", "{:.3f}"), ("codes", "Codebook/perplexity", "{:.0f}")]
+
+    def __init__(self, start: int, total: int):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+            TimeRemainingColumn
+
+        self.progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                 TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn())
+        self.task = self.progress.add_task("iterations", total=total, completed=start)
+        self.live = None
+        self._table = None
+
+    def __enter__(self):
+        from rich.console import Group
+        from rich.live import Live
+
+        self.live = Live(Group(self.progress), refresh_per_second=4)
+        self.live.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self.live.__exit__(*exc)
+
+    def update(self, summary: dict) -> None:
+        import math
+
+        from rich.console import Group
+        from rich.table import Table
+
+        s = summary["scalars"]
+        table = Table(show_edge=False, pad_edge=False)
+        table.add_column("stage")
+        table.add_column("P")
+        for name, _, _ in self.COLUMNS:
+            table.add_column(name, justify="right")
+        cells = []
+        for _, key, fmt in self.COLUMNS:
+            v = s.get(key)
+            cells.append("-" if v is None or not math.isfinite(v) else fmt.format(v))
+        table.add_row(summary["stage"], f"{summary['teacher_prob']:.2f}", *cells)
+        self.progress.update(self.task, completed=summary["it"] + 1, description=f"iteration {summary['it'] + 1}")
+        self.live.update(Group(self.progress, table))
+
+
+def make_display(start: int, total: int, tty: bool):
+    return RichDisplay(start, total) if tty else PlainDisplay()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,228 @@
+"""Behaviour of mugen_rl.algorithm: schedule, stage updates, gradient paths, policy mixing."""
+
+import copy
+
+import pytest
+import torch
+from conftest import tiny_train_config
+
+from mugen_gym.kinematics import BodyState
+from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM, teacher_goal, teacher_state
+from mugen_rl.algorithm import MuGen, NonFiniteGradientError, stage_of, teacher_probability
+from mugen_rl.config import ConfigError, deep_merge, default_config, resolve_config, validate_config
+from mugen_rl.runner import MuGenRunner
+
+MS = (10, 20, 30)
+
+
+def tiny_alg(**algorithm) -> MuGen:
+    cfg = validate_config(deep_merge(default_config(), tiny_train_config(algorithm={
+        **tiny_train_config()["algorithm"], **algorithm})))
+    return MuGen((TEACHER_FRAME_DIM, TEACHER_FRAME_DIM), (6 * STUDENT_FRAME_DIM, STUDENT_GOAL_DIM), 23, cfg)
+
+
+@pytest.fixture(scope="module")
+def filled_runner(robot, tiny_library):
+    """A runner whose buffer holds 12 steps of 4 envs, algorithm initialized."""
+    from mugen_gym.env import MuGenG1TrackingVecEnv
+    from mugen_gym.rsl_rl_env import RslRlVecEnv
+
+    env = RslRlVecEnv(MuGenG1TrackingVecEnv(num_envs=4, motion_lib=tiny_library, robot=robot))
+    torch.manual_seed(0)
+    runner = MuGenRunner(env, tiny_train_config())
+    runner.collect(12, 1.0)
+    runner.alg.initialize(runner.buffer.sample(64, 2))
+    yield runner
+    env.close()
+
+
+def snapshot(module: torch.nn.Module) -> dict:
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}
+
+
+def changed(before: dict, module: torch.nn.Module) -> set[str]:
+    return {k for k, v in module.state_dict().items() if not torch.equal(before[k], v)}
+
+
+# ------------------------------------------------------------------ schedule
+def test_teacher_probability_hand_values():
+    expected = {0: 1.0, 9: 1.0, 10: 1.0, 19: 1.0, 20: 1.0, 21: 0.9, 25: 0.5, 29: 0.1, 30: 0.0, 31: 0.0, 1000: 0.0}
+    for it, p in expected.items():
+        assert teacher_probability(it, MS) == pytest.approx(p), it
+    # the paper's ablation: control jumps to the student at ms2
+    for it, p in {19: 1.0, 20: 0.0, 25: 0.0, 30: 0.0}.items():
+        assert teacher_probability(it, MS, smooth_transition=False) == p, it
+
+
+def test_stage_boundaries_and_updates():
+    stages = {0: "pretrain", 9: "pretrain", 10: "warmup", 19: "warmup", 20: "distill", 29: "distill", 30: "post"}
+    for it, s in stages.items():
+        assert stage_of(it, MS) == s, it
+    assert stage_of(2, (0, 0, 3)) == "distill"  # no pretrain / warmup at all
+    alg = tiny_alg()
+    n = {s: alg.updates_of(s) for s in ("pretrain", "warmup", "distill", "post")}
+    assert n["pretrain"]["world_model"] and n["pretrain"]["teacher"] and not n["pretrain"]["student"]
+    assert all(n["warmup"].values())
+    for s in ("distill", "post"):
+        assert not n[s]["world_model"] and not n[s]["teacher"] and n[s]["student"] and n[s]["prior"]
+    alg.set_stage("distill")
+    assert alg.codebook.frozen
+    alg.set_stage("warmup")
+    assert not alg.codebook.frozen
+
+
+def test_config_bottleneck_by_algo_and_unknown_keys():
+    assert resolve_config("g1_walk")["policy"]["bottleneck"] == "vq"
+    assert resolve_config("g1_walk", {"algo": "mlp"})["policy"]["bottleneck"] == "none"
+    assert resolve_config("g1_walk", {"algo": "vae"})["policy"]["bottleneck"] == "vae"
+    with pytest.raises(ConfigError, match="'algorithm.lr'"):
+        resolve_config("g1_walk", {"algorithm": {"lr": 1.0}})
+    with pytest.raises(ConfigError, match="unknown config key 'env.gravity'"):
+        resolve_config("g1_walk", {"env": {"gravity": 1.0}})
+    with pytest.raises(ConfigError, match="not wired up"):
+        resolve_config("g1_walk", {"algo": "ppo"})
+    env = resolve_config("g1_walk", {"env": {"reset_noise": {"yaw": 0.0}}})["env"]
+    assert env["reset_noise"]["yaw"] == 0.0 and env["reset_noise"]["pos_xy"] == 0.05
+
+
+@pytest.mark.parametrize("algo", ["vae", "mlp"])
+def test_baseline_bottlenecks_train(algo):
+    cfg = validate_config(deep_merge(default_config(), tiny_train_config(algo=algo)))
+    alg = MuGen((TEACHER_FRAME_DIM, TEACHER_FRAME_DIM), (6 * STUDENT_FRAME_DIM, STUDENT_GOAL_DIM), 23, cfg)
+    assert alg.codebook is None and alg.prior is None
+    obs_s = torch.randn(8, 4, 6 * STUDENT_FRAME_DIM + STUDENT_GOAL_DIM)
+    out = alg.update_student({"obs.teacher": torch.randn(8, 4, 2 * TEACHER_FRAME_DIM), "obs.student": obs_s})
+    assert torch.isfinite(torch.tensor(out["student"]))
+
+
+# ------------------------------------------------------------------ data and gradients
+def test_teacher_inputs_are_recomputable_from_recorded_states(filled_runner):
+    """o^T_t = [teacher_state(s_t), teacher_goal(m_{t+1}, s_t)]: what the rollout recomputes."""
+    b = filled_runner.buffer.sample(16, 3)
+    s, m = BodyState.from_dict(b, "state"), BodyState.from_dict(b, "ref")
+    recomputed = torch.cat([teacher_state(s), teacher_goal(m, s)], -1)
+    torch.testing.assert_close(recomputed, b["obs.teacher"], atol=1e-4, rtol=1e-4)
+
+
+def test_teacher_loss_flows_through_frozen_world_model(filled_runner):
+    alg = copy.deepcopy(filled_runner.alg)
+    alg.a = {**alg.a, "beta_commit": 0.0, "beta_smooth": 0.0, "beta_l2": 0.0}  # L_rec alone
+    alg.codebook.commitment = 0.0
+    batch = filled_runner.buffer.sample(8, alg.a["teacher_horizon"])
+    action_grads = []
+    wm_forward = alg.world_model.forward
+
+    def spy(state, action):
+        if action.requires_grad:
+            action.register_hook(lambda g: action_grads.append(g.abs().sum()))
+        return wm_forward(state, action)
+
+    alg.world_model.forward = spy
+    wm_before, teacher_before = snapshot(alg.world_model), snapshot(alg.teacher)
+    out = alg.update_teacher(batch)
+    assert out["teacher_latent"] == 0.0 and out["teacher_rec"] > 0
+    # L_rec depends on the teacher only through W(s_t, a_t): gradients reached the actions
+    # fed to the world model and, through them, the teacher's encoder
+    assert len(action_grads) == alg.a["teacher_horizon"] and all(g > 0 for g in action_grads)
+    moved = changed(teacher_before, alg.teacher)
+    for name in ("emb_s.0.weight", "emb_g.0.weight", "encoder.0.weight", "decoder.0.weight", "mean_head.weight"):
+        assert name in moved, name
+    assert not changed(wm_before, alg.world_model)
+    assert all(p.grad is None for p in alg.world_model.parameters())
+    assert all(p.requires_grad for p in alg.world_model.parameters())  # restored after the step
+
+
+def test_teacher_update_moves_codebook_by_ema(filled_runner):
+    alg = copy.deepcopy(filled_runner.alg)
+    before = alg.codebook.codebook.clone()
+    out = alg.update_teacher(filled_runner.buffer.sample(8, alg.a["teacher_horizon"]))
+    assert not torch.equal(before, alg.codebook.codebook)
+    assert out["codebook_perplexity"] >= 1.0
+
+
+def test_world_model_update_moves_only_the_world_model(filled_runner):
+    alg = copy.deepcopy(filled_runner.alg)
+    wm_before, teacher_before = snapshot(alg.world_model), snapshot(alg.teacher)
+    out = alg.update_world_model(filled_runner.buffer.sample(8, alg.a["wm_horizon"] + 1))
+    assert {"world_model", "wm_error_h1"} <= out.keys() and out["world_model"] > 0
+    moved = changed(wm_before, alg.world_model)
+    assert moved and not moved & {"in_mean", "in_std", "out_mean", "out_std"}  # normalization fixed
+    assert not changed(teacher_before, alg.teacher)
+
+
+def test_student_update_moves_neither_codebook_nor_teacher(filled_runner):
+    alg = copy.deepcopy(filled_runner.alg)
+    teacher_before, student_before = snapshot(alg.teacher), snapshot(alg.student)
+    batch = filled_runner.buffer.sample(8, alg.a["student_horizon"])
+    out = alg.update_student(batch)
+    alg.update_prior(filled_runner.buffer.sample(16, 1))
+    alg.act(batch["obs.teacher"][:, 0], batch["obs.student"][:, 0], 0.5)
+    assert {"student_bc", "student_align"} <= out.keys()
+    assert not changed(teacher_before, alg.teacher)  # includes codebook, ema_count, ema_sum
+    moved = changed(student_before, alg.student)
+    assert "encoder.0.weight" in moved and "mean_head.weight" in moved
+    assert not any(k.startswith("bottleneck.") for k in moved)
+
+
+def test_nonfinite_loss_skips_then_raises():
+    alg = tiny_alg(max_nonfinite_skips=3)
+    before = snapshot(alg.world_model)
+    for _ in range(2):
+        alg._step("world_model", alg.world_model.net[0].weight.sum() * float("nan"))
+    assert alg.nonfinite_skips["world_model"] == 2 and not changed(before, alg.world_model)
+    with pytest.raises(NonFiniteGradientError, match="world_model: 3 consecutive"):
+        alg._step("world_model", alg.world_model.net[0].weight.sum() * float("inf"))
+
+
+# ------------------------------------------------------------------ acting
+def test_acting_policy_mixing_follows_probability():
+    torch.manual_seed(0)
+    alg = tiny_alg()
+    n = 500
+    obs_t = torch.randn(n, 2 * TEACHER_FRAME_DIM)
+    obs_s = torch.randn(n, 6 * STUDENT_FRAME_DIM + STUDENT_GOAL_DIM)
+    with torch.no_grad():
+        a_t = alg.teacher(*alg.split_teacher(obs_t)).mean
+        a_s = alg.student(*alg.split_student(obs_s)).mean
+    for p in (0.0, 0.3, 0.75, 1.0):
+        picks = []
+        for _ in range(20):  # 20 env steps x 500 envs, drawn per env and per step
+            actions, use_teacher = alg.act(obs_t, obs_s, p, noise_std=0.0)
+            torch.testing.assert_close(actions, torch.where(use_teacher[:, None], a_t, a_s))
+            picks.append(use_teacher)
+        picks = torch.stack(picks).float()
+        assert abs(picks.mean().item() - p) < 4 * (p * (1 - p) / picks.numel()) ** 0.5 + 1e-9, p
+        if 0 < p < 1:  # not one choice per env: envs switch between steps
+            assert 0 < picks.std(0).mean()
+    actions, _ = alg.act(obs_t, obs_s, 1.0)  # default noise N(0, 0.05)
+    assert 0.03 < (actions - a_t).std().item() < 0.07
+
+
+def test_rollout_inputs_match_env_obs_with_a_perfect_world_model(make_env):
+    """With W replaced by the recorded next states, the teacher inputs recomputed in the
+    rollout (history shift + goal) equal the env's recorded teacher obs at every step."""
+    torch.manual_seed(0)
+    runner = MuGenRunner(make_env(teacher_history=2), tiny_train_config())
+    runner.collect(16, 1.0)
+    runner.alg.initialize(runner.buffer.sample(64, 2))
+    alg = runner.alg
+    assert alg.teacher_frames == 3
+    horizon = alg.a["teacher_horizon"]
+    batch = runner.buffer.sample(8, horizon + 1)
+    states = BodyState.from_dict(batch, "state")
+    step, seen = [0], []
+    teacher_forward = alg.teacher.forward
+
+    def perfect_world_model(state, action):
+        step[0] += 1
+        return states[:, step[0]]
+
+    def recording_teacher(obs_state, obs_goal):
+        seen.append(torch.cat([obs_state, obs_goal], -1).detach())
+        return teacher_forward(obs_state, obs_goal)
+
+    alg.world_model.forward, alg.teacher.forward = perfect_world_model, recording_teacher
+    alg.update_teacher({k: v[:, :horizon] for k, v in batch.items()})
+    assert len(seen) == horizon
+    for t, x in enumerate(seen):
+        torch.testing.assert_close(x, batch["obs.teacher"][:, t], atol=1e-4, rtol=1e-4)

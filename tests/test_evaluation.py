@@ -1,0 +1,161 @@
+"""mugen_rl.evaluation and mugen-eval: metric definitions, the protocol, reports, bad input."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from evalkit import session_root, tiny_checkpoint, tiny_library_file
+
+from mugen_rl.evaluation import (aggregate, eval_env_config, evaluate, load_motion_files, load_policy, markdown_table,
+                                 summarize)
+from runners.eval import main as eval_main
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return session_root(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def ckpt(root):
+    return tiny_checkpoint(root)
+
+
+# ---------------------------------------------------------------------- metric definitions
+def test_summarize_on_hand_made_rollouts():
+    # 4 envs over a 10-step clip; env 1 fell (its huge errors must not count)
+    fell = torch.tensor([False, True, False, False])
+    per_step_mjre = torch.tensor([0.1, 9.0, 0.2, 0.3])  # constant per-step errors
+    per_step_mve = torch.tensor([0.5, 9.0, 1.0, 1.5])
+    steps = torch.tensor([10, 4, 10, 10])
+    s = summarize(fell, per_step_mjre * steps, per_step_mve * steps, steps)
+    assert s["SR"] == 0.75 and s["num_envs"] == 4 and s["num_success"] == 3
+    assert s["MJRE"] == pytest.approx(0.2) and s["MVE"] == pytest.approx(1.0)
+
+
+def test_summarize_averages_over_time_then_envs():
+    # env 0: errors 0, 0, 0.6 (mean 0.2); env 1: 0.4 each step (mean 0.4) -> MJRE 0.3
+    traj = torch.tensor([[0.0, 0.0, 0.6], [0.4, 0.4, 0.4]])
+    s = summarize(torch.tensor([False, False]), traj.sum(1), traj.sum(1) * 2, torch.tensor([3, 3]))
+    assert s["SR"] == 1.0 and s["MJRE"] == pytest.approx(0.3) and s["MVE"] == pytest.approx(0.6)
+
+
+def test_summarize_without_survivors_is_nan():
+    s = summarize(torch.tensor([True, True]), torch.ones(2), torch.ones(2), torch.tensor([3, 5]))
+    assert s["SR"] == 0.0 and math.isnan(s["MJRE"]) and math.isnan(s["MVE"]) and s["num_success"] == 0
+
+
+def test_aggregate_pools_envs_of_all_clips():
+    a = (torch.tensor([False, True]), torch.tensor([2.0, 50.0]), torch.tensor([4.0, 50.0]), torch.tensor([10, 3]))
+    b = (torch.tensor([False, False, False, True]), torch.tensor([1.0, 2.0, 3.0, 9.0]),
+         torch.tensor([1.0, 1.0, 1.0, 9.0]), torch.tensor([5, 5, 5, 2]))
+    clips = [summarize(*a), summarize(*b)]
+    pooled = summarize(*(torch.cat([x, y]) for x, y in zip(a, b)))
+    agg = aggregate(clips)
+    for k in ("SR", "MJRE", "MVE", "num_envs", "num_success"):
+        assert agg[k] == pytest.approx(pooled[k]), k
+    assert agg["SR"] == pytest.approx((0.5 * 2 + 0.75 * 4) / 6)  # weighted by env count
+    assert math.isnan(aggregate([summarize(torch.tensor([True]), torch.ones(1), torch.ones(1), torch.ones(1))])["MJRE"])
+
+
+# ---------------------------------------------------------------------- the protocol
+def test_protocol_env_config(ckpt):
+    policy = load_policy(str(ckpt))
+    cfg = eval_env_config(policy, 2000)
+    assert cfg.segment_length is None and cfg.reset_noise.scale == 0.0 and cfg.max_episode_length >= 2001
+    assert cfg.randomization.friction.enabled and cfg.randomization.kp_scale.enabled
+    assert cfg.student_history == policy.student_history
+    assert not eval_env_config(policy, 10, randomize=False).randomization.torso_payload.enabled
+
+
+def test_evaluate_is_deterministic_and_consistent(ckpt, root):
+    policy = load_policy(str(ckpt))
+    lib = load_motion_files([str(tiny_library_file(root))])
+    runs = [evaluate(policy, {"seen": (lib, "tiny")}, num_envs=3, seed=s, max_frames=25) for s in (7, 7, 8)]
+    clean = [json.loads(json.dumps(r, default=str).replace("NaN", "null")) for r in runs]
+    assert clean[0] == clean[1]
+    seen = runs[0]["seen"]
+    assert [c["name"] for c in seen["clips"]] == ["stand", "glide"] and seen["num_envs"] == 6
+    for c in seen["clips"]:
+        assert c["frames"] == 25 and c["num_envs"] == 3
+        if c["num_success"]:  # the heat map row averages to the clip's MJRE
+            assert np.mean(c["joint_mae"]) == pytest.approx(c["MJRE"], rel=1e-6)
+        used = sum(c["code_usage"].values())
+        assert c["num_success"] * 24 <= used <= 3 * 24  # one code per standing env and step
+    assert seen["SR"] == pytest.approx(np.mean([c["SR"] for c in seen["clips"]]))
+
+
+# ---------------------------------------------------------------------- the command
+def test_eval_cli_writes_json_markdown_and_plots(ckpt, root, tmp_path, capsys):
+    lib = tiny_library_file(root)
+    out = tmp_path / "out"
+    rc = eval_main(["--checkpoint", str(ckpt), "--motions", str(lib), "--num-envs", "2", "--max-frames", "20",
+                    "--json", str(out / "r.json"), "--markdown", str(out / "r.md"), "--plot", str(out / "plots"),
+                    "--name", "tiny"])
+    assert rc == 0
+    report = json.loads((out / "r.json").read_text())
+    for key in ("seen", "unseen"):
+        s = report[key]
+        assert {"SR", "MJRE", "MVE", "num_envs", "clips"} <= set(s) and s["num_envs"] == 4
+        for c in s["clips"]:
+            assert {"name", "SR", "MJRE", "MVE", "frames"} <= set(c)
+    assert report["seen"]["source"].startswith("training motion library")
+    md = (out / "r.md").read_text().splitlines()
+    assert md[0].startswith("| Model | SR$_{seen}$ | MJRE$_{seen}$ (rad) | MVE$_{seen}$ (m/s) | SR$_{unseen}$")
+    assert md[2].startswith("| tiny | ") and md[2].count("|") == 8
+    assert sorted(p.name for p in (out / "plots").iterdir()) == ["codebook_usage.png", "joint_error_heatmap.png",
+                                                                 "sr_mjre.png"]
+    assert "seen" in capsys.readouterr().out
+
+
+def test_markdown_dash_for_missing_numbers():
+    report = {"seen": {"SR": 0.0, "MJRE": math.nan, "MVE": math.nan},
+              "protocol": {"num_envs_per_clip": 2, "paper_num_envs_per_clip": 1024, "randomization": "x", "seed": 0,
+                           "max_frames": None}}
+    assert "| m | 0.0000 | - | - | - | - | - |" in markdown_table(report, "m")
+
+
+# ---------------------------------------------------------------------- bad input
+def _user_error(capsys, argv, match):
+    assert eval_main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("mugen-eval: error: "), err
+    assert match in err[0], err[0]
+
+
+def test_bad_checkpoints(ckpt, tmp_path, capsys):
+    _user_error(capsys, ["--checkpoint", str(tmp_path / "nope.pt")], "checkpoint not found")
+    (tmp_path / "junk.pt").write_bytes(b"\x00not a checkpoint")
+    _user_error(capsys, ["--checkpoint", str(tmp_path / "junk.pt")], "not a readable checkpoint")
+    data = torch.load(ckpt, weights_only=True)
+    data["obs_dims"] = {**data["obs_dims"], "student": data["obs_dims"]["student"] + 3}
+    torch.save(data, tmp_path / "layout.pt")
+    _user_error(capsys, ["--checkpoint", str(tmp_path / "layout.pt")], "another observation layout")
+    data = torch.load(ckpt, weights_only=True)
+    data["joint_names"] = data["joint_names"][::-1]
+    torch.save(data, tmp_path / "joints.pt")
+    _user_error(capsys, ["--checkpoint", str(tmp_path / "joints.pt")], "other joints")
+
+
+def test_bad_motions(ckpt, root, tmp_path, capsys):
+    lib = np.load(tiny_library_file(root))
+    arrays = {k: lib[k] for k in lib.files}
+    arrays["joint_names"] = arrays["joint_names"][::-1]
+    np.savez(tmp_path / "other_joints.npz", **arrays)
+    base = ["--checkpoint", str(ckpt), "--sets", "unseen", "--num-envs", "1", "--motions"]
+    _user_error(capsys, base + [str(tmp_path / "other_joints.npz")], "joint order differs")
+    (tmp_path / "short.csv").write_text(",".join(["0"] * 30) + "\n")  # 30 columns: not the G1 29-joint layout
+    _user_error(capsys, base + [str(tmp_path / "short.csv")], "has 30 columns, expected 36")
+    _user_error(capsys, base + [str(tmp_path / "missing.csv")], "missing.csv")
+    _user_error(capsys, base + [str(tmp_path / "x.bvh")], "expected a LAFAN1 G1 .csv")
+
+
+def test_console_entry_point_one_line_error(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "runners.eval", "--checkpoint", str(tmp_path / "none.pt")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert p.stderr.strip().splitlines()[-1] == f"mugen-eval: error: checkpoint not found: {tmp_path / 'none.pt'}"

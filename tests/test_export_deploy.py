@@ -1,0 +1,184 @@
+"""mugen-export (ONNX parity, metadata) and the sim2sim deployment loop (mugen-deploy)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from evalkit import session_root, tiny_checkpoint, tiny_library_file, tiny_onnx
+
+from mugen_gym.deploy.reference import Reference, load_reference, reference_from_library
+from mugen_gym.deploy.sim2sim import DeployConfig, DeployError, OnnxPolicy, Sim2Sim
+from mugen_gym.motion.library import MotionLibrary
+from mugen_gym.robot import JOINT_NAMES
+from mugen_rl.evaluation import load_policy
+from runners.deploy import main as deploy_main
+from runners.export import main as export_main
+from runners.export import sidecar_path
+
+ort = pytest.importorskip("onnxruntime")
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return session_root(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def onnx_file(root):
+    return tiny_onnx(root)
+
+
+@pytest.fixture(scope="module")
+def reference(root):
+    return reference_from_library(MotionLibrary.load(tiny_library_file(root)), "glide")
+
+
+def _parity(ckpt, onnx_path, hs):
+    policy = load_policy(str(ckpt))
+    session = ort.InferenceSession(str(onnx_path))
+    gen = np.random.default_rng(0)
+    for b in (1, 7):
+        frame, goal = gen.normal(size=(b, 52)).astype(np.float32), gen.normal(size=(b, 55)).astype(np.float32)
+        history = gen.normal(size=(b, hs, 52)).astype(np.float32)
+        out = dict(zip([o.name for o in session.get_outputs()],
+                       session.run(None, {"frame": frame, "goal": goal, "history": history})))
+        obs = torch.cat([torch.from_numpy(history).flatten(1), torch.from_numpy(frame), torch.from_numpy(goal)], -1)
+        action, codes = policy.act({"student": obs})  # PyTorch, as the env drives it
+        assert out["action"].shape == (b, 23)
+        np.testing.assert_allclose(out["action"], action.numpy(), atol=1e-5, rtol=0)
+        np.testing.assert_array_equal(out["next_history"], np.concatenate([history, frame[:, None]], 1)[:, 1:])
+        if codes is not None:
+            np.testing.assert_array_equal(out["code"], codes.numpy())
+
+
+# ---------------------------------------------------------------------- export
+def test_onnx_matches_pytorch(root, onnx_file):
+    _parity(tiny_checkpoint(root), onnx_file, 5)
+
+
+def test_onnx_without_history_or_codebook(root):
+    _parity(tiny_checkpoint(root, "mlp", 0), tiny_onnx(root, "mlp", 0), 0)
+
+
+def test_metadata_embedded_and_sidecar(onnx_file):
+    raw = ort.InferenceSession(str(onnx_file)).get_modelmeta().custom_metadata_map
+    meta = {k: json.loads(v) for k, v in raw.items()}
+    assert meta == json.loads(open(sidecar_path(str(onnx_file))).read())
+    assert meta["format"] == "mugen-onnx-policy-1" and meta["joint_names"] == list(JOINT_NAMES)
+    assert meta["control_rate_hz"] == 30 and meta["history_length"] == 5
+    for key in ("default_joint_pos", "action_scale", "kp", "kd", "effort_limit"):
+        assert len(meta[key]) == 23, key
+    obs = meta["observation"]
+    assert obs["frame"]["projected_gravity"] == [0, 3] and obs["frame"]["joint_vel"] == [29, 52]
+    assert obs["goal"]["ref_projected_gravity"] == [52, 55]
+    assert obs["gravity_frame"].startswith("pelvis") and "code" in meta["outputs"]
+
+
+def test_export_cli_errors(tmp_path, capsys):
+    assert export_main(["--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "p.onnx")]) == 2
+    assert capsys.readouterr().err.strip() == f"mugen-export: error: checkpoint not found: {tmp_path / 'none.pt'}"
+    assert export_main(["--checkpoint", "x.pt", "--out", str(tmp_path / "p.txt")]) == 2
+    assert "must name a .onnx file" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------- robot-side observations
+def test_numpy_observations_match_the_env(root):
+    from mugen_gym.env import EnvConfig, MuGenG1TrackingVecEnv
+    from mugen_gym.randomization import RandomizationConfig
+
+    lib = MotionLibrary.load(tiny_library_file(root))
+    cfg = EnvConfig(segment_length=None, randomization=RandomizationConfig.off())
+    env = MuGenG1TrackingVecEnv(num_envs=1, motion_lib=lib, cfg=cfg, autoreset=False)
+    ref = reference_from_library(lib, "glide")
+    sim = Sim2Sim(OnnxPolicy(str(tiny_onnx(root))), ref)
+    try:
+        with torch.inference_mode():
+            env.reset(seed=0, options={"clip": "glide"})
+            for _ in range(3):
+                env.step_tensors(0.3 * torch.ones(1, 23))
+            student = env.observations()["student"][0].numpy()
+        sim.data.qpos[:], sim.data.qvel[:] = env.sim.qpos[0], env.sim.qvel[0]
+        import mujoco
+
+        mujoco.mj_forward(sim.model, sim.data)
+        np.testing.assert_allclose(sim.observe(), student[5 * 52:6 * 52], atol=1e-5)
+        goal = ref.goal(int(env.ref_frame[0]) + 1, np.asarray(env.robot.default_joint_pos))
+        np.testing.assert_allclose(goal, student[6 * 52:], atol=1e-5)
+    finally:
+        env.close()
+
+
+# ---------------------------------------------------------------------- sim2sim
+def _check_run(result, reference, policy):
+    n = len(result.interp_targets)
+    assert n == 30  # 1 s at 30 Hz
+    np.testing.assert_array_equal(result.interp_targets[-1], reference.joint_pos[0])  # ends at frame 0's joints
+    np.testing.assert_allclose(np.diff(result.interp_targets, axis=0), np.tile(
+        (reference.joint_pos[0] - policy.default_joint_pos) / n, (n - 1, 1)), atol=1e-12)  # linear from standing
+    assert result.tracked_steps >= 1 and (30 + result.tracked_steps) * 16 >= 300  # a few hundred PD steps
+    assert np.isfinite(result.MJRE) and np.isfinite(result.MVE) and result.SR in (0.0, 1.0)
+    assert result.success == (result.fell_at_tick is None)
+
+
+def test_sim2sim_on_our_model(onnx_file, reference):
+    policy = OnnxPolicy(str(onnx_file))
+    sim = Sim2Sim(policy, reference, cfg=DeployConfig(seconds=8))
+    assert sim.cfg.pd_dt * sim.cfg.decimation == pytest.approx(1 / 30) and sim.model.opt.timestep == 1 / 480
+    assert "servos replaced by torque motors" in sim.notes
+    _check_run(sim.run(), reference, policy)
+
+
+def test_sim2sim_on_unitree_official_model(shared_dir, onnx_file, reference):
+    policy = OnnxPolicy(str(onnx_file))
+    sim = Sim2Sim(policy, reference, str(shared_dir / "robots/unitree_g1/g1_23dof.xml"), DeployConfig(seconds=8))
+    assert any("armature" in n for n in sim.notes) and sim.gyro_adr is not None  # its pelvis IMU gyro
+    _check_run(sim.run(), reference, policy)
+
+
+def test_deploy_side_needs_no_torch(onnx_file, reference, tmp_path):
+    ref_file = tmp_path / "ref.npz"
+    reference.save(ref_file)
+    assert load_reference(ref_file).name == "glide"
+    code = ("import sys, runners.deploy as d; rc = d.main(['--onnx', sys.argv[1], '--motion', sys.argv[2], "
+            "'--seconds', '0.3', '--json', sys.argv[3]]); "
+            "assert 'torch' not in sys.modules and 'mugen_rl' not in sys.modules, 'torch imported'; sys.exit(rc)")
+    p = subprocess.run([sys.executable, "-c", code, str(onnx_file), str(ref_file), str(tmp_path / "r.json")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    result = json.loads((tmp_path / "r.json").read_text())
+    assert result["clip"] == "glide" and result["total_steps"] == 9 and "MJRE" in result
+
+
+def test_deploy_bad_inputs(onnx_file, reference, tmp_path, capsys):
+    def user_error(argv, match):
+        assert deploy_main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("mugen-deploy: error: ") and match in err[0], err
+
+    ref_file = tmp_path / "ref.npz"
+    reference.save(ref_file)
+    (tmp_path / "junk.onnx").write_bytes(b"junk")
+    user_error(["--onnx", str(tmp_path / "junk.onnx"), "--motion", str(ref_file)], "not a readable ONNX model")
+    user_error(["--onnx", str(tmp_path / "none.onnx"), "--motion", str(ref_file)], "ONNX policy not found")
+    user_error(["--onnx", str(onnx_file), "--motion", str(ref_file), "--model", str(tmp_path / "g1.xml")],
+               "robot model not found")
+    other = Reference("glide", 30.0, JOINT_NAMES[::-1], reference.joint_pos, reference.joint_vel, reference.root_pos,
+                      reference.root_quat, reference.root_lin_vel, reference.root_ang_vel)
+    other.save(tmp_path / "other.npz")
+    user_error(["--onnx", str(onnx_file), "--motion", str(tmp_path / "other.npz")], "do not match the policy's")
+    user_error(["--onnx", str(onnx_file), "--task", "g1_walk", "--clip", "moonwalk"], "has no clip 'moonwalk'")
+    arrays = dict(np.load(ref_file))
+    arrays["joint_pos"] = arrays["joint_pos"][:, :20]  # a clip of another robot
+    np.savez(tmp_path / "bad_ref.npz", **arrays)
+    user_error(["--onnx", str(onnx_file), "--motion", str(tmp_path / "bad_ref.npz")], "joint_pos has shape")
+    (tmp_path / "bad.xml").write_text("<mujoco><worldbody><body name='pelvis'><freejoint/><geom size='.1'/>"
+                                      "</body></worldbody></mujoco>")
+    user_error(["--onnx", str(onnx_file), "--motion", str(ref_file), "--model", str(tmp_path / "bad.xml")],
+               "lacks 23 of the policy's joints")
+    with pytest.raises(DeployError, match="at 60.0 fps"):
+        Sim2Sim(OnnxPolicy(str(onnx_file)), Reference("x", 60.0, JOINT_NAMES, reference.joint_pos,
+                                                      reference.joint_vel, reference.root_pos, reference.root_quat,
+                                                      reference.root_lin_vel, reference.root_ang_vel))

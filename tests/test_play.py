@@ -1,0 +1,51 @@
+"""mugen-play: a few frames to an mp4, reference-free generation, and its errors."""
+
+import pytest
+from evalkit import offscreen_gl_error, session_root, tiny_checkpoint
+
+from runners.play import main as play_main
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return session_root(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def gl():
+    err = offscreen_gl_error()
+    if err:
+        pytest.skip(f"offscreen OpenGL unavailable: {err}")
+
+
+def test_play_records_an_mp4(root, gl, tmp_path, capsys):
+    imageio = pytest.importorskip("imageio.v3")
+    video = tmp_path / "play.mp4"
+    assert play_main(["--checkpoint", str(tiny_checkpoint(root)), "--clip", "glide", "--frames", "5",
+                      "--video", str(video)]) == 0
+    frames = imageio.imread(video)
+    assert frames.shape == (6, 480, 640, 3)  # the reset frame and 5 steps
+    out = capsys.readouterr().out
+    assert f"wrote {video}" in out and "codes" in out
+
+
+def test_generate_walks_through_codes(root, gl, tmp_path, capsys):
+    assert play_main(["--checkpoint", str(tiny_checkpoint(root)), "--generate", "--frames", "4",
+                      "--video", str(tmp_path / "gen.mp4")]) == 0
+    line = [x for x in capsys.readouterr().out.splitlines() if "codes" in x][0]
+    assert "over 4 steps" in line
+
+
+def test_play_errors(root, tmp_path, capsys, monkeypatch):
+    def user_error(argv, match):
+        assert play_main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("mugen-play: error: ") and match in err[0], err
+
+    user_error(["--checkpoint", str(tmp_path / "none.pt")], "checkpoint not found")
+    user_error(["--checkpoint", str(tiny_checkpoint(root, "mlp", 0)), "--generate"], "needs a VQ checkpoint")
+    user_error(["--checkpoint", str(tiny_checkpoint(root)), "--clip", "moonwalk"], "no clip 'moonwalk'")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr("sys.platform", "linux")
+    user_error(["--checkpoint", str(tiny_checkpoint(root)), "--viewer"], "needs a display")

@@ -1,0 +1,137 @@
+"""Behaviour of mugen_rl.runner: checkpoints (atomic, weights_only, resume), errors, logging."""
+
+import glob
+import os
+
+import pytest
+import torch
+from conftest import tiny_train_config
+
+from mugen_rl.runner import CHECKPOINT_FORMAT, CheckpointError, MuGenRunner
+
+
+def quiet(runner: MuGenRunner) -> MuGenRunner:
+    runner.on_iteration = lambda summary: None
+    return runner
+
+
+def test_save_load_gives_identical_inference(make_env, tmp_path):
+    a = quiet(MuGenRunner(make_env(), tiny_train_config(), log_dir=str(tmp_path)))
+    a.learn(3)  # pretrain, warmup, distill: every module trained
+    path = str(tmp_path / "model_3.pt")
+    assert os.path.isfile(path)
+    env_b = make_env()
+    b = quiet(MuGenRunner(env_b, tiny_train_config(seed=5)))
+    obs = env_b.get_observations()
+    for role in ("teacher", "student"):
+        assert not torch.equal(a.get_inference_policy(role)(obs), b.get_inference_policy(role)(obs))
+    b.load(path)
+    assert b.current_learning_iteration == 3
+    for role in ("teacher", "student"):
+        pa, pb = a.get_inference_policy(role), b.get_inference_policy(role)
+        assert torch.equal(pa(obs), pb(obs)) and pa(obs).shape == (4, 23)
+    for k, v in a.alg.world_model.state_dict().items():  # incl. the normalization buffers
+        assert torch.equal(v, b.alg.world_model.state_dict()[k]), k
+    assert torch.equal(a.alg.codebook.ema_count, b.alg.codebook.ema_count)
+    assert b.alg.initialized and b.history["iteration"] == [0.0, 1.0, 2.0]
+
+
+def test_interrupted_run_resumes_at_the_right_iteration(make_env, tmp_path):
+    run = tmp_path / "run"
+    a = quiet(MuGenRunner(make_env(), tiny_train_config(), log_dir=str(run)))
+    a.learn(2)
+    assert torch.load(run / "model_2.pt", weights_only=True)["iter"] == 2
+    del a  # "killed" after two iterations
+    b = quiet(MuGenRunner(make_env(), tiny_train_config(), log_dir=str(run)))
+    b.load(str(run / "model_2.pt"))
+    b.learn(1)
+    assert b.current_learning_iteration == 3
+    ckpt = torch.load(run / "model_3.pt", weights_only=True)
+    assert ckpt["iter"] == 3 and ckpt["history"]["iteration"] == [0.0, 1.0, 2.0]
+    c = quiet(MuGenRunner(make_env(), tiny_train_config()))
+    c.learn(3)
+    assert c.current_learning_iteration == b.current_learning_iteration
+
+
+def test_save_interval_and_rng_restore(make_env, tmp_path):
+    r = quiet(MuGenRunner(make_env(), tiny_train_config(save_interval=2), log_dir=str(tmp_path)))
+    r.learn(3)
+    events = [os.path.basename(f) for f in glob.glob(str(tmp_path / "events.*"))]
+    assert len(events) == 1
+    assert sorted(os.listdir(tmp_path)) == sorted(["model_2.pt", "model_3.pt", "curves.png", *events])
+    r.save(str(tmp_path / "x.pt"))
+    expected = torch.rand(5)
+    r.load(str(tmp_path / "x.pt"))
+    assert torch.equal(torch.rand(5), expected)
+
+
+def test_atomic_save_leaves_no_temp_files(make_env, tmp_path, monkeypatch):
+    r = quiet(MuGenRunner(make_env(), tiny_train_config()))
+    r.learn(1)
+    r.save(str(tmp_path / "model_1.pt"))
+    assert sorted(os.listdir(tmp_path)) == ["curves.png", "model_1.pt"]
+
+    def broken_save(obj, f):
+        f.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", broken_save)
+    with pytest.raises(OSError, match="disk full"):
+        r.save(str(tmp_path / "model_2.pt"))
+    assert sorted(os.listdir(tmp_path)) == ["curves.png", "model_1.pt"]  # no temp file, no partial target
+
+
+def test_checkpoint_is_weights_only_and_complete(make_env, tmp_path):
+    r = quiet(MuGenRunner(make_env(), tiny_train_config()))
+    r.learn(2)
+    r.save(str(tmp_path / "m.pt"))
+    ckpt = torch.load(tmp_path / "m.pt", weights_only=True)
+    assert ckpt["format"] == CHECKPOINT_FORMAT and ckpt["iter"] == 2
+    assert set(ckpt["algorithm"]["models"]) == {"world_model", "teacher", "student", "prior"}
+    assert set(ckpt["algorithm"]["optimizers"]) == {"world_model", "teacher", "student", "prior"}
+    assert {"bottleneck.codebook", "bottleneck.ema_count", "bottleneck.ema_sum"} <= set(
+        ckpt["algorithm"]["models"]["teacher"])
+    assert {"in_mean", "in_std", "out_mean", "out_std"} <= set(ckpt["algorithm"]["models"]["world_model"])
+    assert set(ckpt["rng"]) >= {"torch", "numpy", "python"}
+    assert ckpt["obs_dims"] == {"teacher": 722, "student": 367, "actions": 23, "teacher_history": 0,
+                                "student_history": 5}
+    assert len(ckpt["joint_names"]) == 23 and ckpt["config"]["num_envs"] == 4
+
+
+def test_load_errors_are_clear(make_env, tmp_path):
+    r = quiet(MuGenRunner(make_env(), tiny_train_config()))
+    with pytest.raises(CheckpointError, match="checkpoint not found: .*nope.pt"):
+        r.load(str(tmp_path / "nope.pt"))
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        r.load(str(tmp_path / "junk.pt"))
+    r.learn(1)
+    r.save(str(tmp_path / "m.pt"))
+    other = quiet(MuGenRunner(make_env(student_history=2), tiny_train_config()))
+    with pytest.raises(CheckpointError,
+                       match=r"checkpoint made for obs dims .*'student': 367.*env has .*'student': 211"):
+        other.load(str(tmp_path / "m.pt"))
+    ckpt = torch.load(tmp_path / "m.pt", weights_only=True)
+    ckpt["joint_names"] = ckpt["joint_names"][::-1]
+    torch.save(ckpt, tmp_path / "joints.pt")
+    with pytest.raises(CheckpointError, match="checkpoint made for joints"):
+        r.load(str(tmp_path / "joints.pt"))
+    bigger = quiet(MuGenRunner(make_env(), tiny_train_config(world_model={"hidden": [64, 64]})))
+    with pytest.raises(CheckpointError, match="networks do not match this config"):
+        bigger.load(str(tmp_path / "m.pt"))
+
+
+def test_tensorboard_tags(make_env, tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    r = quiet(MuGenRunner(make_env(), tiny_train_config(), log_dir=str(tmp_path)))
+    r.learn(3)
+    acc = EventAccumulator(str(tmp_path))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    expected = {"Loss/world_model", "Loss/teacher", "Loss/teacher_rec", "Loss/student", "Loss/student_bc",
+                "Loss/student_align", "Loss/prior", "Perf/total_fps", "Perf/collection_time", "Perf/learning_time",
+                "WorldModel/error_h1", "Codebook/perplexity", "Codebook/dead_codes", "Schedule/teacher_prob",
+                "Schedule/stage", "Episode/sim_resets"}
+    assert expected <= tags, expected - tags
+    assert [e.value for e in acc.Scalars("Schedule/stage")] == [0.0, 1.0, 2.0]
