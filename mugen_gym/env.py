@@ -146,7 +146,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._student_hist = torch.zeros(n, self.cfg.student_history + 1, obs.STUDENT_FRAME_DIM, device=dev)
         self._rng = np.random.default_rng()
         self._gen = torch.Generator(device=dev)
-        self._episode_sums: dict[str, Tensor] = {}
+        self._episode_sums = {k: torch.zeros(n, device=dev) for k in ("reward", "mjre", "mve")}
         self._renderer = None
         self._viewer = None
         self.sim_resets_total = 0
@@ -200,7 +200,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         ref = self._reference(self.ref_frame)
         err = tracking_errors(body, jpos, ref.body, ref.joint_pos, self.cfg.reward.anchor_body)
         reward = tracking_reward(err, actions, self.last_action, self.cfg.reward)
-        self.last_action = actions
+        self.last_action.copy_(actions)
 
         fell = (body.pos[:, self._non_foot, 2] < self.cfg.termination_height).any(-1)
         terminated = fell & ~blown
@@ -261,9 +261,11 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         if ids is None:
             self._body, self._joint_pos, self._joint_vel = body, qpos[:, self._qpos_adr], qvel[:, self._dof_adr]
             return
-        for field in BodyState.FIELDS:
-            getattr(self._body, field)[ids] = getattr(body, field)
-        self._joint_pos[ids], self._joint_vel[ids] = qpos[:, self._qpos_adr], qvel[:, self._dof_adr]
+        # out of place: the cached tensors may come from a step under torch.inference_mode()
+        put = lambda old, new: old.index_put((ids,), new)  # noqa: E731
+        self._body = BodyState(*(put(getattr(self._body, f), getattr(body, f)) for f in BodyState.FIELDS))
+        self._joint_pos = put(self._joint_pos, qpos[:, self._qpos_adr])
+        self._joint_vel = put(self._joint_vel, qvel[:, self._dof_adr])
 
     def _reference(self, frame: Tensor, ids: Tensor | slice = slice(None)) -> RefFrames:
         """Reference frames at `frame` of the envs `ids`, placed like their segments."""
@@ -331,12 +333,13 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._teacher_hist = torch.cat([self._teacher_hist[:, 1:], t_frame.unsqueeze(1)], 1)
         self._student_hist = torch.cat([self._student_hist[:, 1:], s_frame.unsqueeze(1)], 1)
         if len(reset_ids):
-            self._teacher_hist[reset_ids] = t_frame[reset_ids].unsqueeze(1)
-            self._student_hist[reset_ids] = s_frame[reset_ids].unsqueeze(1)
+            fill = lambda hist, frame: hist.index_put((reset_ids,), frame[reset_ids].unsqueeze(1).expand(  # noqa
+                -1, hist.shape[1], -1))
+            self._teacher_hist = fill(self._teacher_hist, t_frame)
+            self._student_hist = fill(self._student_hist, s_frame)
 
     def _accumulate(self, values: dict[str, Tensor], exclude: Tensor) -> None:
         for k, v in values.items():
-            self._episode_sums.setdefault(k, torch.zeros(self.num_envs, device=self.device))
             self._episode_sums[k] += torch.where(exclude, torch.zeros_like(v), v)
 
     def _episode_log(self, done: Tensor, terminated: Tensor, blown: Tensor) -> dict[str, float]:

@@ -178,3 +178,19 @@ def test_env_config_from_dict():
     assert cfg.segment_length is None and not cfg.randomization.friction.enabled and cfg.randomization.kp_scale.enabled
     with pytest.raises(KeyError, match="EnvConfig.randomization has no field 'fricton'"):
         EnvConfig.from_dict({"randomization": {"fricton": 1}})
+
+
+def test_env_steps_inside_and_outside_inference_mode(tiny_library):
+    """rsl-rl collects under torch.inference_mode(); resets and steps outside it must still work."""
+    env = MuGenG1TrackingVecEnv(4, motion_lib=tiny_library, cfg=quiet_cfg(max_episode_length=3))
+    env.reset(seed=0)
+    actions = torch.zeros(4, 23)
+    with torch.inference_mode():
+        for _ in range(3):  # the third step ends every episode and resets inside inference mode
+            env.step_tensors(actions)
+    env.reset(seed=1)
+    for _ in range(3):
+        env.step_tensors(actions)
+    actions[:] = 1.0
+    assert not torch.equal(env.last_action, actions)  # a copy, not the caller's tensor
+    env.close()
