@@ -18,11 +18,18 @@ import copy
 import dataclasses
 from typing import Any
 
-#: Algorithms and their policy bottleneck: "mlp" / "vae" are the paper's ablation baselines
-#: (App. "Ablation Baselines"), the same algorithm with another bottleneck. "ppo" (rsl-rl's
-#: OnPolicyRunner) is reserved for a later model-free baseline.
+#: Algorithms. "mugen", "vae", "mlp": the MuGen trainer (`mugen_rl.runner.MuGenRunner`) with
+#: the policy bottleneck below; "vae" / "mlp" are the paper's ablation baselines (App.
+#: "Ablation Baselines"), the same model-based algorithm with another bottleneck. "ppo": the
+#: model-free baseline, rsl-rl's own `OnPolicyRunner` / `PPO` on the same env and reward
+#: (`mugen_rl.ppo`), configured by the ``ppo`` section. The top-level ``num_envs``,
+#: ``num_steps_per_env``, ``max_iterations``, ``save_interval``, ``seed``, ``env`` are shared, so
+#: the defaults give every algorithm the same env-step budget.
 ALGO_BOTTLENECK = {"mugen": "vq", "vae": "vae", "mlp": "none"}
 KNOWN_ALGOS = (*ALGO_BOTTLENECK, "ppo")
+#: the sections only the MuGen trainer reads (ignored by "ppo") and the one only "ppo" reads
+MUGEN_SECTIONS = ("schedule", "policy", "world_model", "prior", "algorithm", "buffer_steps")
+PPO_SECTIONS = ("ppo",)
 FORMAT_VERSION = 1
 
 
@@ -122,6 +129,44 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "num_prior_updates": 1,
         "init_samples": 4096,  # records for the world-model normalization and the k-means codebook init
     },
+    # algo "ppo": rsl-rl-lib's OnPolicyRunner config (5.x layout) less the shared keys above;
+    # `rsl_rl_runner_config` assembles the dict the runner gets. Defaults from facts.md's PPO
+    # trackers (BeyondMimic / mjlab) where they fit a 2-core CPU:
+    "ppo": {
+        # actor on the deployable student observation, critic on the privileged teacher one
+        # (asymmetric actor-critic; the same split as MuGen's teacher / student)
+        "obs_groups": {"actor": ["student"], "critic": ["teacher"]},
+        "algorithm": {
+            "class_name": "PPO",
+            # 5 epochs x 4 minibatches, clip 0.2, gamma 0.99, lambda 0.95, lr 1e-3 adaptive on
+            # KL 0.01, entropy 0.005 (facts.md). With the shared 64 envs x 24 steps an iteration
+            # is 1536 transitions, minibatches of 384 (facts.md has 4096 envs on a GPU)
+            "num_learning_epochs": 5,
+            "num_mini_batches": 4,
+            "clip_param": 0.2,
+            "gamma": 0.99,
+            "lam": 0.95,
+            "value_loss_coef": 1.0,
+            "entropy_coef": 0.005,
+            "learning_rate": 1e-3,
+            "max_grad_norm": 1.0,
+            "optimizer": "adam",
+            "use_clipped_value_loss": True,
+            "schedule": "adaptive",
+            "desired_kl": 0.01,
+            "normalize_advantage_per_mini_batch": False,
+        },
+        # facts.md: [512, 256, 128] ELU. [256, 128]: a quarter of the FLOPs per sample for the
+        # 2 CPU cores, and with 1536 samples per iteration (not 4096 x 24) a smaller net has
+        # fewer parameters to fit from each batch. Observation normalization as in mjlab's
+        # trackers (our observations are raw: joint velocities of O(10) next to unit gravity).
+        "actor": {"class_name": "MLPModel", "hidden_dims": [256, 128], "activation": "elu",
+                  "obs_normalization": True,
+                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "scalar"}},
+        "critic": {"class_name": "MLPModel", "hidden_dims": [256, 128], "activation": "elu",
+                   "obs_normalization": True},
+        "check_for_nan": True,
+    },
     "logger": "tensorboard",  # the only writer for now (rsl-rl's key)
     "env": None,  # filled with the EnvConfig fields by default_config()
 }
@@ -174,10 +219,14 @@ def validate_config(cfg: dict) -> dict:
     """Checks values and fills derived ones (the bottleneck from ``algo``); returns cfg."""
     if cfg["algo"] not in KNOWN_ALGOS:
         raise ConfigError(f"unknown algo {cfg['algo']!r}; known: {', '.join(KNOWN_ALGOS)}")
-    if cfg["algo"] == "ppo":
-        raise ConfigError("algo 'ppo' (rsl-rl's OnPolicyRunner baseline) is not wired up yet")
-    if cfg["policy"]["bottleneck"] is None:
-        cfg["policy"]["bottleneck"] = ALGO_BOTTLENECK[cfg["algo"]]
+    if cfg["algo"] in ALGO_BOTTLENECK:
+        want = ALGO_BOTTLENECK[cfg["algo"]]
+        if cfg["policy"]["bottleneck"] is None:
+            cfg["policy"]["bottleneck"] = want
+        elif cfg["policy"]["bottleneck"] != want:
+            raise ConfigError(f"algo {cfg['algo']!r} has bottleneck {want!r}, the config says "
+                              f"policy.bottleneck {cfg['policy']['bottleneck']!r} (set algo instead)")
+    _validate_ppo(cfg["ppo"])
     ms = cfg["schedule"]["milestones"]
     if len(ms) != 3 or not all(isinstance(m, int) for m in ms) or not 0 <= ms[0] <= ms[1] < ms[2]:
         raise ConfigError(f"schedule.milestones must be 3 integers 0 <= ms1 <= ms2 < ms3, got {ms}")
@@ -199,3 +248,61 @@ def validate_config(cfg: dict) -> dict:
     except KeyError as e:
         raise ConfigError(f"env: {e.args[0]}") from None
     return cfg
+
+
+def _validate_ppo(p: dict) -> None:
+    groups = p["obs_groups"]
+    for role in ("actor", "critic"):
+        g = groups.get(role)
+        if not isinstance(g, list) or not g or not set(g) <= {"teacher", "student"}:
+            raise ConfigError(f"ppo.obs_groups.{role} must be a non-empty list of 'teacher' / 'student', got {g!r}")
+    if p["algorithm"]["class_name"] != "PPO":
+        raise ConfigError(f"ppo.algorithm.class_name must be 'PPO' (rsl-rl's), got {p['algorithm']['class_name']!r}")
+    for role in ("actor", "critic"):
+        if p[role]["class_name"] != "MLPModel":
+            raise ConfigError(f"ppo.{role}.class_name must be 'MLPModel' (what mugen-eval / mugen-export rebuild), "
+                              f"got {p[role]['class_name']!r}")
+    a = p["algorithm"]
+    if not isinstance(a["num_mini_batches"], int) or a["num_mini_batches"] < 1:
+        raise ConfigError(f"ppo.algorithm.num_mini_batches must be a positive integer, got {a['num_mini_batches']!r}")
+
+
+def rsl_rl_runner_config(cfg: dict) -> dict:
+    """The train_cfg dict for rsl-rl's `OnPolicyRunner` from a resolved ``ppo`` config: the
+    ``ppo`` section plus the shared ``num_steps_per_env``, ``save_interval``, ``run_name`` and
+    ``logger``. A fresh deep copy (the runner mutates it)."""
+    p = copy.deepcopy(cfg["ppo"])
+    return {"num_steps_per_env": cfg["num_steps_per_env"], "save_interval": cfg["save_interval"],
+            "run_name": cfg["run_name"], "logger": cfg["logger"], "obs_groups": p["obs_groups"],
+            "algorithm": p["algorithm"], "actor": p["actor"], "critic": p["critic"],
+            "check_for_nan": p["check_for_nan"]}
+
+
+def env_steps_per_iteration(cfg: dict) -> int:
+    """Transitions one iteration collects: num_envs x num_steps_per_env (for MuGen not the first
+    iteration, which also fills the replay buffer up to the longest clip, `first_iteration_steps`)."""
+    return int(cfg["num_envs"]) * int(cfg["num_steps_per_env"])
+
+
+def first_iteration_steps(cfg: dict) -> int:
+    """Steps per env of the first iteration of a fresh run (MuGen: at least the longest clip)."""
+    if cfg["algo"] == "ppo":
+        return int(cfg["num_steps_per_env"])
+    a = cfg["algorithm"]
+    return max(int(cfg["num_steps_per_env"]), a["wm_horizon"] + 1, a["teacher_horizon"], a["student_horizon"])
+
+
+def iterations_for_env_steps(cfg: dict, env_steps: int) -> int:
+    """The fewest iterations (at least 1) of a fresh run that collect `env_steps` transitions."""
+    first = first_iteration_steps(cfg) * int(cfg["num_envs"])
+    if env_steps <= first:
+        return 1
+    per = env_steps_per_iteration(cfg)
+    return 1 + -(-(env_steps - first) // per)
+
+
+def env_steps_of(cfg: dict, iterations: int) -> int:
+    """Transitions a fresh run collects in `iterations` iterations."""
+    if iterations <= 0:
+        return 0
+    return first_iteration_steps(cfg) * int(cfg["num_envs"]) + (iterations - 1) * env_steps_per_iteration(cfg)

@@ -38,7 +38,7 @@ from torch import Tensor
 
 from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
 from mugen_gym.robot import JOINT_NAMES
-from mugen_rl.runner import CheckpointError, load_checkpoint
+from mugen_rl.runner import CheckpointError, check_checkpoint, is_rsl_rl_checkpoint, read_checkpoint_file
 
 if TYPE_CHECKING:
     from mugen_gym.motion.library import MotionLibrary
@@ -167,15 +167,85 @@ class LoadedPolicy:
                 "student_history": self.student_history, "teacher_history": int(self.obs_dims["teacher_history"])}
 
 
-def load_policy(path: str, role: str = "student") -> LoadedPolicy:
-    """Rebuild a checkpoint's networks (`mugen_rl.algorithm.MuGen` from its config) for
-    inference. Raises `CheckpointError` with a one-line message for a missing or
+@dataclass
+class RslRlLoadedPolicy:
+    """An rsl-rl (``algo: ppo``) checkpoint's actor, with `LoadedPolicy`'s interface.
+
+    ``actor`` is rsl-rl's `MLPModel`, rebuilt from the run's ``config.json``
+    (`mugen_rl.ppo.build_actor`); `act` gives its deterministic output (the Gaussian's mean)
+    on the observation groups of ``ppo.obs_groups.actor`` (``student`` by default, so
+    ``role`` is "student"). No codebook, no prior: `generate` is an error. ``iteration`` is
+    the number of finished iterations (rsl-rl's ``iter`` + 1), as for MuGen checkpoints.
+    """
+
+    path: str
+    role: str
+    actor: torch.nn.Module
+    config: dict
+    obs_dims: dict
+    iteration: int
+    alg: None = None
+    codebook: None = None
+    prior: None = None
+    num_codes: None = None
+    bottleneck: None = None
+
+    @property
+    def groups(self) -> list[str]:
+        return list(self.config["ppo"]["obs_groups"]["actor"])
+
+    @property
+    def policy(self):
+        return self.actor
+
+    @property
+    def student_history(self) -> int:
+        return int(self.obs_dims["student_history"])
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, Tensor]) -> tuple[Tensor, None]:
+        return self.actor({g: obs[g] for g in self.groups}), None
+
+    def generate(self, student_obs: Tensor, deterministic: bool = False):
+        raise CheckpointError(f"{self.path}: reference-free generation needs a VQ checkpoint with a code prior "
+                              f"(algo mugen); this one is algo 'ppo'")
+
+    env_config = LoadedPolicy.env_config
+
+    def describe(self) -> dict:
+        return {"checkpoint": os.path.abspath(self.path), "role": self.role, "algo": "ppo", "bottleneck": None,
+                "num_codes": None, "iteration": self.iteration, "rsl_rl_iter": self.iteration - 1,
+                "task": self.config.get("task"), "motion_lib": self.config.get("motion_lib"),
+                "student_history": self.student_history, "teacher_history": int(self.obs_dims["teacher_history"]),
+                "actor_obs_groups": self.groups}
+
+
+def load_rsl_rl_policy(path: str, role: str = "student") -> RslRlLoadedPolicy:
+    """The actor of an rsl-rl (ppo) checkpoint for inference (see `RslRlLoadedPolicy`)."""
+    from mugen_rl.ppo import build_actor, load_rsl_rl_checkpoint, obs_dims_of
+
+    ckpt, cfg = load_rsl_rl_checkpoint(path)
+    groups = list(cfg["ppo"]["obs_groups"]["actor"])
+    if groups != [role]:
+        raise CheckpointError(f"{path}: a ppo checkpoint has one policy, its actor on the {'+'.join(groups)} "
+                              f"observation; --role {role} is not available (use --role {groups[0]})")
+    actor = build_actor(cfg, ckpt["actor_state_dict"], path)
+    return RslRlLoadedPolicy(path, role, actor, cfg, obs_dims_of(cfg), int(ckpt["iter"]) + 1)
+
+
+def load_policy(path: str, role: str = "student") -> LoadedPolicy | RslRlLoadedPolicy:
+    """Rebuild a checkpoint's networks for inference: `mugen_rl.algorithm.MuGen` from a MuGen
+    checkpoint's config (algos mugen / mlp / vae), or rsl-rl's actor from a ppo checkpoint
+    (`load_rsl_rl_policy`). Raises `CheckpointError` with a one-line message for a missing or
     unreadable file, another observation layout or joint set, or mismatched networks."""
     from mugen_rl.algorithm import MuGen
 
     if role not in ROLES:
         raise ValueError(f"role must be one of {', '.join(ROLES)}, got {role!r}")
-    ckpt = load_checkpoint(path)
+    raw = read_checkpoint_file(path)
+    if is_rsl_rl_checkpoint(raw):
+        return load_rsl_rl_policy(path, role)
+    ckpt = check_checkpoint(raw, path)
     try:
         cfg, dims = ckpt["config"], ckpt["obs_dims"]
         hs, ht, na = int(dims["student_history"]), int(dims["teacher_history"]), int(dims["actions"])

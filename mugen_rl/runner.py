@@ -33,7 +33,7 @@ from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_
 from mugen_gym.robot import JOINT_NAMES
 from mugen_rl.algorithm import STAGES, MuGen, eval_mode
 from mugen_rl.buffer import ReplayBuffer
-from mugen_rl.config import FORMAT_VERSION, deep_merge, default_config, validate_config
+from mugen_rl.config import FORMAT_VERSION, deep_merge, default_config, env_steps_of, validate_config
 
 CHECKPOINT_FORMAT = f"mugen-checkpoint-{FORMAT_VERSION}"
 #: curves kept in memory (and in checkpoints) for curves.png: name -> logged scalar
@@ -42,7 +42,7 @@ CURVES = {
     "loss/student": "Loss/student", "loss/student_bc": "Loss/student_bc", "SR": "Episode/survival",
     "MJRE": "Episode/mjre", "MVE": "Episode/mve", "wm_error": "WorldModel/error_horizon",
     "teacher_prob": "Schedule/teacher_prob", "fps": "Perf/total_fps", "episode_length": "Train/mean_episode_length",
-    "perplexity": "Codebook/perplexity",
+    "perplexity": "Codebook/perplexity", "env_steps": "Perf/total_env_steps",
 }
 
 
@@ -174,6 +174,7 @@ class MuGenRunner:
         self.buffer = ReplayBuffer(self.cfg["buffer_steps"], self.num_envs, self.device)
         self.logger = _Logger(self.num_envs, self.device)
         self.current_learning_iteration = 0
+        self.total_env_steps = 0  # transitions collected over the run (resumes included)
         self.history: dict[str, list[float]] = {"iteration": [], **{k: [] for k in CURVES}}
         self.on_iteration: Callable[[dict], None] | None = None
         self._reset_env(self.cfg["seed"])
@@ -199,6 +200,7 @@ class MuGenRunner:
                 if held + steps < need:  # first iteration (or after resume): fill up to the longest clip
                     steps = need - held
                 teacher_frac = self.collect(steps, p)
+                self.total_env_steps += steps * self.num_envs
                 collect_time = time.time() - t0
                 t1 = time.time()
                 losses = self.update(stage)
@@ -281,6 +283,7 @@ class MuGenRunner:
             s.update(self._codebook_metrics())
         n = steps * self.num_envs
         s["Perf/total_fps"] = n / max(collect_time + learn_time, 1e-9)
+        s["Perf/total_env_steps"] = float(self.total_env_steps)
         s["Perf/collection_time"] = collect_time
         s["Perf/learning_time"] = learn_time
         s["Schedule/teacher_prob"] = p
@@ -323,6 +326,7 @@ class MuGenRunner:
         ckpt = {
             "format": CHECKPOINT_FORMAT,
             "iter": self.current_learning_iteration,
+            "env_steps": self.total_env_steps,
             "algorithm": self.alg.state_dict(),
             "rng": _rng_state(),
             "config": copy.deepcopy(self.cfg),
@@ -362,6 +366,8 @@ class MuGenRunner:
             raise CheckpointError(f"{path}: networks do not match this config (policy / world_model / prior "
                                   f"sizes differ?): {first}") from None
         self.current_learning_iteration = int(ckpt["iter"])
+        # checkpoints written before the count was kept: the steps of a fresh run to this iteration
+        self.total_env_steps = int(ckpt.get("env_steps", env_steps_of(self.cfg, self.current_learning_iteration)))
         self.history = {k: list(v) for k, v in ckpt.get("history", {}).items()} or self.history
         _set_rng_state(ckpt["rng"])
         self._reset_env(self.cfg["seed"] + self.current_learning_iteration)
@@ -380,35 +386,57 @@ class MuGenRunner:
         self._episode_start = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
 
 
-def load_checkpoint(path: str) -> dict:
-    """A checkpoint dict (``weights_only=True``, on the CPU), with clear errors."""
+def read_checkpoint_file(path: str):
+    """The object in a checkpoint file (``torch.load(weights_only=True)``, on the CPU), with
+    clear errors; any format (MuGen's or rsl-rl's)."""
     if not os.path.isfile(path):
         raise CheckpointError(f"checkpoint not found: {path}")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any unreadable file
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from None
+
+
+def is_rsl_rl_checkpoint(ckpt) -> bool:
+    """A checkpoint written by rsl-rl's OnPolicyRunner (algo "ppo")."""
+    return isinstance(ckpt, dict) and {"actor_state_dict", "critic_state_dict", "iter"} <= set(ckpt)
+
+
+def load_checkpoint(path: str) -> dict:
+    """A MuGen checkpoint dict (``weights_only=True``, on the CPU), with clear errors."""
+    return check_checkpoint(read_checkpoint_file(path), path)
+
+
+def check_checkpoint(ckpt, path: str) -> dict:
+    """`ckpt` (read from `path`) if it is a MuGen checkpoint, else a `CheckpointError`."""
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        if is_rsl_rl_checkpoint(ckpt):
+            raise CheckpointError(f"{path}: an rsl-rl (algo 'ppo') checkpoint, not a MuGen one")
         got = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
         raise CheckpointError(f"{path}: not a MuGen checkpoint of format {CHECKPOINT_FORMAT!r} (got {got!r})")
     return ckpt
 
 
-def plot_history(history: dict[str, list[float]], path: str) -> None:
-    """curves.png from the in-memory history (written atomically)."""
+#: curves.png panels of a MuGen run: (title, history keys, log scale)
+MUGEN_PANELS = [("losses", ["loss/world_model", "loss/teacher", "loss/student"], True),
+                ("teacher / student terms", ["loss/teacher_rec", "loss/student_bc"], True),
+                ("survival rate", ["SR"], False), ("MJRE (rad) / MVE (m/s)", ["MJRE", "MVE"], False),
+                ("world model error at l_W (W_W-weighted)", ["wm_error"], True),
+                ("teacher probability", ["teacher_prob"], False),
+                ("mean episode length (steps)", ["episode_length"], False),
+                ("codebook perplexity", ["perplexity"], False)]
+
+
+def plot_history(history: dict[str, list[float]], path: str, panels=None) -> None:
+    """curves.png from the in-memory history (written atomically): 8 panels (default
+    `MUGEN_PANELS`) of ``history[key]`` against ``history["iteration"]``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     it = history.get("iteration", [])
-    panels = [("losses", ["loss/world_model", "loss/teacher", "loss/student"], True),
-              ("teacher / student terms", ["loss/teacher_rec", "loss/student_bc"], True),
-              ("survival rate", ["SR"], False), ("MJRE (rad) / MVE (m/s)", ["MJRE", "MVE"], False),
-              ("world model error at l_W (W_W-weighted)", ["wm_error"], True),
-              ("teacher probability", ["teacher_prob"], False),
-              ("mean episode length (steps)", ["episode_length"], False),
-              ("codebook perplexity", ["perplexity"], False)]
+    panels = MUGEN_PANELS if panels is None else panels
     fig, axes = plt.subplots(2, 4, figsize=(18, 7), sharex=True)
     for ax, (title, keys, log) in zip(axes.flat, panels):
         for k in keys:

@@ -1,5 +1,9 @@
 """``mugen-export``: the student policy, with its history handling, as an ONNX file.
 
+Any checkpoint of ``mugen-train``: MuGen's student (algos mugen / mlp / vae) or rsl-rl's
+actor of a ppo run (its observation normalization inside the graph), with the same inputs,
+outputs and metadata.
+
     mugen-export --checkpoint PATH --out policy.onnx [--opset N]
 
 The graph (dynamic batch dimension B; #HS = the checkpoint's student history):
@@ -17,8 +21,9 @@ The graph (dynamic batch dimension B; #HS = the checkpoint's student history):
 | ``code`` | (B,) int64 | the codebook index chosen (VQ checkpoints only) |
 
 PD targets are ``default_joint_pos + action_scale * action``. At start, fill the history
-with the first frame (the env does so at reset). The networks take raw observations
-(the policy has no input normalization), so nothing else happens outside the graph.
+with the first frame (the env does so at reset). The graph takes raw observations (MuGen's
+policy has no input normalization; a ppo actor's normalizer is part of the graph), so
+nothing else happens outside it.
 Everything a deployment needs (joint order, default pose, action scale, gains, effort
 limits, control rate, observation layout, history length, frames, format version) is
 embedded in the ONNX ``metadata_props`` (JSON values) and written beside it as
@@ -99,6 +104,37 @@ class OnnxStudent(nn.Module):
         return mean, frames[:, 1:]
 
 
+class OnnxRslRlStudent(nn.Module):
+    """(frame, goal, history) -> (action, next_history) of an rsl-rl actor on the student
+    observation: the env's student layout ``[history frames (oldest first), frame, goal]`` into
+    rsl-rl's own export module (`MLPModel.as_onnx`: normalizer, MLP, deterministic output)."""
+
+    def __init__(self, actor: nn.Module):
+        super().__init__()
+        self.actor = actor.as_onnx(verbose=False)
+
+    def forward(self, frame: Tensor, goal: Tensor, history: Tensor):
+        frames = torch.cat([history, frame.unsqueeze(1)], dim=1)
+        return self.actor(torch.cat([frames.flatten(1), goal], dim=-1)), frames[:, 1:]
+
+
+def export_module(loaded) -> nn.Module:
+    """The ONNX-exportable module of a loaded checkpoint (`mugen_rl.evaluation.load_policy`)."""
+    from mugen_rl.evaluation import RslRlLoadedPolicy
+
+    if isinstance(loaded, RslRlLoadedPolicy):
+        return OnnxRslRlStudent(loaded.actor).eval()
+    return OnnxStudent(loaded.alg.student, loaded.codebook is not None).eval()
+
+
+def _normalization(loaded) -> str:
+    from mugen_rl.evaluation import RslRlLoadedPolicy
+
+    if isinstance(loaded, RslRlLoadedPolicy) and loaded.config["ppo"]["actor"].get("obs_normalization"):
+        return "none outside the graph: raw values (the rsl-rl actor's empirical normalization is inside it)"
+    return "none: raw values"
+
+
 def policy_metadata(loaded, robot=None) -> dict:
     """Everything a deployment needs, JSON-able (see the module docstring)."""
     from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM
@@ -132,7 +168,7 @@ def policy_metadata(loaded, robot=None) -> dict:
                         "frame": _slices(FRAME_LAYOUT), "goal": _slices(GOAL_LAYOUT), "meaning": OBS_MEANING,
                         "gravity_frame": "pelvis (IMU) frame", "ang_vel_frame": "pelvis (IMU) frame",
                         "goal_frame": "the reference frame after the current one (t + 1)",
-                        "normalization": "none: raw values"},
+                        "normalization": _normalization(loaded)},
         "inputs": {"frame": ["B", STUDENT_FRAME_DIM], "goal": ["B", STUDENT_GOAL_DIM],
                    "history": ["B", int(loaded.student_history), STUDENT_FRAME_DIM]},
         "outputs": {"action": ["B", robot.num_joints],
@@ -155,7 +191,7 @@ def export_onnx(checkpoint: str, out: str, opset: int = 18) -> dict:
 
     loaded = load_policy(checkpoint, "student")
     meta = policy_metadata(loaded)
-    module = OnnxStudent(loaded.alg.student, loaded.codebook is not None).eval()
+    module = export_module(loaded)
     hs = loaded.student_history
     b = 2
     args = (torch.zeros(b, 52), torch.zeros(b, 55), torch.zeros(b, hs, 52))
@@ -208,7 +244,7 @@ def _quiet_loggers():
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Export a checkpoint's student policy to ONNX.")
-    p.add_argument("--checkpoint", required=True, help="a model_<iter>.pt of mugen-train")
+    p.add_argument("--checkpoint", required=True, help="a model_<iter>.pt of mugen-train (any algo)")
     p.add_argument("--out", required=True, help="the ONNX file to write (metadata also in <out>.json)")
     p.add_argument("--opset", type=int, default=18, help="ONNX opset (default 18)")
     return p

@@ -102,8 +102,9 @@ def run(args: argparse.Namespace) -> int:
         if args.role != "student":
             raise UserError("--generate runs the student's decoder: use --role student")
         if policy.prior is None:
-            raise UserError(f"{args.checkpoint}: --generate needs a VQ checkpoint with a code prior "
-                            f"(this one's bottleneck is {policy.bottleneck!r})")
+            raise UserError(f"{args.checkpoint}: --generate needs a VQ checkpoint with a code prior (algo mugen); "
+                            f"this one is algo {policy.config.get('algo')!r} (bottleneck {policy.bottleneck!r}), "
+                            f"which has no codebook to sample skills from")
     lib, clip = motion_library(args, policy)
     length = int(lib.clip_length[lib.clip_id(clip)])
     frames = args.frames or (300 if args.generate else length - 1)

@@ -1,16 +1,24 @@
-"""``mugen-train``: train MuGen on a task (paper Alg. 1) and write a run directory.
+"""``mugen-train``: train MuGen (paper Alg. 1) or a baseline on a task and write a run directory.
 
-    mugen-train --task g1_walk [--num-envs N] [--max-iterations N] [--seed S]
-                [--device cpu|cuda] [--run-name X] [--resume PATH|latest]
+    mugen-train --task g1_walk [--algo mugen|mlp|vae|ppo] [--num-envs N] [--max-iterations N]
+                [--seed S] [--device cpu|cuda] [--run-name X] [--resume PATH|latest]
+                [--teacher-history N] [--student-history N]
                 [--log-dir DIR] [--motion-dir DIR] [--motion-lib FILE] [--config FILE.json]
 
+Algorithms (`mugen_rl.config`): ``mugen`` (VQ bottleneck), ``vae`` and ``mlp`` (the paper's
+ablation baselines: the same model-based trainer with a VAE / no bottleneck) run
+`mugen_rl.runner.MuGenRunner`; ``ppo`` runs rsl-rl's own OnPolicyRunner (`mugen_rl.ppo`).
+``--teacher-history`` / ``--student-history`` set the env's #HT / #HS (paper Tab. ablation).
+
 A run directory ``<log-dir>/<task>/<timestamp>[_<run-name>]`` holds ``config.json`` (the
-resolved config), TensorBoard events, checkpoints ``model_<iter>.pt`` (``iter`` = completed
-iterations) and ``curves.png``. ``--max-iterations`` is the total the run should reach:
-``--resume`` continues a run in its own directory (``latest``: the newest checkpoint of
-the newest run of the task) up to that total. ``--config`` merges a JSON file shaped like
-``config.json`` (any subset of its keys, ``env`` included) over the task's defaults.
-Errors a user can fix print one line and exit with status 2.
+resolved config), TensorBoard events, checkpoints ``model_<iter>.pt`` and ``curves.png``.
+``iter`` is the number of completed iterations for MuGen runs; rsl-rl's ppo checkpoints
+are named by the index of their last finished iteration (``model_1.pt`` after 2).
+``--max-iterations`` is the total the run should reach: ``--resume`` continues a run in
+its own directory (``latest``: the newest checkpoint of the newest run of the task) up to
+that total, with the checkpoint's algorithm and histories. ``--config`` merges a JSON file
+shaped like ``config.json`` (any subset of its keys, ``env`` included) over the task's
+defaults. Errors a user can fix print one line and exit with status 2.
 """
 
 from __future__ import annotations
@@ -37,6 +45,10 @@ class UserError(Exception):
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mugen-train", description="Train a MuGen teacher-student controller.")
     p.add_argument("--task", required=True, help="task name (mugen_gym.tasks), e.g. g1_walk")
+    p.add_argument("--algo", choices=["mugen", "mlp", "vae", "ppo"],
+                   help="mugen (VQ), the ablation baselines mlp / vae, or rsl-rl's PPO (default: mugen)")
+    p.add_argument("--teacher-history", type=int, metavar="N", help="#HT: past state frames the teacher sees")
+    p.add_argument("--student-history", type=int, metavar="N", help="#HS: past state frames the student sees")
     p.add_argument("--num-envs", type=int, help="parallel envs (default: the task's config)")
     p.add_argument("--max-iterations", type=int, help="total iterations the run should reach")
     p.add_argument("--seed", type=int, help="random seed")
@@ -71,22 +83,34 @@ def main(argv: list[str] | None = None) -> int:
 def run(args: argparse.Namespace) -> int:
     from mugen_gym.tasks import get_task
     from mugen_rl.config import deep_merge, default_config, resolve_config, validate_config
-    from mugen_rl.runner import MuGenRunner, load_checkpoint
 
     get_task(args.task)  # unknown task: a clear error before anything else
+    for flag, n in (("--teacher-history", args.teacher_history), ("--student-history", args.student_history)):
+        if n is not None and n < 0:
+            raise UserError(f"{flag} must be >= 0, got {n}")
     file_overrides = _read_json(args.config) if args.config else {}
-    cli = {k: v for k, v in {"num_envs": args.num_envs, "max_iterations": args.max_iterations, "seed": args.seed,
-                              "device": args.device, "run_name": args.run_name, "motion_dir": args.motion_dir,
-                              "motion_lib": args.motion_lib}.items() if v is not None}
+    cli = {k: v for k, v in {"algo": args.algo, "num_envs": args.num_envs, "max_iterations": args.max_iterations,
+                              "seed": args.seed, "device": args.device, "run_name": args.run_name,
+                              "motion_dir": args.motion_dir, "motion_lib": args.motion_lib}.items() if v is not None}
+    histories = {k: v for k, v in {"teacher_history": args.teacher_history,
+                                    "student_history": args.student_history}.items() if v is not None}
+    if histories:
+        cli["env"] = histories
     resume_path = None
     if args.resume:
         resume_path = find_latest_checkpoint(args.log_dir, args.task) if args.resume == "latest" else args.resume
-        ckpt = load_checkpoint(resume_path)
-        if ckpt["config"].get("task") != args.task:
-            raise UserError(f"{resume_path} is a checkpoint of task {ckpt['config'].get('task')!r}, not {args.task!r}")
+        ckpt_cfg = checkpoint_config(resume_path)
+        if ckpt_cfg.get("task") != args.task:
+            raise UserError(f"{resume_path} is a checkpoint of task {ckpt_cfg.get('task')!r}, not {args.task!r}")
+        # a resumed run keeps what its networks were built for
+        if args.algo is not None and args.algo != ckpt_cfg.get("algo", "mugen"):
+            raise UserError(f"{resume_path} is a checkpoint of algo {ckpt_cfg.get('algo')!r}; "
+                            f"--resume continues it, --algo {args.algo} would need a new run")
+        for k, v in histories.items():
+            if ckpt_cfg.get("env", {}).get(k, v) != v:
+                raise UserError(f"{resume_path} was trained with {k} {ckpt_cfg['env'][k]}; a resumed run keeps it")
         # defaults first: keys added since the checkpoint was written get their default values
-        cfg = validate_config(deep_merge(deep_merge(deep_merge(default_config(), ckpt["config"]), file_overrides),
-                                         cli))
+        cfg = validate_config(deep_merge(deep_merge(deep_merge(default_config(), ckpt_cfg), file_overrides), cli))
         run_dir = os.path.dirname(os.path.abspath(resume_path))
     else:
         cfg = resolve_config(args.task, file_overrides, cli)
@@ -100,25 +124,84 @@ def run(args: argparse.Namespace) -> int:
         run_dir = run_dir or make_run_dir(args.log_dir, args.task, cfg["run_name"])
         with open(os.path.join(run_dir, "config.json"), "w") as f:
             json.dump(cfg, f, indent=2)
-        print(f"mugen-train: task {args.task}, run dir {run_dir}", flush=True)
-        runner = MuGenRunner(env, cfg, log_dir=run_dir, device=cfg["device"])
-        if resume_path:
-            runner.load(resume_path)
-            print(f"mugen-train: resumed {resume_path} at iteration {runner.current_learning_iteration}", flush=True)
-        remaining = cfg["max_iterations"] - runner.current_learning_iteration
-        if remaining <= 0:
-            print(f"mugen-train: already at iteration {runner.current_learning_iteration} "
-                  f"(max_iterations {cfg['max_iterations']}); nothing to do", flush=True)
-            return 0
-        display = make_display(runner.current_learning_iteration, cfg["max_iterations"], sys.stdout.isatty())
-        runner.on_iteration = display.update
-        with display:
-            runner.learn(remaining)
-        print(f"mugen-train: done, {runner.current_learning_iteration} iterations; checkpoint "
-              f"{os.path.join(run_dir, f'model_{runner.current_learning_iteration}.pt')}", flush=True)
-        return 0
+        print(f"mugen-train: task {args.task}, algo {cfg['algo']}, run dir {run_dir}", flush=True)
+        if cfg["algo"] == "ppo":
+            return train_ppo(env, cfg, run_dir, resume_path)
+        return train_mugen(env, cfg, run_dir, resume_path)
     finally:
         env.close()
+
+
+def checkpoint_config(path: str) -> dict:
+    """The config a checkpoint was trained with: a MuGen checkpoint holds it; an rsl-rl (ppo)
+    checkpoint has its run's ``config.json`` beside it."""
+    from mugen_rl.ppo import config_beside
+    from mugen_rl.runner import CheckpointError, check_checkpoint, is_rsl_rl_checkpoint, read_checkpoint_file
+
+    ckpt = read_checkpoint_file(path)
+    if is_rsl_rl_checkpoint(ckpt):
+        cfg = config_beside(path)
+        if cfg["algo"] != "ppo":
+            raise CheckpointError(f"{path}: an rsl-rl checkpoint, but its config.json is of algo {cfg['algo']!r}")
+        return cfg
+    return check_checkpoint(ckpt, path)["config"]
+
+
+def train_mugen(env, cfg: dict, run_dir: str, resume_path: str | None) -> int:
+    """algos mugen / mlp / vae: `MuGenRunner` up to ``max_iterations`` completed iterations."""
+    from mugen_rl.runner import MuGenRunner
+
+    runner = MuGenRunner(env, cfg, log_dir=run_dir, device=cfg["device"])
+    if resume_path:
+        runner.load(resume_path)
+        print(f"mugen-train: resumed {resume_path} at iteration {runner.current_learning_iteration}", flush=True)
+    remaining = cfg["max_iterations"] - runner.current_learning_iteration
+    if remaining <= 0:
+        print(f"mugen-train: already at iteration {runner.current_learning_iteration} "
+              f"(max_iterations {cfg['max_iterations']}); nothing to do", flush=True)
+        return 0
+    display = make_display(runner.current_learning_iteration, cfg["max_iterations"], sys.stdout.isatty())
+    runner.on_iteration = display.update
+    with display:
+        runner.learn(remaining)
+    print(f"mugen-train: done, {runner.current_learning_iteration} iterations; checkpoint "
+          f"{os.path.join(run_dir, f'model_{runner.current_learning_iteration}.pt')}", flush=True)
+    return 0
+
+
+def train_ppo(env, cfg: dict, run_dir: str, resume_path: str | None) -> int:
+    """algo ppo: rsl-rl's OnPolicyRunner (unchanged) up to ``max_iterations`` finished
+    iterations; rsl-rl writes the events and checkpoints, we add curves.png."""
+    from mugen_rl import ppo
+
+    done = 0
+    with torch.inference_mode():  # as MuGenRunner: env state tensors stay usable in rsl-rl's rollouts
+        env.reset(seed=cfg["seed"])
+    runner = ppo.make_runner(env, cfg, log_dir=run_dir, device=cfg["device"])
+    if resume_path:
+        done = ppo.resume(runner, resume_path)
+        with torch.inference_mode():
+            env.reset(seed=cfg["seed"] + done)
+        print(f"mugen-train: resumed {resume_path} after {done} iterations (rsl-rl iter {done - 1})", flush=True)
+    remaining = cfg["max_iterations"] - done
+    if remaining <= 0:
+        print(f"mugen-train: already at {done} iterations (max_iterations {cfg['max_iterations']}); nothing to do",
+              flush=True)
+        return 0
+    try:
+        runner.learn(remaining)
+    except KeyboardInterrupt:
+        print("mugen-train: interrupted; rsl-rl's last periodic checkpoint (every save_interval iterations) is "
+              "the newest", file=sys.stderr)
+        return 130
+    finally:
+        ppo.close_writer(runner)
+        if any(f.startswith("events.out.tfevents") for f in os.listdir(run_dir)):
+            ppo.plot_curves(run_dir)
+    last = runner.current_learning_iteration
+    print(f"mugen-train: done, {last + 1} iterations; checkpoint {os.path.join(run_dir, f'model_{last}.pt')} "
+          f"(rsl-rl names checkpoints by the last finished iteration's index)", flush=True)
+    return 0
 
 
 # ---------------------------------------------------------------------- helpers

@@ -79,8 +79,9 @@ def test_config_bottleneck_by_algo_and_unknown_keys():
         resolve_config("g1_walk", {"algorithm": {"lr": 1.0}})
     with pytest.raises(ConfigError, match="unknown config key 'env.gravity'"):
         resolve_config("g1_walk", {"env": {"gravity": 1.0}})
-    with pytest.raises(ConfigError, match="not wired up"):
-        resolve_config("g1_walk", {"algo": "ppo"})
+    assert resolve_config("g1_walk", {"algo": "ppo"})["policy"]["bottleneck"] is None  # rsl-rl's PPO: no bottleneck
+    with pytest.raises(ConfigError, match="unknown algo 'sac'"):
+        resolve_config("g1_walk", {"algo": "sac"})
     env = resolve_config("g1_walk", {"env": {"reset_noise": {"yaw": 0.0}}})["env"]
     assert env["reset_noise"]["yaw"] == 0.0 and env["reset_noise"]["pos_xy"] == 0.05
 

@@ -1,0 +1,167 @@
+"""The model-free baseline (``algo: ppo``): rsl-rl-lib's own `OnPolicyRunner` and `PPO`.
+
+Nothing of rsl-rl is forked or overridden: `make_runner` builds an
+``rsl_rl.runners.OnPolicyRunner`` on the same env as MuGen (`mugen_gym.rsl_rl_env.RslRlVecEnv`,
+its reward is the env's tracking reward) from the config's ``ppo`` section
+(`mugen_rl.config.rsl_rl_runner_config`): the actor reads the ``student`` observation (what a
+robot has), the critic the privileged ``teacher`` one.
+
+The run directory is rsl-rl's: its runner writes TensorBoard events and ``model_<it>.pt``
+into ``log_dir`` itself; ``mugen-train`` adds ``config.json`` before and ``curves.png``
+(`plot_curves`, from the event files) after. rsl-rl's checkpoint ``iter`` (and the ``<it>``
+of its file name) is the index of the last *finished* iteration, so ``model_1.pt`` holds 2
+iterations; `resume` loads one with rsl-rl's own ``load`` and then sets
+``current_learning_iteration`` to ``iter + 1``, the next iteration to run (rsl-rl's ``load``
+leaves it at ``iter``, and its ``learn`` would run iteration ``iter`` a second time).
+rsl-rl also saves when ``it % save_interval == 0`` (so ``model_0.pt`` always) and at the end.
+
+mugen-eval / mugen-play / mugen-export read these checkpoints through `build_actor`, which
+rebuilds rsl-rl's actor (`rsl_rl.models.MLPModel`) from the run's ``config.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import torch
+
+from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
+from mugen_gym.robot import JOINT_NAMES
+from mugen_rl.config import deep_merge, default_config, rsl_rl_runner_config, validate_config
+from mugen_rl.runner import CheckpointError, is_rsl_rl_checkpoint, plot_history, read_checkpoint_file
+
+#: curves.png of a ppo run: history key -> TensorBoard tag (rsl-rl's logger and our env's extras)
+CURVES = {"reward": "Train/mean_reward", "episode_length": "Train/mean_episode_length", "SR": "Episode/survival",
+          "MJRE": "Episode/mjre", "MVE": "Episode/mve", "loss/value": "Loss/value", "loss/surrogate": "Loss/surrogate",
+          "entropy": "Loss/entropy", "action_std": "Policy/mean_std", "learning_rate": "Loss/learning_rate",
+          "fps": "Perf/total_fps"}
+PANELS = [("mean episode reward (tracking reward)", ["reward"], False),
+          ("mean episode length (steps)", ["episode_length"], False), ("survival rate", ["SR"], False),
+          ("MJRE (rad) / MVE (m/s)", ["MJRE", "MVE"], False), ("value loss", ["loss/value"], True),
+          ("surrogate loss / entropy", ["loss/surrogate", "entropy"], False),
+          ("mean action std", ["action_std"], False), ("learning rate (adaptive)", ["learning_rate"], True)]
+
+
+def make_runner(env, cfg: dict, log_dir: str | None = None, device: str = "cpu"):
+    """rsl-rl's `OnPolicyRunner` on `env` for a resolved ``algo: ppo`` config."""
+    from rsl_rl.runners import OnPolicyRunner
+
+    return OnPolicyRunner(env, rsl_rl_runner_config(cfg), log_dir=log_dir, device=device)
+
+
+def completed_iterations(ckpt: dict) -> int:
+    """Iterations an rsl-rl checkpoint has finished: its ``iter`` (last finished index) + 1."""
+    return int(ckpt["iter"]) + 1
+
+
+def resume(runner, path: str) -> int:
+    """Load `path` with rsl-rl's ``OnPolicyRunner.load`` (networks, optimizer, iteration) and
+    step past its off-by-one; returns the number of finished iterations (= the next index)."""
+    try:
+        runner.load(path, map_location=str(runner.device))
+    except (RuntimeError, KeyError) as e:
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise CheckpointError(f"{path}: networks do not match this config: {first}") from None
+    runner.current_learning_iteration += 1
+    return runner.current_learning_iteration
+
+
+def close_writer(runner) -> None:
+    """Flush and close the runner's TensorBoard writer (rsl-rl's ``stop_logging_writer`` only
+    stops its W&B / Neptune writers), so the event files are complete for `plot_curves`."""
+    writer = runner.logger.writer
+    if writer is not None and hasattr(writer, "flush"):
+        writer.flush()
+        writer.close()
+
+
+def read_scalars(log_dir: str) -> dict[str, tuple[list[int], list[float]]]:
+    """All scalars of the TensorBoard event files in `log_dir`: tag -> (steps, values), sorted
+    by step (a resumed run's later files win on a repeated step)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(log_dir, size_guidance={"scalars": 0})
+    acc.Reload()
+    out = {}
+    for tag in acc.Tags().get("scalars", []):
+        by_step = {e.step: e.value for e in acc.Scalars(tag)}
+        steps = sorted(by_step)
+        out[tag] = (steps, [float(by_step[s]) for s in steps])
+    return out
+
+
+def history_from_events(log_dir: str, curves: dict[str, str] = CURVES) -> dict[str, list[float]]:
+    """A `plot_history` history (``iteration`` + one list per curve) from the event files."""
+    scalars = read_scalars(log_dir)
+    steps = sorted({s for tag in curves.values() if tag in scalars for s in scalars[tag][0]})
+    history = {"iteration": [float(s) for s in steps]}
+    for key, tag in curves.items():
+        values = dict(zip(*scalars[tag])) if tag in scalars else {}
+        history[key] = [values.get(s, float("nan")) for s in steps]
+    return history
+
+
+def plot_curves(log_dir: str, path: str | None = None) -> str:
+    """``curves.png`` of a ppo run (reward, episode length, SR, MJRE/MVE, PPO losses, std, lr)."""
+    path = path or os.path.join(log_dir, "curves.png")
+    plot_history(history_from_events(log_dir), path, PANELS)
+    return path
+
+
+# ---------------------------------------------------------------------- checkpoints
+def config_beside(path: str) -> dict:
+    """The resolved config of the run an rsl-rl checkpoint belongs to (its ``config.json``,
+    which rsl-rl's checkpoints do not hold), with defaults for keys added since."""
+    cfg_path = os.path.join(os.path.dirname(os.path.abspath(path)), "config.json")
+    if not os.path.isfile(cfg_path):
+        raise CheckpointError(f"{path}: an rsl-rl (ppo) checkpoint needs its run's config.json beside it "
+                              f"({cfg_path} is missing)")
+    try:
+        with open(cfg_path) as f:
+            cfg = json.load(f)
+        return validate_config(deep_merge(default_config(), cfg))
+    except (json.JSONDecodeError, ValueError, KeyError, TypeError) as e:
+        raise CheckpointError(f"{cfg_path}: not a usable run config ({type(e).__name__}: {e})") from None
+
+
+def load_rsl_rl_checkpoint(path: str) -> tuple[dict, dict]:
+    """(checkpoint dict, run config) of an rsl-rl checkpoint of a ``ppo`` run."""
+    ckpt = read_checkpoint_file(path)
+    if not is_rsl_rl_checkpoint(ckpt):
+        raise CheckpointError(f"{path}: not an rsl-rl checkpoint (no actor_state_dict / critic_state_dict / iter)")
+    cfg = config_beside(path)
+    if cfg["algo"] != "ppo":
+        raise CheckpointError(f"{path}: an rsl-rl checkpoint, but the config.json beside it is of algo {cfg['algo']!r}")
+    return ckpt, cfg
+
+
+def obs_dims_of(cfg: dict) -> dict:
+    """The env's observation sizes for a config (the layout of `mugen_gym.observations`), in the
+    shape of a MuGen checkpoint's ``obs_dims``."""
+    ht, hs = int(cfg["env"]["teacher_history"]), int(cfg["env"]["student_history"])
+    return {"teacher": (ht + 1) * TEACHER_FRAME_DIM + TEACHER_FRAME_DIM,
+            "student": (hs + 1) * STUDENT_FRAME_DIM + STUDENT_GOAL_DIM, "actions": len(JOINT_NAMES),
+            "teacher_history": ht, "student_history": hs}
+
+
+def build_actor(cfg: dict, state_dict: dict | None = None, path: str = "checkpoint"):
+    """rsl-rl's actor (the config's ``ppo.actor``, an `rsl_rl.models.MLPModel`) for the env's
+    observation groups, in eval mode, with `state_dict` loaded (strict)."""
+    from rsl_rl.utils import resolve_class
+    from tensordict import TensorDict
+
+    dims = obs_dims_of(cfg)
+    obs = TensorDict({"teacher": torch.zeros(1, dims["teacher"]), "student": torch.zeros(1, dims["student"])},
+                     batch_size=[1])
+    actor_class, actor_cfg = resolve_class(cfg["ppo"]["actor"])
+    actor = actor_class(obs, {k: list(v) for k, v in cfg["ppo"]["obs_groups"].items()}, "actor", dims["actions"],
+                        **actor_cfg)
+    if state_dict is not None:
+        try:
+            actor.load_state_dict(state_dict, strict=True)
+        except RuntimeError as e:
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+            raise CheckpointError(f"{path}: the actor does not match the run's config.json "
+                                  f"(ppo.actor / histories changed?): {first}") from None
+    return actor.eval()
