@@ -1,0 +1,95 @@
+"""World-model accuracy of a MuGen checkpoint on fresh simulated rollouts, per horizon.
+
+Collects trajectories in the checkpoint's task with its teacher acting (mean + the
+training action noise), then predicts them autoregressively from real start states with
+the recorded actions and prints the paper's Eq. 2 error terms (position, rotation,
+velocity, angular velocity L1, as `mugen_rl.state.state_errors`) and their W_W-weighted
+sum at horizons 1, 8 and 24, next to a constant-velocity guess (positions advance by the
+current velocities, velocities stay) as a floor that a useful model must beat.
+
+    python benchmarks/world_model_error.py --checkpoint models/g1_walk/mugen_g1_walk.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+
+from mugen_gym.env import EnvConfig, MuGenG1TrackingVecEnv
+from mugen_gym.kinematics import BodyState
+from mugen_gym.rotations import integrate_quat
+from mugen_rl.evaluation import load_policy
+from mugen_rl.state import state_errors
+
+HORIZONS = (1, 8, 24)
+
+
+def collect(policy, num_envs: int, steps: int, seed: int):
+    """(states (T+1, N) BodyState, actions (T, N, A), alive (T+1, N)) with the teacher acting."""
+    cfg = EnvConfig.from_dict(policy.config["env"])
+    env = MuGenG1TrackingVecEnv(num_envs, task=policy.config["task"], cfg=cfg)
+    env.reset(seed=seed)
+    alg = policy.alg
+    noise = alg.cfg["algorithm"]["action_noise_std"]
+    states, actions, alive = [], [], [torch.ones(num_envs, dtype=torch.bool)]
+    with torch.inference_mode():
+        for _ in range(steps):
+            s = env.sim_state()
+            states.append(BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"]))
+            o = env.observations()
+            a, _ = alg.act(o["teacher"], o["student"], 1.0, noise)
+            _, _, term, trunc, _ = env.step_tensors(a)
+            actions.append(a)
+            alive.append(alive[-1] & ~(term | trunc))  # a done env was reset: its trajectory ends
+        s = env.sim_state()
+        states.append(BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"]))
+    env.close()
+    return BodyState.stack(states), torch.stack(actions), torch.stack(alive)
+
+
+def constant_velocity(s: BodyState, dt: float) -> BodyState:
+    return BodyState(s.pos + s.lin_vel * dt, integrate_quat(s.quat, s.ang_vel, dt), s.lin_vel, s.ang_vel)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--num-envs", type=int, default=64)
+    parser.add_argument("--steps", type=int, default=90)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    policy = load_policy(args.checkpoint, "teacher")
+    wm = policy.alg.world_model
+    weights = torch.tensor(policy.alg.cfg["algorithm"]["wm_weights"])
+    states, actions, alive = collect(policy, args.num_envs, args.steps, args.seed)
+    h_max = max(HORIZONS)
+    starts = [t for t in range(0, args.steps - h_max, 4)]
+    errs = {"world model": {h: [] for h in HORIZONS}, "constant velocity": {h: [] for h in HORIZONS}}
+    with torch.no_grad():
+        for t0 in starts:
+            valid = alive[t0 + h_max]  # the env ran the whole window without a reset
+            if not valid.any():
+                continue
+            pred_w, pred_c = states[t0][valid], states[t0][valid]
+            for h in range(1, h_max + 1):
+                pred_w = wm(pred_w, actions[t0 + h - 1][valid])
+                pred_c = constant_velocity(pred_c, wm.dt)
+                if h in HORIZONS:
+                    target = states[t0 + h][valid]
+                    errs["world model"][h].append(state_errors(pred_w, target))
+                    errs["constant velocity"][h].append(state_errors(pred_c, target))
+    windows = sum(len(v) for v in errs["world model"][1])
+    print(f"checkpoint {args.checkpoint} (iteration {policy.iteration}), {windows} windows of {h_max} steps "
+          f"from {args.num_envs} envs, teacher acting")
+    print(f"{'model':18s} {'h':>3s} {'pos':>8s} {'rot':>8s} {'vel':>8s} {'angvel':>8s} {'weighted':>9s}")
+    for name, by_h in errs.items():
+        for h in HORIZONS:
+            if not by_h[h]:
+                continue
+            e = torch.cat(by_h[h]).mean(0)
+            print(f"{name:18s} {h:3d} {e[0]:8.4f} {e[1]:8.4f} {e[2]:8.4f} {e[3]:8.4f} {(e * weights).sum():9.3f}")
+
+
+if __name__ == "__main__":
+    main()
