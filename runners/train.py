@@ -111,7 +111,11 @@ def run(args: argparse.Namespace) -> int:
                 raise UserError(f"{resume_path} was trained with {k} {ckpt_cfg['env'][k]}; a resumed run keeps it")
         # defaults first: keys added since the checkpoint was written get their default values
         cfg = validate_config(deep_merge(deep_merge(deep_merge(default_config(), ckpt_cfg), file_overrides), cli))
-        run_dir = os.path.dirname(os.path.abspath(resume_path))
+        # a run under --log-dir goes on in its own folder; a checkpoint from elsewhere (models/,
+        # a download) starts a new run folder and is left untouched
+        ckpt_dir = os.path.dirname(os.path.abspath(resume_path))
+        inside = os.path.commonpath([ckpt_dir, os.path.abspath(args.log_dir)]) == os.path.abspath(args.log_dir)
+        run_dir = ckpt_dir if inside else None
     else:
         cfg = resolve_config(args.task, file_overrides, cli)
         run_dir = None

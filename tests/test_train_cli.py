@@ -42,6 +42,15 @@ def test_train_then_resume(tiny_args, capsys):
     assert torch.load(os.path.join(run, "model_4.pt"), weights_only=True)["iter"] == 4
     assert len(glob.glob(str(logs / "g1_walk" / "*"))) == 1  # resumed in the same run dir
 
+    # a checkpoint outside --log-dir (a shipped model) starts a new run and stays untouched
+    shipped = logs.parent / "models" / "model_4.pt"
+    shipped.parent.mkdir()
+    shipped.write_bytes(open(os.path.join(run, "model_4.pt"), "rb").read())
+    assert main([*args, "--max-iterations", "5", "--resume", str(shipped), "--run-name", "tuned"]) == 0
+    assert os.listdir(shipped.parent) == ["model_4.pt"]
+    (new_run,) = glob.glob(str(logs / "g1_walk" / "*_tuned"))
+    assert torch.load(os.path.join(new_run, "model_5.pt"), weights_only=True)["iter"] == 5
+
 
 @pytest.mark.parametrize("extra, message", [
     (["--task", "g1_fly"], "unknown task 'g1_fly'"),
