@@ -326,6 +326,7 @@ class ClipResult:
     num_success: int
     joint_mae: list[float] = field(default_factory=list)  # (23,) over successful envs' steps
     code_counts: list[int] | None = None  # (K,) codes chosen by envs still standing (VQ only)
+    alive_fraction: float = math.nan  # mean fraction of the clip's steps the envs stayed up
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -384,6 +385,7 @@ def _rollout_clip(env, policy: LoadedPolicy, name: str, frames: int, seed: int, 
     mjre, mve = torch.zeros(n, dtype=torch.float64), torch.zeros(n, dtype=torch.float64)
     joint_err = torch.zeros(n, len(JOINT_NAMES), dtype=torch.float64)
     codes = torch.zeros(k, dtype=torch.long) if k else None
+    alive_steps = torch.zeros(n, dtype=torch.float64)
     steps = frames - 1  # frame 0 is the initial state; each step reaches the next frame
     for t in range(steps):
         action, idx = policy.act(env.observations())
@@ -391,6 +393,7 @@ def _rollout_clip(env, policy: LoadedPolicy, name: str, frames: int, seed: int, 
             codes += torch.bincount(idx[alive], minlength=k)
         _, _, terminated, _, info = env.step_tensors(action)
         alive &= ~(terminated | info["sim_reset"])
+        alive_steps += alive.double()
         mjre += info["mjre"].double()
         mve += info["mve"].double()
         ref = lib.joint_pos[lib.global_index(env.ref_clip, env.ref_frame)]
@@ -400,13 +403,14 @@ def _rollout_clip(env, policy: LoadedPolicy, name: str, frames: int, seed: int, 
     s = summarize(~alive, mjre, mve, torch.full((n,), max(steps, 1)))
     jm = (joint_err[alive] / max(steps, 1)).mean(0) if alive.any() else torch.full((len(JOINT_NAMES),), math.nan)
     return ClipResult(name, frames, s["SR"], s["MJRE"], s["MVE"], n, s["num_success"], jm.tolist(),
-                      codes.tolist() if codes is not None else None)
+                      codes.tolist() if codes is not None else None, float(alive_steps.mean()) / max(steps, 1))
 
 
 def set_report(results: list[ClipResult], source: str) -> dict:
     """The JSON object of one set: aggregate numbers and its clips."""
     clips = [r.to_dict() for r in results]
-    return {**aggregate(clips), "source": source, "clips": clips}
+    alive = sum(c["alive_fraction"] * c["num_envs"] for c in clips) / sum(c["num_envs"] for c in clips)
+    return {**aggregate(clips), "alive_fraction": alive, "source": source, "clips": clips}
 
 
 def evaluate(policy: LoadedPolicy, sets: dict[str, tuple], num_envs: int = DEFAULT_NUM_ENVS, seed: int = 0,
@@ -473,7 +477,7 @@ def rich_table(report: dict):
     t = Table(title=f"{m['algo']} {m['role']} (iteration {m['iteration']}), "
                     f"{report['protocol']['num_envs_per_clip']} envs per clip")
     for col, just in (("set", "left"), ("clip", "left"), ("frames", "right"), ("envs", "right"), ("SR", "right"),
-                      ("MJRE (rad)", "right"), ("MVE (m/s)", "right")):
+                      ("MJRE (rad)", "right"), ("MVE (m/s)", "right"), ("time up", "right")):
         t.add_column(col, justify=just, overflow="fold")
     for key in ("seen", "unseen"):
         s = report.get(key)
@@ -481,10 +485,10 @@ def rich_table(report: dict):
             continue
         for c in s["clips"]:
             t.add_row(key, c["name"], str(c["frames"]), str(c["num_envs"]), _fmt(c["SR"], 3), _fmt(c["MJRE"]),
-                      _fmt(c["MVE"]))
+                      _fmt(c["MVE"]), _fmt(c["alive_fraction"], 3))
         t.add_row(f"[bold]{key}[/]", "[bold]all[/]", str(sum(c["frames"] for c in s["clips"])), str(s["num_envs"]),
                   f"[bold]{_fmt(s['SR'], 3)}[/]", f"[bold]{_fmt(s['MJRE'])}[/]", f"[bold]{_fmt(s['MVE'])}[/]",
-                  end_section=True)
+                  f"[bold]{_fmt(s['alive_fraction'], 3)}[/]", end_section=True)
     return t
 
 

@@ -86,6 +86,8 @@ def test_evaluate_is_deterministic_and_consistent(ckpt, root):
             assert np.mean(c["joint_mae"]) == pytest.approx(c["MJRE"], rel=1e-6)
         used = sum(c["code_usage"].values())
         assert c["num_success"] * 24 <= used <= 3 * 24  # one code per standing env and step
+        # time up: survivors count the whole clip, so the fraction is at least the SR
+        assert c["SR"] - 1e-9 <= c["alive_fraction"] <= 1.0
     assert seen["SR"] == pytest.approx(np.mean([c["SR"] for c in seen["clips"]]))
 
 
