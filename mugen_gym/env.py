@@ -222,7 +222,9 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             seg_over = (self.ref_frame >= self.segment_end) & ~done
             if seg_over.any():
                 self._new_segment(seg_over.nonzero().squeeze(-1), align=True)
-        done_ids = done.nonzero().squeeze(-1) if self.autoreset else done.nonzero().squeeze(-1)[:0]
+        done_ids = done.nonzero().squeeze(-1)
+        if not self.autoreset:
+            done_ids = done_ids[:0]  # done envs wait for reset() (single-env view, evaluation)
         if len(done_ids):
             self._reset_envs(done_ids)
         self._push_history(done_ids)
