@@ -230,7 +230,9 @@ def eval_num_envs(args) -> int:
 
 
 # ---------------------------------------------------------------------- output
-METRICS = [(s, m) for s in ("seen", "unseen") for m in ("SR", "MJRE", "MVE")]
+# "alive_fraction": the mean fraction of a clip the envs stayed up (mugen-eval's "time up")
+METRICS = [(s, m) for s in ("seen", "unseen") for m in ("SR", "MJRE", "MVE", "alive_fraction")]
+LABELS = {"alive_fraction": "time up"}
 
 
 def row_of(run: dict, report: dict) -> dict:
@@ -262,11 +264,11 @@ def _f(v, digits=4) -> str:
 
 
 def markdown(rows: list[dict]) -> str:
-    head = ["algo", "seed", "iterations", "env steps", "train time (s)"] + [f"{m} {s}" for s, m in METRICS]
+    head = ["algo", "seed", "iterations", "env steps", "train time (s)"] + [f"{LABELS.get(m, m)} {s}" for s, m in METRICS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [r["algo"], str(r["seed"]), str(r["iterations"]), f"{r['env_steps']:.0f}", f"{r['train_wall_s']:.1f}"]
-        cells += [_f(r[f"{m}_{s}"], 3 if m == "SR" else 4) for s, m in METRICS]
+        cells += [_f(r[f"{m}_{s}"], 4 if m in ("MJRE", "MVE") else 3) for s, m in METRICS]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -160,9 +160,13 @@ DEFAULT_CONFIG: dict[str, Any] = {
         # 2 CPU cores, and with 1536 samples per iteration (not 4096 x 24) a smaller net has
         # fewer parameters to fit from each batch. Observation normalization as in mjlab's
         # trackers (our observations are raw: joint velocities of O(10) next to unit gravity).
+        # init_std 0.3, not 1: at std 1 the action-rate penalty (-0.1 ||a_t - a_{t-1}||^2, about
+        # -4.6 per step over 23 joints) outweighs the six tracking terms, returns go negative and
+        # PPO learns to end episodes early (benchmarks/compare.py, 150 k steps: episode length
+        # fell from 27 to 9 steps)
         "actor": {"class_name": "MLPModel", "hidden_dims": [256, 128], "activation": "elu",
                   "obs_normalization": True,
-                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "scalar"}},
+                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.3, "std_type": "scalar"}},
         "critic": {"class_name": "MLPModel", "hidden_dims": [256, 128], "activation": "elu",
                    "obs_normalization": True},
         "check_for_nan": True,
