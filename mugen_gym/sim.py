@@ -6,9 +6,9 @@ has its own `MjModel` copy, which is where per-env domain randomization (frictio
 payload, gains) lives. States are MuJoCo's ``mjSTATE_FULLPHYSICS`` vectors
 ``[time, qpos, qvel]`` kept in one (N, nstate) array.
 
-Blow-ups (non-finite state, absurd velocities, or MuJoCo's silent reset of a diverged
-`MjData` to ``qpos0``, seen as a teleport of the root) are reported per env by `step`, so
-the env can reset just those envs.
+Blow-ups (non-finite state, absurd velocities, a teleport of the root, or MuJoCo's silent
+reset of a diverged `MjData`, seen because the state's clock goes back to 0) are reported
+per env by `step`, so the env can reset just those envs.
 """
 
 from __future__ import annotations
