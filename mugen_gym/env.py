@@ -70,6 +70,10 @@ class EnvConfig:
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     nthread: int | None = None
+    # torch.compile the per-step tensor work (FK of all envs, tracking errors and reward,
+    # observation features): about 3x less overhead per step on a CPU, after a one-off
+    # compile of tens of seconds when the env is built (benchmarks/env_throughput.py --compile)
+    compile: bool = False
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "EnvConfig":
@@ -121,6 +125,12 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.action_scale = t(self.robot.action_scale)
         self._qpos_adr, self._dof_adr = self.robot.qpos_adr, self.robot.dof_adr
         self._non_foot = torch.as_tensor(self.robot.non_foot_body_idx, device=self.device)
+        jit = (lambda f: torch.compile(f, dynamic=False)) if self.cfg.compile else (lambda f: f)
+        qa, da = self._qpos_adr, self._dof_adr
+        self._fk_all = jit(lambda qpos, qvel: self.fk.from_qpos_qvel(qpos, qvel, qa, da))
+        self._measure = jit(_measure)
+        self._frames = jit(_frames)
+        self._goals = jit(_goals)
 
         self.teacher_dim = (self.cfg.teacher_history + 1) * obs.TEACHER_FRAME_DIM + obs.TEACHER_FRAME_DIM
         self.student_dim = (self.cfg.student_history + 1) * obs.STUDENT_FRAME_DIM + obs.STUDENT_GOAL_DIM
@@ -198,11 +208,10 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.ref_frame += 1
         body, jpos, _ = self._robot_state()
         ref = self._reference(self.ref_frame)
-        err = tracking_errors(body, jpos, ref.body, ref.joint_pos, self.cfg.reward.anchor_body)
-        reward = tracking_reward(err, actions, self.last_action, self.cfg.reward)
+        err, reward, fell = self._measure(body, jpos, ref.body, ref.joint_pos, actions, self.last_action,
+                                          self.cfg.reward, self._non_foot, self.cfg.termination_height)
         self.last_action.copy_(actions)
 
-        fell = (body.pos[:, self._non_foot, 2] < self.cfg.termination_height).any(-1)
         terminated = fell & ~blown
         clip_end = self.ref_frame >= self.motion_lib.clip_length[self.ref_clip] - 1
         truncated = (self.episode_length >= self.cfg.max_episode_length) | blown
@@ -234,9 +243,9 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         """Current teacher and student observations (N, dim) (history already holds s_t)."""
         body, _, _ = self._robot_state()
         goal = self.reference_goal()
-        teacher = torch.cat([self._teacher_hist.flatten(1), obs.teacher_goal(goal.body, body)], -1)
-        student = torch.cat([self._student_hist.flatten(1),
-                             obs.student_goal(goal.joint_pos, goal.joint_vel, goal.body, self.default_joint_pos)], -1)
+        t_goal, s_goal = self._goals(goal.body, goal.joint_pos, goal.joint_vel, body, self.default_joint_pos)
+        teacher = torch.cat([self._teacher_hist.flatten(1), t_goal], -1)
+        student = torch.cat([self._student_hist.flatten(1), s_goal], -1)
         return {"teacher": teacher, "student": student}
 
     def sim_state(self) -> dict[str, Tensor]:
@@ -259,10 +268,11 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         rows = slice(None) if ids is None else ids.cpu().numpy()
         qpos = torch.as_tensor(self.sim.qpos[rows], dtype=torch.float32, device=self.device)
         qvel = torch.as_tensor(self.sim.qvel[rows], dtype=torch.float32, device=self.device)
-        body = self.fk.from_qpos_qvel(qpos, qvel, self._qpos_adr, self._dof_adr)
         if ids is None:
+            body = self._fk_all(qpos, qvel)
             self._body, self._joint_pos, self._joint_vel = body, qpos[:, self._qpos_adr], qvel[:, self._dof_adr]
             return
+        body = self.fk.from_qpos_qvel(qpos, qvel, self._qpos_adr, self._dof_adr)
         # out of place: the cached tensors may come from a step under torch.inference_mode()
         put = lambda old, new: old.index_put((ids,), new)  # noqa: E731
         self._body = BodyState(*(put(getattr(self._body, f), getattr(body, f)) for f in BodyState.FIELDS))
@@ -330,8 +340,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         """Append s_t to the teacher and student histories; envs just reset get s_0 throughout."""
         body, jpos, jvel = self._robot_state()
         noise = self.randomizer.noise((self.num_envs, self.num_actions), self._gen, self.device)
-        t_frame = obs.teacher_state(body)
-        s_frame = obs.student_state(jpos, jvel, body.quat[:, 0], body.ang_vel[:, 0], self.default_joint_pos, noise)
+        t_frame, s_frame = self._frames(body, jpos, jvel, self.default_joint_pos, noise)
         self._teacher_hist = torch.cat([self._teacher_hist[:, 1:], t_frame.unsqueeze(1)], 1)
         self._student_hist = torch.cat([self._student_hist[:, 1:], s_frame.unsqueeze(1)], 1)
         if len(reset_ids):
@@ -360,3 +369,27 @@ class MuGenG1TrackingVecEnv(VectorEnv):
     @staticmethod
     def _numpy_obs(o: dict[str, Tensor]) -> dict[str, np.ndarray]:
         return {k: v.cpu().numpy() for k, v in o.items()}
+
+
+# ---------------------------------------------------------------- per-step tensor work
+# Pure functions of tensors, so that `EnvConfig.compile` can hand them to torch.compile.
+def _measure(body: BodyState, joint_pos: Tensor, ref: BodyState, ref_joint_pos: Tensor, action: Tensor,
+             last_action: Tensor, reward_cfg: RewardConfig, non_foot: Tensor, height: float):
+    """Tracking errors, reward and the fall test (a non-foot link below h_0) of s_{t+1}."""
+    err = tracking_errors(body, joint_pos, ref, ref_joint_pos, reward_cfg.anchor_body)
+    reward = tracking_reward(err, action, last_action, reward_cfg)
+    fell = (body.pos[:, non_foot, 2] < height).any(-1)
+    return err, reward, fell
+
+
+def _frames(body: BodyState, joint_pos: Tensor, joint_vel: Tensor, default_joint_pos: Tensor,
+            noise: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+    """One teacher and one (noisy) student state frame of s_t."""
+    return (obs.teacher_state(body), obs.student_state(joint_pos, joint_vel, body.quat[:, 0], body.ang_vel[:, 0],
+                                                       default_joint_pos, noise))
+
+
+def _goals(goal: BodyState, goal_joint_pos: Tensor, goal_joint_vel: Tensor, body: BodyState,
+           default_joint_pos: Tensor) -> tuple[Tensor, Tensor]:
+    """The teacher's and the student's goal features of m_{t+1}."""
+    return (obs.teacher_goal(goal, body), obs.student_goal(goal_joint_pos, goal_joint_vel, goal, default_joint_pos))

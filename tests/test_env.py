@@ -194,3 +194,19 @@ def test_env_steps_inside_and_outside_inference_mode(tiny_library):
     actions[:] = 1.0
     assert not torch.equal(env.last_action, actions)  # a copy, not the caller's tensor
     env.close()
+
+
+def test_compiled_step_matches_eager(tiny_library):
+    """EnvConfig.compile hands the per-step tensor work to torch.compile: same numbers."""
+    envs = [MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg={"compile": c, "max_episode_length": 4})
+            for c in (False, True)]
+    outs = []
+    for env in envs:
+        env.reset(seed=5)
+        steps = [env.step_tensors(torch.full((3, 23), 0.1 * k)) for k in range(6)]  # crosses a reset
+        outs.append(steps)
+        env.close()
+    for (o1, r1, te1, tr1, i1), (o2, r2, te2, tr2, i2) in zip(*outs):
+        assert torch.allclose(o1["teacher"], o2["teacher"], atol=1e-4)
+        assert torch.allclose(o1["student"], o2["student"], atol=1e-4)
+        assert torch.allclose(r1, r2, atol=1e-4) and torch.equal(te1, te2) and torch.equal(tr1, tr2)
