@@ -7,6 +7,11 @@ velocity, angular velocity L1, as `mugen_rl.state.state_errors`) and their W_W-w
 sum at horizons 1, 8 and 24, next to a constant-velocity guess (positions advance by the
 current velocities, velocities stay) as a floor that a useful model must beat.
 
+It also rolls the teacher closed-loop through the world model from the same start states
+and prints its reference error (Eq. 3's L_rec, W_T-weighted) in the model next to the
+error the same teacher reaches in the simulator: a model error that the teacher exploits
+shows as a much smaller error in the model than in the simulator.
+
     python benchmarks/world_model_error.py --checkpoint models/g1_walk/mugen_g1_walk.pt
 """
 
@@ -19,24 +24,26 @@ import torch
 from mugen_gym.env import EnvConfig, MuGenG1TrackingVecEnv
 from mugen_gym.kinematics import BodyState
 from mugen_gym.rotations import integrate_quat
+from mugen_gym.observations import teacher_goal, teacher_state
 from mugen_rl.evaluation import load_policy
-from mugen_rl.state import state_errors
+from mugen_rl.state import state_errors, state_l1
 
 HORIZONS = (1, 8, 24)
 
 
 def collect(policy, num_envs: int, steps: int, seed: int):
-    """(states (T+1, N) BodyState, actions (T, N, A), alive (T+1, N)) with the teacher acting."""
+    """(states (T+1, N), references m_{t+1} (T, N), actions (T, N, A), alive (T+1, N)), teacher acting."""
     cfg = EnvConfig.from_dict(policy.config["env"])
     env = MuGenG1TrackingVecEnv(num_envs, task=policy.config["task"], cfg=cfg)
     env.reset(seed=seed)
     alg = policy.alg
     noise = alg.cfg["algorithm"]["action_noise_std"]
-    states, actions, alive = [], [], [torch.ones(num_envs, dtype=torch.bool)]
+    states, refs, actions, alive = [], [], [], [torch.ones(num_envs, dtype=torch.bool)]
     with torch.inference_mode():
         for _ in range(steps):
             s = env.sim_state()
             states.append(BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"]))
+            refs.append(env.reference_goal().body)
             o = env.observations()
             a, _ = alg.act(o["teacher"], o["student"], 1.0, noise)
             _, _, term, trunc, _ = env.step_tensors(a)
@@ -45,7 +52,7 @@ def collect(policy, num_envs: int, steps: int, seed: int):
         s = env.sim_state()
         states.append(BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"]))
     env.close()
-    return BodyState.stack(states), torch.stack(actions), torch.stack(alive)
+    return BodyState.stack(states), BodyState.stack(refs), torch.stack(actions), torch.stack(alive)
 
 
 def constant_velocity(s: BodyState, dt: float) -> BodyState:
@@ -59,10 +66,16 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=90)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    torch.manual_seed(args.seed)  # the action noise: the same numbers for the same seed
     policy = load_policy(args.checkpoint, "teacher")
     wm = policy.alg.world_model
     weights = torch.tensor(policy.alg.cfg["algorithm"]["wm_weights"])
-    states, actions, alive = collect(policy, args.num_envs, args.steps, args.seed)
+    states, refs, actions, alive = collect(policy, args.num_envs, args.steps, args.seed)
+    if policy.alg.teacher_frames != 1:
+        raise SystemExit("the closed-loop teacher check supports #HT = 0 only")
+    w_t = policy.alg.cfg["algorithm"]["teacher_weights"]
+    teacher = policy.alg.teacher
+    rec = {"in the world model": {h: [] for h in HORIZONS}, "in the simulator": {h: [] for h in HORIZONS}}
     h_max = max(HORIZONS)
     starts = [t for t in range(0, args.steps - h_max, 4)]
     errs = {"world model": {h: [] for h in HORIZONS}, "constant velocity": {h: [] for h in HORIZONS}}
@@ -71,8 +84,13 @@ def main() -> None:
             valid = alive[t0 + h_max]  # the env ran the whole window without a reset
             if not valid.any():
                 continue
-            pred_w, pred_c = states[t0][valid], states[t0][valid]
+            pred_w, pred_c, dream = states[t0][valid], states[t0][valid], states[t0][valid]
             for h in range(1, h_max + 1):
+                ref = refs[t0 + h - 1][valid]  # m_{t+1}: the target of the step that reaches t0 + h
+                dream = wm(dream, teacher(teacher_state(dream), teacher_goal(ref, dream)).mean)
+                if h in HORIZONS:
+                    rec["in the world model"][h].append(state_l1(dream, ref, w_t))
+                    rec["in the simulator"][h].append(state_l1(states[t0 + h][valid], ref, w_t))
                 pred_w = wm(pred_w, actions[t0 + h - 1][valid])
                 pred_c = constant_velocity(pred_c, wm.dt)
                 if h in HORIZONS:
@@ -89,6 +107,9 @@ def main() -> None:
                 continue
             e = torch.cat(by_h[h]).mean(0)
             print(f"{name:18s} {h:3d} {e[0]:8.4f} {e[1]:8.4f} {e[2]:8.4f} {e[3]:8.4f} {(e * weights).sum():9.3f}")
+    print("teacher's reference error L_rec (W_T-weighted), closed loop from the same start states:")
+    for name, by_h in rec.items():
+        print(f"  {name:20s} " + "  ".join(f"h{h}: {torch.cat(by_h[h]).mean():.4f}" for h in HORIZONS if by_h[h]))
 
 
 if __name__ == "__main__":
