@@ -86,6 +86,13 @@ _LOCOMOTION = ("walk2_subject4", "walk2_subject3", "walk3_subject2", "walk1_subj
                "walk1_subject1", "walk3_subject5", "walk4_subject1", "walk1_subject2", "walk3_subject3",
                "run2_subject4", "run1_subject5", "run2_subject1", "run1_subject2")
 _BUILTIN_TEST = ("walk_fwd_0.9", "turn_right")
+# g1_walk's runner defaults: the configuration of the committed models/g1_walk checkpoint
+# (benchmarks/configs/g1_walk_cpu1h.json, 45.6 min on a 2-core CPU). 8-step world-model and
+# teacher rollouts with more updates, not Tab. hyper's 24: with 24 the world-model loss grew
+# 4x over the first 45 iterations while episode lengths stayed flat.
+_G1_WALK_RUNNER = {"schedule": {"milestones": [200, 450, 560]}, "max_iterations": 640,
+                   "algorithm": {"learning_rate": 5e-4, "wm_horizon": 8, "num_wm_updates": 20,
+                                 "teacher_horizon": 8, "num_teacher_updates": 10}}
 
 
 def _builtin_train() -> tuple[str, ...]:
@@ -97,7 +104,7 @@ def _builtin_train() -> tuple[str, ...]:
 def _make_tasks() -> dict[str, Task]:
     return {t.name: t for t in (
         Task("g1_walk", "built-in gaits: walk at 0.3-1.2 m/s, backward, sideways, turning, crouching, standing",
-             "builtin", _builtin_train(), _BUILTIN_TEST),
+             "builtin", _builtin_train(), _BUILTIN_TEST, runner=_G1_WALK_RUNNER),
         Task("g1_lafan1_ablation", "paper Tab. dataset2 (about 200 s of walking; 90 s test)", "lafan1",
              _ABLATION_TRAIN, _ABLATION_TEST),
         Task("g1_lafan1_locomotion", "paper Tab. dataset (14 LAFAN1 walk and run clips, one hour)", "lafan1",
