@@ -160,17 +160,12 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._renderer = None
         self._viewer = None
         self.sim_resets_total = 0
+        self._goal: RefFrames | None = None
         self._refresh_state()
 
     # ------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-            self._gen.manual_seed(seed)
-        ids = torch.arange(self.num_envs, device=self.device)
-        self._reset_envs(ids, options)
-        self._push_history(ids)
-        return self._numpy_obs(self.observations()), {}
+        return self._numpy_obs(self.reset_tensors(seed=seed, options=options)), {}
 
     def step(self, actions):
         o, r, term, trunc, info = self.step_tensors(torch.as_tensor(np.asarray(actions), dtype=torch.float32,
@@ -193,6 +188,16 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.sim.close()
 
     # ------------------------------------------------------------ torch API
+    def reset_tensors(self, seed: int | None = None, options: dict | None = None) -> dict[str, Tensor]:
+        """Reset every env (``options={"clip": name}``: all at that clip's frame 0); the observations."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            self._gen.manual_seed(seed)
+        ids = torch.arange(self.num_envs, device=self.device)
+        self._reset_envs(ids, options)
+        self._push_history(ids)
+        return self.observations()
+
     def step_tensors(self, actions: Tensor):
         """One control step for all envs on tensors: (obs dict, reward, terminated, truncated, info)."""
         if actions.shape != (self.num_envs, self.num_actions):
@@ -206,6 +211,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
 
         self.episode_length += 1
         self.ref_frame += 1
+        self._goal = None
         body, jpos, _ = self._robot_state()
         ref = self._reference(self.ref_frame)
         err, reward, fell = self._measure(body, jpos, ref.body, ref.joint_pos, actions, self.last_action,
@@ -255,8 +261,11 @@ class MuGenG1TrackingVecEnv(VectorEnv):
                 "joint_pos": jpos, "joint_vel": jvel}
 
     def reference_goal(self) -> RefFrames:
-        """The reference's next frame m_{t+1}, placed in the world like the robot's segment."""
-        return self._reference(self.ref_frame + 1)
+        """The reference's next frame m_{t+1}, placed in the world like the robot's segment
+        (computed once per env state: the observations and the trainer both ask for it)."""
+        if self._goal is None:
+            self._goal = self._reference(self.ref_frame + 1)
+        return self._goal
 
     # ------------------------------------------------------------ internals
     def _robot_state(self) -> tuple[BodyState, Tensor, Tensor]:
@@ -265,6 +274,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
 
     def _refresh_state(self, ids: Tensor | None = None) -> None:
         """Recompute body states by batched FK after the sim state changed (all envs or `ids`)."""
+        self._goal = None
         rows = slice(None) if ids is None else ids.cpu().numpy()
         qpos = torch.as_tensor(self.sim.qpos[rows], dtype=torch.float32, device=self.device)
         qvel = torch.as_tensor(self.sim.qvel[rows], dtype=torch.float32, device=self.device)
@@ -286,6 +296,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
                          ref.joint_vel)
 
     def _new_segment(self, ids: Tensor, align: bool) -> None:
+        self._goal = None
         lib = self.motion_lib
         clip, start = lib.sample_segments(len(ids), self.cfg.segment_length, self._gen)
         self.ref_clip[ids], self.ref_frame[ids] = clip, start

@@ -44,8 +44,7 @@ class RslRlVecEnv(VecEnv):
         return TensorDict(obs, batch_size=[self.num_envs], device=self.device)
 
     def reset(self, seed: int | None = None) -> TensorDict:
-        obs, _ = self.env.reset(seed=seed)
-        self._obs = self._wrap(self.env.observations())
+        self._obs = self._wrap(self.env.reset_tensors(seed=seed))
         return self._obs
 
     def get_observations(self) -> TensorDict:

@@ -202,7 +202,7 @@ def test_cache_hit_avoids_regeneration(library, robot, monkeypatch):
 
 def test_cache_dir_and_key(monkeypatch, tmp_path, robot):
     monkeypatch.setenv("MUGEN_CACHE_DIR", str(tmp_path))
-    assert B.default_cache_dir() == str(tmp_path)
+    assert str(B.default_cache_dir()) == str(tmp_path)
     k0 = B._cache_key(robot, B.BUILTIN_SPECS, B.DEFAULT_PARAMS)
     assert k0 == B._cache_key(robot, B.BUILTIN_SPECS, B.DEFAULT_PARAMS)
     assert k0 != B._cache_key(robot, B.BUILTIN_SPECS, dataclasses.replace(B.DEFAULT_PARAMS, clearance=0.05))

@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from mugen_gym.motion.library import default_cache_dir
 from mugen_gym.motion.clip import MotionClip
 from mugen_gym.robot import FOOT_BODIES, JOINT_NAMES, Robot
 
@@ -709,10 +710,6 @@ def _cache_key(robot: Robot, specs, params: GaitParams) -> str:
     return h.hexdigest()[:20]
 
 
-def default_cache_dir() -> str:
-    return os.environ.get("MUGEN_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "mugen")
-
-
 def builtin_clips(robot: Robot | None = None, cache_dir: str | os.PathLike | None = None) -> list[MotionClip]:
     """The built-in ``g1_walk`` library (`BUILTIN_CLIP_NAMES`, 30 fps), generated once and cached.
 
@@ -721,7 +718,7 @@ def builtin_clips(robot: Robot | None = None, cache_dir: str | os.PathLike | Non
     file and the MuJoCo version, so a change of any of them regenerates.
     """
     robot = robot or Robot.default()
-    cache_dir = os.fspath(cache_dir) if cache_dir is not None else default_cache_dir()
+    cache_dir = os.fspath(cache_dir) if cache_dir is not None else str(default_cache_dir())
     path = os.path.join(cache_dir, f"builtin_{_cache_key(robot, BUILTIN_SPECS, DEFAULT_PARAMS)}.npz")
     if os.path.isfile(path):
         try:
