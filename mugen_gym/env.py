@@ -55,6 +55,20 @@ class ResetNoise:
 
 
 @dataclass
+class DeviationTermination:
+    """Optional early termination when the robot has left its reference (facts.md, BeyondMimic:
+    anchor height error > 0.25 m, projected-gravity z difference > 0.8); None switches a test off.
+
+    The paper ends episodes only at h_0; a falling robot then spends its last ~0.5 s in
+    unrecoverable states that fill the replay buffer and dominate the world-model and teacher
+    losses. Evaluation (`mugen_rl.evaluation`) always switches these off: SR counts falls only.
+    """
+
+    anchor_height: float | None = None
+    gravity_z: float | None = None
+
+
+@dataclass
 class EnvConfig:
     """Everything about the env that a task or a user may change (paper Tab. hyper defaults)."""
 
@@ -63,6 +77,7 @@ class EnvConfig:
     max_episode_length: int = 1500  # T
     segment_length: int | None = 120  # T_m; None: track each clip from its start to its end
     termination_height: float = 0.2  # h_0
+    deviation: DeviationTermination = field(default_factory=DeviationTermination)
     teacher_history: int = 0  # #HT
     student_history: int = 5  # #HS
     action_clip: float = 10.0
@@ -217,8 +232,9 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         err, reward, fell = self._measure(body, jpos, ref.body, ref.joint_pos, actions, self.last_action,
                                           self.cfg.reward, self._non_foot, self.cfg.termination_height)
         self.last_action.copy_(actions)
+        deviated = _deviated(err, self.cfg.deviation) & ~fell
 
-        terminated = fell & ~blown
+        terminated = (fell | deviated) & ~blown
         clip_end = self.ref_frame >= self.motion_lib.clip_length[self.ref_clip] - 1
         truncated = (self.episode_length >= self.cfg.max_episode_length) | blown
         if self.cfg.segment_length is None:
@@ -230,7 +246,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._accumulate({"reward": reward, "mjre": err["joint_rot"], "mve": err["root_vel"]}, blown)
         info = {"mjre": err["joint_rot"], "mve": err["root_vel"], "errors": err, "sim_reset": blown,
                 "time_outs": truncated}
-        info["log"] = self._episode_log(done, terminated, blown)
+        info["log"] = self._episode_log(done, terminated, blown, deviated)
 
         # segments that ran out continue with a new one where the robot stands (paper Alg. 1)
         if self.cfg.segment_length is not None:
@@ -364,7 +380,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         for k, v in values.items():
             self._episode_sums[k] += torch.where(exclude, torch.zeros_like(v), v)
 
-    def _episode_log(self, done: Tensor, terminated: Tensor, blown: Tensor) -> dict[str, float]:
+    def _episode_log(self, done: Tensor, terminated: Tensor, blown: Tensor, deviated: Tensor) -> dict[str, float]:
         """Scalars for `extras["log"]`, averaged over the episodes that ended this step."""
         self.sim_resets_total += int(blown.sum())
         log = {"Episode/sim_resets": float(blown.sum()), "Episode/sim_resets_total": float(self.sim_resets_total)}
@@ -372,6 +388,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             length = self.episode_length[done].clamp_min(1).float()
             log["Episode/length"] = float(length.mean())
             log["Episode/survival"] = float((~terminated[done]).float().mean())
+            log["Episode/deviation_terminations"] = float(deviated[done].float().mean())
             for k, v in self._episode_sums.items():
                 log[f"Episode/{k}"] = float((v[done] / length).mean())
                 v[done] = 0.0
@@ -391,6 +408,16 @@ def _measure(body: BodyState, joint_pos: Tensor, ref: BodyState, ref_joint_pos: 
     reward = tracking_reward(err, action, last_action, reward_cfg)
     fell = (body.pos[:, non_foot, 2] < height).any(-1)
     return err, reward, fell
+
+
+def _deviated(err: dict[str, Tensor], cfg: DeviationTermination) -> Tensor:
+    """Envs past a `DeviationTermination` threshold, from `tracking_errors`."""
+    out = torch.zeros_like(err["anchor_height"], dtype=torch.bool)
+    if cfg.anchor_height is not None:
+        out |= err["anchor_height"] > cfg.anchor_height
+    if cfg.gravity_z is not None:
+        out |= err["anchor_gravity_z"] > cfg.gravity_z
+    return out
 
 
 def _frames(body: BodyState, joint_pos: Tensor, joint_vel: Tensor, default_joint_pos: Tensor,

@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from mugen_gym.kinematics import BodyState
-from mugen_gym.rotations import quat_angle
+from mugen_gym.rotations import quat_angle, quat_rotate_inv
 
 
 @dataclass
@@ -50,11 +50,20 @@ def tracking_errors(body: BodyState, joint_pos: Tensor, ref: BodyState, ref_join
         "global_body_pos": (body.pos - ref.pos).norm(dim=-1).mean(-1),  # drift included (m)
         "anchor_pos": (body.pos[..., anchor_body, :] - ref.pos[..., anchor_body, :]).norm(dim=-1),
         "anchor_ori": quat_angle(body.quat[..., anchor_body, :], ref.quat[..., anchor_body, :]),
+        "anchor_height": (body.pos[..., anchor_body, 2] - ref.pos[..., anchor_body, 2]).abs(),
+        "anchor_gravity_z": (_gravity_z(body.quat[..., anchor_body, :]) - _gravity_z(ref.quat[..., anchor_body, :])).abs(),
         "body_pos_sq": ((lb.pos - lr.pos) ** 2).sum(-1).mean(-1),
         "body_ori_sq": (quat_angle(lb.quat, lr.quat) ** 2).mean(-1),
         "body_lin_vel_sq": ((lb.lin_vel - lr.lin_vel) ** 2).sum(-1).mean(-1),
         "body_ang_vel_sq": ((lb.ang_vel - lr.ang_vel) ** 2).sum(-1).mean(-1),
     }
+
+
+def _gravity_z(quat: Tensor) -> Tensor:
+    """z component of gravity's direction (0, 0, -1) seen in the frame of `quat`."""
+    down = torch.zeros_like(quat[..., 1:])
+    down[..., 2] = -1.0
+    return quat_rotate_inv(quat, down)[..., 2]
 
 
 def tracking_reward(err: dict[str, Tensor], action: Tensor, last_action: Tensor, cfg: RewardConfig) -> Tensor:

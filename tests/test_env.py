@@ -64,6 +64,26 @@ def test_fall_terminates_and_resets(tiny_library):
     env.close()
 
 
+def test_deviation_termination_ends_only_lost_envs(tiny_library):
+    """facts.md's BeyondMimic tests: anchor height error > 0.25 m or projected-gravity z
+    difference > 0.8 terminate when switched on; off (the paper's default) they don't."""
+    for on in (False, True):
+        cfg = quiet_cfg()
+        if on:
+            cfg.deviation.anchor_height, cfg.deviation.gravity_z = 0.25, 0.8
+        env = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=cfg)
+        env.reset(seed=0)
+        env.sim.qpos[0, 2] += 0.4  # 0.4 m above the reference, nothing near the ground
+        env.sim.qpos[2, 3:7] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]  # pitched 90 degrees
+        env._refresh_state()
+        _, _, term, _, info = env.step_tensors(torch.zeros(3, 23))
+        assert info["errors"]["anchor_height"][0] > 0.25 and info["errors"]["anchor_gravity_z"][2] > 0.8
+        assert term.tolist() == ([True, False, True] if on else [False, False, False])
+        if on:
+            assert info["log"]["Episode/deviation_terminations"] == 1.0
+        env.close()
+
+
 def test_simulator_blow_up_resets_only_that_env(tiny_library):
     env = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=quiet_cfg())
     env.reset(seed=0)

@@ -70,6 +70,11 @@ def test_protocol_env_config(ckpt):
     assert cfg.randomization.friction.enabled and cfg.randomization.kp_scale.enabled
     assert cfg.student_history == policy.student_history
     assert not eval_env_config(policy, 10, randomize=False).randomization.torso_payload.enabled
+    # a run trained with deviation terminations is still judged by falls only
+    policy.config["env"]["deviation"] = {"anchor_height": 0.25, "gravity_z": 0.8}
+    assert policy.env_config().deviation.anchor_height == 0.25
+    dev = eval_env_config(policy, 2000).deviation
+    assert dev.anchor_height is None and dev.gravity_z is None
 
 
 def test_evaluate_is_deterministic_and_consistent(ckpt, root):
