@@ -73,7 +73,7 @@ def main() -> None:
     states, refs, actions, alive = collect(policy, args.num_envs, args.steps, args.seed)
     if policy.alg.teacher_frames != 1:
         raise SystemExit("the closed-loop teacher check supports #HT = 0 only")
-    w_t = policy.alg.cfg["algorithm"]["teacher_weights"]
+    w_t, frame = policy.alg.cfg["algorithm"]["teacher_weights"], policy.alg.cfg["algorithm"]["teacher_frame"]
     teacher = policy.alg.teacher
     rec = {"in the world model": {h: [] for h in HORIZONS}, "in the simulator": {h: [] for h in HORIZONS}}
     h_max = max(HORIZONS)
@@ -89,8 +89,8 @@ def main() -> None:
                 ref = refs[t0 + h - 1][valid]  # m_{t+1}: the target of the step that reaches t0 + h
                 dream = wm(dream, teacher(teacher_state(dream), teacher_goal(ref, dream)).mean)
                 if h in HORIZONS:
-                    rec["in the world model"][h].append(state_l1(dream, ref, w_t))
-                    rec["in the simulator"][h].append(state_l1(states[t0 + h][valid], ref, w_t))
+                    rec["in the world model"][h].append(state_l1(dream, ref, w_t, frame))
+                    rec["in the simulator"][h].append(state_l1(states[t0 + h][valid], ref, w_t, frame))
                 pred_w = wm(pred_w, actions[t0 + h - 1][valid])
                 pred_c = constant_velocity(pred_c, wm.dt)
                 if h in HORIZONS:

@@ -198,8 +198,8 @@ class MuGen:
     @torch.no_grad()
     def initialize(self, transitions: dict[str, Tensor]) -> None:
         """Once, from the first buffer data (clips of 2 records, (B, 2, ...)): fix the world
-        model's normalization (facts.md) and k-means-initialize the codebook from the
-        teacher's encoder outputs on recorded teacher obs."""
+        model's and the policies' input normalization (facts.md) and k-means-initialize the
+        codebook from the teacher's encoder outputs on recorded teacher obs."""
         states = BodyState.from_dict(transitions, "state")
         wm = self.world_model
         wm.set_normalization(states[:, 0], transitions["action"][:, 0], states[:, 1])
@@ -209,6 +209,13 @@ class MuGen:
         n = self.action_dim
         wm.in_mean[-n:] = 0.0
         wm.in_std[-n:] = wm.in_std[-n:].clamp_min(self.a["wm_action_std_floor"])
+        if self.cfg["policy"]["obs_normalization"]:
+            floor = self.cfg["policy"]["obs_std_floor"]
+            teacher_obs, student_obs = transitions["obs.teacher"][:, 0], transitions["obs.student"][:, 0]
+            self.teacher.fit_normalization(*self.split_teacher(teacher_obs), floor)
+            self.student.fit_normalization(*self.split_student(student_obs), floor)
+            if self.prior is not None:
+                self.prior.state_norm.fit(self.split_student(student_obs)[0], floor)
         if self.codebook is not None and not bool(self.codebook.initialized):
             self.teacher.train()
             self.teacher(*self.split_teacher(transitions["obs.teacher"][:, 0]))  # k-means on first training batch
@@ -248,7 +255,7 @@ class MuGen:
         horizon = refs.pos.shape[1]
         # history frames of s_0 as recorded (#HT + 1 frames; the last one is teacher_state(s_0))
         hist = batch["obs.teacher"][:, 0, :self.teacher_dims[0]].unflatten(-1, (self.teacher_frames, -1))
-        noise = a["action_noise_std"]
+        noise, frame = a["action_noise_std"], a["teacher_frame"]
         # Tab. hyper: beta_2 = 0.01 weighs the smoothness term and beta_3 = 0.001 the L2 term (Eq. 3 swaps them)
         terms = {k: torch.zeros((), device=self.device) for k in ("rec", "latent", "smooth", "l2")}
         indices, prev_action = [], None
@@ -263,7 +270,7 @@ class MuGen:
                     out.mean + out.std * torch.randn_like(out.std)
                 s = self.world_model(s, action)
                 g = a["gamma"] ** t
-                terms["rec"] = terms["rec"] + g * state_l1(s, ref, a["teacher_weights"]).mean()
+                terms["rec"] = terms["rec"] + g * state_l1(s, ref, a["teacher_weights"], frame).mean()
                 terms["latent"] = terms["latent"] + g * out.latent_loss.mean()
                 terms["l2"] = terms["l2"] + g * a["beta_l2"] * action.norm(dim=-1).mean()
                 if prev_action is not None:
@@ -275,7 +282,7 @@ class MuGen:
             loss = terms["rec"] + terms["latent"] + terms["smooth"] + terms["l2"]
             self._step("teacher", loss)
         result = {"teacher": float(loss.detach()), **{f"teacher_{k}": float(v.detach()) for k, v in terms.items()},
-                  "teacher_final_rec": float(state_l1(s.detach(), refs[:, -1], a["teacher_weights"]).mean())}
+                  "teacher_final_rec": float(state_l1(s.detach(), refs[:, -1], a["teacher_weights"], frame).mean())}
         if indices and self.codebook is not None:
             m = self.codebook.metrics(torch.stack(indices))
             result["codebook_perplexity"], result["codebook_dead_codes"] = m["perplexity"], m["dead_codes"]
@@ -360,7 +367,11 @@ class MuGen:
         if missing:
             raise ValueError(f"checkpoint modules {sorted(state['models'])} differ from {sorted(self.modules)}")
         for k, m in self.modules.items():
-            m.load_state_dict(state["models"][k])
+            missing, unexpected = m.load_state_dict(state["models"][k], strict=False)
+            # checkpoints from before the policies' input normalization: identity normalizers
+            bad = list(unexpected) + [key for key in missing if "_norm." not in key]
+            if bad:
+                raise ValueError(f"checkpoint module {k!r} does not match: {', '.join(bad[:5])}")
         if load_optimizers:
             for k, o in self.optimizers.items():
                 o.load_state_dict(state["optimizers"][k])

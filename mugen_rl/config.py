@@ -85,6 +85,10 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "ema_decay": 0.99,  # facts.md VQ practice
         "dead_threshold": 0.5,
         "vae_beta": 0.05,  # KL weight of the "vae" baseline (not given by the paper)
+        # inputs of teacher, student and prior normalized by statistics fixed from the first data
+        # (as the world model's, facts.md); the raw features mix metres, rad/s and 6-D rotations
+        "obs_normalization": True,
+        "obs_std_floor": 0.1,
     },
     "world_model": {
         "hidden": [256, 256, 256],  # facts.md uses 4 x 512; 3 x 256 for the CPU
@@ -111,6 +115,10 @@ DEFAULT_CONFIG: dict[str, Any] = {
         # Eq. 3: l_T = 24, W_T = [2, 1, 0.5/3, 0.5/3] * 0.1
         "teacher_horizon": 24,
         "teacher_weights": [0.2, 0.1, 0.5 / 30, 0.5 / 30],
+        # L_rec's frame (mugen_rl.state.state_errors): "own", each state in its own root heading
+        # frame (paper App. "Global Space"), or "target", the reference's frame, which also
+        # charges the root's accumulated drift at every step and never saturates
+        "teacher_frame": "own",
         "teacher_batch_size": 128,
         "num_teacher_updates": 4,
         "beta_commit": 0.05,  # beta_1
@@ -119,6 +127,10 @@ DEFAULT_CONFIG: dict[str, Any] = {
         # a = mean + N(0, 0.05) in world-model rollouts and in the env (facts.md); 0 in rollouts
         # samples from the policy's own std instead (the env then gets the mean)
         "action_noise_std": 0.05,
+        # N(0, sigma) on the acting policy's mean while collecting (None: action_noise_std). An
+        # action unit moves a PD target by 0.25 effort / kp (0.1-0.44 rad): at 0.05 the recorded
+        # actions barely vary apart from the state, and the world model cannot tell their effect
+        "collect_noise_std": None,
         # Eq. 4: l_S = 32, beta_4 = 1
         "student_horizon": 32,
         "student_batch_size": 64,  # x 32 steps = 2048 samples per minibatch (~40 ms per update)
@@ -245,6 +257,8 @@ def validate_config(cfg: dict) -> dict:
         raise ConfigError(f"logger must be 'tensorboard', got {cfg['logger']!r}")
     if a["optimizer"] not in ("adam", "radam"):
         raise ConfigError(f"algorithm.optimizer must be 'adam' or 'radam', got {a['optimizer']!r}")
+    if a["teacher_frame"] not in ("own", "target"):
+        raise ConfigError(f"algorithm.teacher_frame must be 'own' or 'target', got {a['teacher_frame']!r}")
     from mugen_gym.env import EnvConfig
 
     try:

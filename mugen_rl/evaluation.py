@@ -264,6 +264,9 @@ def load_policy(path: str, role: str = "student") -> LoadedPolicy | RslRlLoadedP
             f"actions {na}); this code's layout with #HS={hs}, #HT={ht} gives student {want_s}, teacher {want_t}, "
             f"actions {len(JOINT_NAMES)} (frames {STUDENT_FRAME_DIM} / {TEACHER_FRAME_DIM}, goal {STUDENT_GOAL_DIM})")
     try:
+        from mugen_rl.config import deep_merge, default_config
+
+        cfg = deep_merge(default_config(), cfg)  # keys added since the checkpoint get their defaults
         alg = MuGen(((ht + 1) * TEACHER_FRAME_DIM, TEACHER_FRAME_DIM), ((hs + 1) * STUDENT_FRAME_DIM, STUDENT_GOAL_DIM),
                     na, cfg)
         alg.load_state_dict(ckpt["algorithm"], load_optimizers=False)

@@ -31,6 +31,26 @@ def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str = "elu
     return nn.Sequential(*layers)
 
 
+class FixedNormalizer(nn.Module):
+    """x -> (x - mean) / std with statistics fixed once from data (buffers; identity until
+    `fit`), stds floored at ``std_floor`` so near-constant features are not blown up
+    (facts.md's world-model practice, applied to the policies' observations too)."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+
+    @torch.no_grad()
+    def fit(self, x: Tensor, std_floor: float = 0.1) -> None:
+        x = x.reshape(-1, self.mean.numel())
+        self.mean.copy_(x.mean(0))
+        self.std.copy_(x.std(0, unbiased=False).clamp_min(std_floor))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return (x - self.mean) / self.std
+
+
 class VectorQuantizer(nn.Module):
     """Nearest-neighbour VQ bottleneck with an EMA codebook (paper Eq. 3, VQ-VAE appendix A.1).
 
@@ -198,7 +218,8 @@ class LatentPolicy(nn.Module):
     world model of the same line of work (facts.md); code_dim 64 with 512 codes is a
     VQ-VAE-scale codebook, large enough for hours of locomotion, small enough to stay used.
     The std is ``exp(clamp(log_std, *log_std_range))``, initialized near ``init_std``
-    (0.05, the action noise used for rollouts through the world model).
+    (0.05, the action noise used for rollouts through the world model). State and goal
+    are normalized first (`FixedNormalizer`, identity until ``fit_normalization``).
     """
 
     def __init__(self, state_dim: int, goal_dim: int, action_dim: int, bottleneck: str | nn.Module = "vq",
@@ -216,6 +237,7 @@ class LatentPolicy(nn.Module):
         self.bottleneck = bottleneck
         self.update_codebook = update_codebook
         self.log_std_range = log_std_range
+        self.state_norm, self.goal_norm = FixedNormalizer(state_dim), FixedNormalizer(goal_dim)
         self.emb_s = mlp(state_dim, [], emb_dim, activation, last_activation=True)
         self.emb_g = mlp(goal_dim, [], emb_dim, activation, last_activation=True)
         self.encoder = mlp(2 * emb_dim, encoder_hidden, bottleneck.in_dim, activation)
@@ -227,14 +249,21 @@ class LatentPolicy(nn.Module):
             nn.init.normal_(head.weight, std=0.01)
             nn.init.constant_(head.bias, bias)
 
+    def fit_normalization(self, obs_state: Tensor, obs_goal: Tensor, std_floor: float = 0.1) -> None:
+        self.state_norm.fit(obs_state, std_floor)
+        self.goal_norm.fit(obs_goal, std_floor)
+
+    def embed_state(self, obs_state: Tensor) -> Tensor:
+        return self.emb_s(self.state_norm(obs_state))
+
     def encode(self, obs_state: Tensor, obs_goal: Tensor) -> tuple[Tensor, Tensor]:
         """(state embedding, encoder output E(Emb_s(s), Emb_g(g)))."""
-        e_s = self.emb_s(obs_state)
-        return e_s, self.encoder(torch.cat([e_s, self.emb_g(obs_goal)], dim=-1))
+        e_s = self.embed_state(obs_state)
+        return e_s, self.encoder(torch.cat([e_s, self.emb_g(self.goal_norm(obs_goal))], dim=-1))
 
     def decode(self, obs_state: Tensor, zq: Tensor, state_emb: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Action (mean, std) from a latent; used alone with a code prior for generation."""
-        e_s = self.emb_s(obs_state) if state_emb is None else state_emb
+        e_s = self.embed_state(obs_state) if state_emb is None else state_emb
         h = self.decoder(torch.cat([zq, e_s], dim=-1))
         return self.mean_head(h), self.log_std_head(h).clamp(*self.log_std_range).exp()
 
@@ -258,11 +287,12 @@ class PriorEncoder(nn.Module):
     def __init__(self, state_dim: int, num_codes: int, hidden: Sequence[int] = (512, 512),
                  activation: str = "elu"):
         super().__init__()
+        self.state_norm = FixedNormalizer(state_dim)
         self.net = mlp(state_dim, hidden, num_codes, activation)
 
     def forward(self, state: Tensor) -> Tensor:
         """Logits (..., num_codes)."""
-        return self.net(state)
+        return self.net(self.state_norm(state))
 
     def loss(self, state: Tensor, target_indices: Tensor) -> Tensor:
         """Cross-entropy against the teacher's code indices (scalar, mean)."""

@@ -97,6 +97,34 @@ def test_baseline_bottlenecks_train(algo):
 
 
 # ------------------------------------------------------------------ data and gradients
+def test_initialize_fits_the_policies_input_normalization(filled_runner):
+    alg = filled_runner.alg
+    obs = filled_runner.buffer.sample(64, 2)["obs.teacher"][:, 0]
+    state, _ = alg.split_teacher(obs)
+    # fitted on another sample of the same buffer: close to this sample's statistics, not identity
+    assert not torch.equal(alg.teacher.state_norm.std, torch.ones_like(alg.teacher.state_norm.std))
+    assert (alg.teacher.state_norm.std >= 0.1).all() and (alg.student.goal_norm.std >= 0.1).all()
+    assert (alg.teacher.state_norm.mean - state.mean(0)).abs().max() < 0.5
+    assert not torch.equal(alg.prior.state_norm.mean, torch.zeros_like(alg.prior.state_norm.mean))
+
+
+def test_checkpoints_without_normalizers_load_as_identity(filled_runner):
+    alg = filled_runner.alg
+    state = alg.state_dict()
+    fresh = MuGen(alg.teacher_dims, alg.student_dims, alg.action_dim, alg.cfg)
+    old = copy.deepcopy(state)
+    for sd in old["models"].values():
+        for key in [k for k in sd if "_norm." in k]:
+            del sd[key]
+    fresh.load_state_dict(old)
+    assert torch.equal(fresh.teacher.state_norm.std, torch.ones_like(fresh.teacher.state_norm.std))
+    assert torch.equal(fresh.world_model.in_std, alg.world_model.in_std)
+    broken = copy.deepcopy(state)
+    broken["models"]["teacher"]["surprise"] = torch.zeros(1)
+    with pytest.raises(ValueError, match="teacher.*surprise"):
+        fresh.load_state_dict(broken)
+
+
 def test_teacher_inputs_are_recomputable_from_recorded_states(filled_runner):
     """o^T_t = [teacher_state(s_t), teacher_goal(m_{t+1}, s_t)]: what the rollout recomputes."""
     b = filled_runner.buffer.sample(16, 3)

@@ -1,5 +1,6 @@
 """Behaviour of mugen_rl.networks: MLP, VQ bottleneck (EMA, k-means, restarts), VAE, policy, prior."""
 
+import copy
 import math
 
 import pytest
@@ -7,8 +8,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mugen_rl.networks import (GaussianBottleneck, IdentityBottleneck, LatentPolicy, PriorEncoder,
-                               VectorQuantizer, make_bottleneck, mlp)
+from mugen_rl.networks import (FixedNormalizer, GaussianBottleneck, IdentityBottleneck, LatentPolicy,
+                               PriorEncoder, VectorQuantizer, make_bottleneck, mlp)
 
 
 def _set_codes(vq: VectorQuantizer, codes) -> None:
@@ -229,3 +230,25 @@ def test_prior_cross_entropy_and_fit():
         prior.loss(s, k).backward()
         opt.step()
     assert torch.equal(prior.sample(s, deterministic=True), k)
+
+
+def test_fixed_normalizer_hand_values_and_floor():
+    norm = FixedNormalizer(2)
+    x = torch.tensor([[1.0, 5.0], [3.0, 5.02]])
+    assert torch.equal(norm(x), x)  # identity until fit
+    norm.fit(x, std_floor=0.1)
+    assert torch.allclose(norm.mean, torch.tensor([2.0, 5.01]))
+    assert torch.allclose(norm.std, torch.tensor([1.0, 0.1]))  # 0.01 floored to 0.1
+    assert torch.allclose(norm(x), torch.tensor([[-1.0, -0.1], [1.0, 0.1]]), atol=1e-5)
+
+
+def test_policy_normalizes_its_inputs_before_embedding():
+    torch.manual_seed(0)
+    pol = LatentPolicy(3, 2, 4, "none", emb_dim=8, encoder_hidden=[8], decoder_hidden=[8], code_dim=4)
+    s, g = torch.randn(64, 3) * 5 + 2, torch.randn(64, 2) * 0.01
+    pol.fit_normalization(s, g, std_floor=0.1)
+    ref = copy.deepcopy(pol)
+    ref.state_norm, ref.goal_norm = FixedNormalizer(3), FixedNormalizer(2)  # identity
+    sn, gn = (s - pol.state_norm.mean) / pol.state_norm.std, (g - pol.goal_norm.mean) / 0.1
+    assert torch.allclose(pol(s, g).mean, ref(sn, gn).mean, atol=1e-6)
+    assert set(pol.state_dict()) >= {"state_norm.mean", "state_norm.std", "goal_norm.mean", "goal_norm.std"}

@@ -2,6 +2,7 @@
 
 import math
 
+import pytest
 import torch
 
 from mugen_gym.rotations import axis_angle_to_quat, integrate_quat, quat_mul, quat_normalize, quat_rotate
@@ -50,6 +51,18 @@ def test_state_errors_hand_case_and_yaw_invariance():
     pred2, target2 = yaw_shift(pred, 0.7, (1.0, 3.0)), yaw_shift(target, 0.7, (1.0, 3.0))
     torch.testing.assert_close(state_errors(pred2, target2), err, atol=1e-5, rtol=0)
     assert torch.equal(state_errors(target, target), torch.zeros(6, 4))
+
+
+def test_own_frame_errors_ignore_planar_drift_and_yaw_but_not_height():
+    target = random_state(6, bodies=3)
+    # the whole robot moved 0.3 m in the plane and turned 0.5 rad about its root: same pose
+    drifted = yaw_shift(target, 0.5, (0.3, -0.1))
+    assert state_errors(drifted, target, "target")[:, 0].min() > 0.05  # drift charged in "target"
+    torch.testing.assert_close(state_errors(drifted, target, "own"), torch.zeros(6, 4), atol=1e-5, rtol=0)
+    lifted = BodyState(target.pos + torch.tensor([0.0, 0.0, 0.1]), target.quat, target.lin_vel, target.ang_vel)
+    torch.testing.assert_close(state_errors(lifted, target, "own")[:, 0], torch.full((6,), 0.1), atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="frame"):
+        state_errors(target, target, "world")
 
 
 def test_zero_delta_integrates_constant_velocity_and_rotation():
