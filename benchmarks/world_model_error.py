@@ -12,6 +12,11 @@ and prints its reference error (Eq. 3's L_rec, W_T-weighted) in the model next t
 error the same teacher reaches in the simulator: a model error that the teacher exploits
 shows as a much smaller error in the model than in the simulator.
 
+Last, whether the model knows what an action does (the teacher's gradients are its
+action derivatives): from the same simulator states, one control step with the action
+and with one joint's action raised by one unit; the change of every body's velocities in
+the simulator against the model's (cosine and sizes, mean over envs).
+
     python benchmarks/world_model_error.py --checkpoint models/g1_walk/mugen_g1_walk.pt
 """
 
@@ -19,16 +24,19 @@ from __future__ import annotations
 
 import argparse
 
+import numpy as np
 import torch
 
 from mugen_gym.env import EnvConfig, MuGenG1TrackingVecEnv
 from mugen_gym.kinematics import BodyState
 from mugen_gym.rotations import integrate_quat
 from mugen_gym.observations import teacher_goal, teacher_state
+from mugen_gym.robot import JOINT_NAMES
 from mugen_rl.evaluation import load_policy
 from mugen_rl.state import state_errors, state_l1
 
 HORIZONS = (1, 8, 24)
+PROBED_JOINTS = ("left_ankle_pitch_joint", "left_knee_joint", "left_hip_pitch_joint", "waist_yaw_joint")
 
 
 def collect(policy, num_envs: int, steps: int, seed: int):
@@ -53,6 +61,46 @@ def collect(policy, num_envs: int, steps: int, seed: int):
         states.append(BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"]))
     env.close()
     return BodyState.stack(states), BodyState.stack(refs), torch.stack(actions), torch.stack(alive)
+
+
+@torch.no_grad()
+def action_sensitivity(policy, num_envs: int, seed: int, warmup: int = 15) -> None:
+    """Print sim vs world-model one-step velocity responses to +1 action unit per probed joint."""
+    cfg = EnvConfig.from_dict(policy.config["env"])
+    env = MuGenG1TrackingVecEnv(num_envs, task=policy.config["task"], cfg=cfg, autoreset=False)
+    env.reset(seed=seed)
+    alg = policy.alg
+    for _ in range(warmup):
+        o = env.observations()
+        env.step_tensors(alg.act(o["teacher"], o["student"], 1.0, 0.0)[0])
+    o = env.observations()
+    action = alg.act(o["teacher"], o["student"], 1.0, 0.0)[0]
+    st = env.sim_state()
+    s0 = BodyState(st["pos"], st["quat"], st["lin_vel"], st["ang_vel"])
+    start = env.sim.state.copy()
+
+    def simulate(a):
+        env.sim.state[:] = start
+        ctrl = np.zeros((num_envs, env.sim.nu))
+        ctrl[:, env.robot.actuator_ids] = (env.default_joint_pos + env.action_scale * a).numpy()
+        env.sim.step(ctrl)
+        qpos, qvel = (torch.as_tensor(x, dtype=torch.float32) for x in (env.sim.qpos, env.sim.qvel))
+        return env.fk.from_qpos_qvel(qpos, qvel, env._qpos_adr, env._dof_adr)
+
+    alive = ~(s0.pos[:, env._non_foot, 2] < cfg.termination_height).any(-1)
+    sim0, wm0 = simulate(action), alg.world_model(s0, action)
+    print(f"action sensitivity: one step, +1 action unit, {int(alive.sum())} envs after {warmup} teacher steps")
+    for name in PROBED_JOINTS:
+        bump = torch.zeros_like(action)
+        bump[:, JOINT_NAMES.index(name)] = 1.0
+        sim1, wm1 = simulate(action + bump), alg.world_model(s0, action + bump)
+        for field in ("lin_vel", "ang_vel"):
+            x = (getattr(sim1, field) - getattr(sim0, field)).flatten(1)[alive]
+            y = (getattr(wm1, field) - getattr(wm0, field)).flatten(1)[alive]
+            cos = torch.nn.functional.cosine_similarity(x, y, dim=1).mean()
+            print(f"  {name:24s} {field:8s} sim |dv| {x.norm(dim=1).mean():7.3f}  model |dv| "
+                  f"{y.norm(dim=1).mean():7.3f}  cosine {cos:5.2f}")
+    env.close()
 
 
 def constant_velocity(s: BodyState, dt: float) -> BodyState:
@@ -110,6 +158,7 @@ def main() -> None:
     print("teacher's reference error L_rec (W_T-weighted), closed loop from the same start states:")
     for name, by_h in rec.items():
         print(f"  {name:20s} " + "  ".join(f"h{h}: {torch.cat(by_h[h]).mean():.4f}" for h in HORIZONS if by_h[h]))
+    action_sensitivity(policy, min(args.num_envs, 32), args.seed)
 
 
 if __name__ == "__main__":

@@ -87,12 +87,13 @@ _LOCOMOTION = ("walk2_subject4", "walk2_subject3", "walk3_subject2", "walk1_subj
                "run2_subject4", "run1_subject5", "run2_subject1", "run1_subject2")
 _BUILTIN_TEST = ("walk_fwd_0.9", "turn_right")
 # g1_walk's runner defaults: the configuration of the committed models/g1_walk checkpoint
-# (benchmarks/configs/g1_walk_cpu1h.json, 45.6 min on a 2-core CPU). 8-step world-model and
-# teacher rollouts with more updates, not Tab. hyper's 24: with 24 the world-model loss grew
-# 4x over the first 45 iterations while episode lengths stayed flat.
-_G1_WALK_RUNNER = {"schedule": {"milestones": [200, 450, 560]}, "max_iterations": 640,
+# (benchmarks/configs/g1_walk_cpu.json, on a 2-core CPU). Teacher rollouts of Tab. hyper's
+# l_T = 24 steps through a world model trained on 8-step clips (l_W = 24 made its loss grow
+# 4x in the first 45 iterations); an 8-step teacher horizon, shorter than a fall, left the
+# teacher at SR 0 (see the model card).
+_G1_WALK_RUNNER = {"schedule": {"milestones": [500, 800, 950]}, "max_iterations": 1050,
                    "algorithm": {"learning_rate": 5e-4, "wm_horizon": 8, "num_wm_updates": 20,
-                                 "teacher_horizon": 8, "num_teacher_updates": 10}}
+                                 "teacher_horizon": 24, "num_teacher_updates": 5}}
 
 
 def _builtin_train() -> tuple[str, ...]:
