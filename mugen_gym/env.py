@@ -288,22 +288,15 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         """Body states and joint states of s_t (kept up to date by `_refresh_state`)."""
         return self._body, self._joint_pos, self._joint_vel
 
-    def _refresh_state(self, ids: Tensor | None = None) -> None:
-        """Recompute body states by batched FK after the sim state changed (all envs or `ids`)."""
+    def _refresh_state(self) -> None:
+        """Recompute body states by batched FK of all envs after the sim state changed (after
+        resets too: one batched call costs less than FK of the reset rows alone, and it is the
+        same, possibly compiled, function every time)."""
         self._goal = None
-        rows = slice(None) if ids is None else ids.cpu().numpy()
-        qpos = torch.as_tensor(self.sim.qpos[rows], dtype=torch.float32, device=self.device)
-        qvel = torch.as_tensor(self.sim.qvel[rows], dtype=torch.float32, device=self.device)
-        if ids is None:
-            body = self._fk_all(qpos, qvel)
-            self._body, self._joint_pos, self._joint_vel = body, qpos[:, self._qpos_adr], qvel[:, self._dof_adr]
-            return
-        body = self.fk.from_qpos_qvel(qpos, qvel, self._qpos_adr, self._dof_adr)
-        # out of place: the cached tensors may come from a step under torch.inference_mode()
-        put = lambda old, new: old.index_put((ids,), new)  # noqa: E731
-        self._body = BodyState(*(put(getattr(self._body, f), getattr(body, f)) for f in BodyState.FIELDS))
-        self._joint_pos = put(self._joint_pos, qpos[:, self._qpos_adr])
-        self._joint_vel = put(self._joint_vel, qvel[:, self._dof_adr])
+        qpos = torch.as_tensor(self.sim.qpos, dtype=torch.float32, device=self.device)
+        qvel = torch.as_tensor(self.sim.qvel, dtype=torch.float32, device=self.device)
+        self._body = self._fk_all(qpos, qvel)
+        self._joint_pos, self._joint_vel = qpos[:, self._qpos_adr], qvel[:, self._dof_adr]
 
     def _reference(self, frame: Tensor, ids: Tensor | slice = slice(None)) -> RefFrames:
         """Reference frames at `frame` of the envs `ids`, placed like their segments."""
@@ -358,7 +351,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         qvel[:, 3:6] = quat_rotate_inv(root_quat, ref.body.ang_vel[:, 0]).cpu().numpy()
         qvel[:, self._dof_adr] = ref.joint_vel.cpu().numpy()
         self.sim.set_state(ids_np, qpos, qvel)
-        self._refresh_state(ids)
+        self._refresh_state()
         self.randomizer.randomize(self.sim.models, ids_np, self._rng)
         self.episode_length[ids] = 0
         self.last_action[ids] = 0.0
