@@ -18,8 +18,10 @@ from mugen_gym.motion.builtin import BUILTIN_CLIP_NAMES, builtin_clip, open_loop
 from mugen_gym.robot import JOINT_NAMES, Robot
 
 
-def ankle_stiffness_margin(robot: Robot) -> tuple[float, float]:
-    """(both ankles' pitch kp in N m/rad, m g l in N m/rad) in the default pose."""
+def ankle_stiffness_margin(robot: Robot) -> tuple[float, float, float]:
+    """(both ankles' pitch kp in N m/rad, m g l in N m/rad, the fall's time constant in s)
+    in the default pose; the time constant of a point mass m at l above the ankles,
+    sqrt(m l^2 / (m g l - k)), when m g l > k."""
     m = robot.model
     d = mujoco.MjData(m)
     d.qpos[:] = robot.default_qpos
@@ -30,7 +32,10 @@ def ankle_stiffness_margin(robot: Robot) -> tuple[float, float]:
     ankle_height = float(np.mean([d.xpos[b, 2] for b in ankles]))
     mass = float(m.body_subtreemass[robot.root_body_id])
     kp = 2 * float(robot.kp[JOINT_NAMES.index("left_ankle_pitch_joint")])
-    return kp, mass * 9.81 * (com[2] - ankle_height)
+    length = float(com[2] - ankle_height)
+    mgl = mass * 9.81 * length
+    tau = float(np.sqrt(mass * length ** 2 / (mgl - kp))) if mgl > kp else float("inf")
+    return kp, mgl, tau
 
 
 def main() -> None:
@@ -39,8 +44,9 @@ def main() -> None:
     for name in BUILTIN_CLIP_NAMES:
         clip = builtin_clip(name)
         print(f"{name:22s} {clip.num_frames / clip.fps:10.2f} {open_loop_survival(clip, robot):12.2f}")
-    kp, mgl = ankle_stiffness_margin(robot)
-    print(f"ankle pitch stiffness, both feet: {kp:.1f} N m/rad; gravity stiffness m g l: {mgl:.1f} N m/rad")
+    kp, mgl, tau = ankle_stiffness_margin(robot)
+    print(f"ankle pitch stiffness, both feet: {kp:.1f} N m/rad; gravity stiffness m g l: {mgl:.1f} N m/rad; "
+          f"open-loop fall time constant {tau:.2f} s ({tau * 30:.1f} control steps)")
 
 
 if __name__ == "__main__":
