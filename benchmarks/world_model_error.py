@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
 import torch
 
 from mugen_gym.env import EnvConfig, MuGenG1TrackingVecEnv
@@ -39,6 +38,11 @@ HORIZONS = (1, 8, 24)
 PROBED_JOINTS = ("left_ankle_pitch_joint", "left_knee_joint", "left_hip_pitch_joint", "waist_yaw_joint")
 
 
+def body_state(env: MuGenG1TrackingVecEnv) -> BodyState:
+    s = env.sim_state()
+    return BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"])
+
+
 def collect(policy, num_envs: int, steps: int, seed: int):
     """(states (T+1, N), references m_{t+1} (T, N), actions (T, N, A), alive (T+1, N)), teacher acting."""
     cfg = EnvConfig.from_dict(policy.config["env"])
@@ -49,16 +53,14 @@ def collect(policy, num_envs: int, steps: int, seed: int):
     states, refs, actions, alive = [], [], [], [torch.ones(num_envs, dtype=torch.bool)]
     with torch.inference_mode():
         for _ in range(steps):
-            s = env.sim_state()
-            states.append(BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"]))
+            states.append(body_state(env))
             refs.append(env.reference_goal().body)
             o = env.observations()
             a, _ = alg.act(o["teacher"], o["student"], 1.0, noise)
             _, _, term, trunc, _ = env.step_tensors(a)
             actions.append(a)
             alive.append(alive[-1] & ~(term | trunc))  # a done env was reset: its trajectory ends
-        s = env.sim_state()
-        states.append(BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"]))
+        states.append(body_state(env))
     env.close()
     return BodyState.stack(states), BodyState.stack(refs), torch.stack(actions), torch.stack(alive)
 
@@ -70,24 +72,21 @@ def action_sensitivity(policy, num_envs: int, seed: int, warmup: int = 15) -> No
     env = MuGenG1TrackingVecEnv(num_envs, task=policy.config["task"], cfg=cfg, autoreset=False)
     env.reset(seed=seed)
     alg = policy.alg
+    alive = torch.ones(num_envs, dtype=torch.bool)
     for _ in range(warmup):
         o = env.observations()
-        env.step_tensors(alg.act(o["teacher"], o["student"], 1.0, 0.0)[0])
+        _, _, term, trunc, _ = env.step_tensors(alg.act(o["teacher"], o["student"], 1.0, 0.0)[0])
+        alive &= ~(term | trunc)
     o = env.observations()
     action = alg.act(o["teacher"], o["student"], 1.0, 0.0)[0]
-    st = env.sim_state()
-    s0 = BodyState(st["pos"], st["quat"], st["lin_vel"], st["ang_vel"])
-    start = env.sim.state.copy()
+    s0, start = body_state(env), env.sim.state.copy()
 
     def simulate(a):
+        """One env step with actions `a` from the saved simulator state; the next body states."""
         env.sim.state[:] = start
-        ctrl = np.zeros((num_envs, env.sim.nu))
-        ctrl[:, env.robot.actuator_ids] = (env.default_joint_pos + env.action_scale * a).numpy()
-        env.sim.step(ctrl)
-        qpos, qvel = (torch.as_tensor(x, dtype=torch.float32) for x in (env.sim.qpos, env.sim.qvel))
-        return env.fk.from_qpos_qvel(qpos, qvel, env._qpos_adr, env._dof_adr)
+        env.step_tensors(a)
+        return body_state(env)
 
-    alive = ~(s0.pos[:, env._non_foot, 2] < cfg.termination_height).any(-1)
     sim0, wm0 = simulate(action), alg.world_model(s0, action)
     print(f"action sensitivity: one step, +1 action unit, {int(alive.sum())} envs after {warmup} teacher steps")
     for name in PROBED_JOINTS:

@@ -87,7 +87,7 @@ _LOCOMOTION = ("walk2_subject4", "walk2_subject3", "walk3_subject2", "walk1_subj
                "run2_subject4", "run1_subject5", "run2_subject1", "run1_subject2")
 _BUILTIN_TEST = ("walk_fwd_0.9", "turn_right")
 # g1_walk's runner defaults: the configuration of the committed models/g1_walk checkpoint
-# (benchmarks/configs/g1_walk_cpu.json, on a 2-core CPU). Teacher rollouts of Tab. hyper's
+# (72 min on a 2-core CPU, models/g1_walk/README.md). Teacher rollouts of Tab. hyper's
 # l_T = 24 steps through a world model trained on 8-step clips (l_W = 24 made its loss grow
 # 4x in the first 45 iterations); an 8-step teacher horizon, shorter than a fall, left the
 # teacher at SR 0 (see the model card).

@@ -211,11 +211,11 @@ class MuGen:
         wm.in_std[-n:] = wm.in_std[-n:].clamp_min(self.a["wm_action_std_floor"])
         if self.cfg["policy"]["obs_normalization"]:
             floor = self.cfg["policy"]["obs_std_floor"]
-            teacher_obs, student_obs = transitions["obs.teacher"][:, 0], transitions["obs.student"][:, 0]
-            self.teacher.fit_normalization(*self.split_teacher(teacher_obs), floor)
-            self.student.fit_normalization(*self.split_student(student_obs), floor)
+            student_state, student_goal = self.split_student(transitions["obs.student"][:, 0])
+            self.teacher.fit_normalization(*self.split_teacher(transitions["obs.teacher"][:, 0]), floor)
+            self.student.fit_normalization(student_state, student_goal, floor)
             if self.prior is not None:
-                self.prior.state_norm.fit(self.split_student(student_obs)[0], floor)
+                self.prior.state_norm.fit(student_state, floor)
         if self.codebook is not None and not bool(self.codebook.initialized):
             self.teacher.train()
             self.teacher(*self.split_teacher(transitions["obs.teacher"][:, 0]))  # k-means on first training batch

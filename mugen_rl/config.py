@@ -127,10 +127,6 @@ DEFAULT_CONFIG: dict[str, Any] = {
         # a = mean + N(0, 0.05) in world-model rollouts and in the env (facts.md); 0 in rollouts
         # samples from the policy's own std instead (the env then gets the mean)
         "action_noise_std": 0.05,
-        # N(0, sigma) on the acting policy's mean while collecting (None: action_noise_std). An
-        # action unit moves a PD target by 0.25 effort / kp (0.1-0.44 rad): at 0.05 the recorded
-        # actions barely vary apart from the state, and the world model cannot tell their effect
-        "collect_noise_std": None,
         # Eq. 4: l_S = 32, beta_4 = 1
         "student_horizon": 32,
         "student_batch_size": 64,  # x 32 steps = 2048 samples per minibatch (~40 ms per update)

@@ -230,7 +230,7 @@ class MuGenRunner:
                 state = self.env.sim_state()
                 ref = self.env.reference_goal()
                 ot, os_ = obs["teacher"].to(self.device), obs["student"].to(self.device)
-                actions, use_teacher = self.alg.act(ot, os_, p_teacher, self.cfg["algorithm"]["collect_noise_std"])
+                actions, use_teacher = self.alg.act(ot, os_, p_teacher)
                 record = {**BodyState(state["pos"], state["quat"], state["lin_vel"], state["ang_vel"]).to_dict("state"),
                           **ref.body.to_dict("ref"), "action": actions, "obs.teacher": ot, "obs.student": os_,
                           "teacher_acted": use_teacher}

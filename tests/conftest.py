@@ -25,6 +25,14 @@ def shared_dir() -> Path:
     return SHARED
 
 
+@pytest.fixture(scope="module")
+def root(tmp_path_factory) -> Path:
+    """A shared scratch folder for the checkpoint / ONNX / library files of `evalkit`."""
+    from evalkit import session_root
+
+    return session_root(tmp_path_factory)
+
+
 @pytest.fixture(scope="session")
 def robot() -> Robot:
     return Robot.default()

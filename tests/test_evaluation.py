@@ -8,16 +8,11 @@ import sys
 import numpy as np
 import pytest
 import torch
-from evalkit import session_root, tiny_checkpoint, tiny_library_file
+from evalkit import tiny_checkpoint, tiny_library_file
 
 from mugen_rl.evaluation import (aggregate, eval_env_config, evaluate, load_motion_files, load_policy, markdown_table,
                                  summarize)
 from runners.eval import main as eval_main
-
-
-@pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    return session_root(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 import torch
-from evalkit import session_root, tiny_checkpoint, tiny_library_file, tiny_onnx
+from evalkit import tiny_checkpoint, tiny_library_file, tiny_onnx
 
 from mugen_gym.deploy.reference import Reference, load_reference, reference_from_library
 from mugen_gym.deploy.sim2sim import DeployConfig, DeployError, OnnxPolicy, Sim2Sim
@@ -19,11 +19,6 @@ from runners.export import main as export_main
 from runners.export import sidecar_path
 
 ort = pytest.importorskip("onnxruntime")
-
-
-@pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    return session_root(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")

@@ -1,14 +1,9 @@
 """mugen-play: a few frames to an mp4, reference-free generation, and its errors."""
 
 import pytest
-from evalkit import offscreen_gl_error, session_root, tiny_checkpoint
+from evalkit import offscreen_gl_error, tiny_checkpoint
 
 from runners.play import main as play_main
-
-
-@pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    return session_root(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
