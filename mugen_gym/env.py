@@ -35,6 +35,7 @@ from torch import Tensor
 from mugen_gym import observations as obs
 from mugen_gym.kinematics import BodyState, ForwardKinematics
 from mugen_gym.motion.library import MotionLibrary, RefFrames, align_to
+from mugen_gym.motion.sampling import AdaptiveSampler, AdaptiveSampling
 from mugen_gym.randomization import DomainRandomizer, RandomizationConfig
 from mugen_gym.robot import Robot
 from mugen_gym.rotations import axis_angle_to_quat, quat_conj, quat_mul, quat_rotate, quat_rotate_inv, yaw_quat
@@ -76,6 +77,9 @@ class EnvConfig:
     substeps: int = 6
     max_episode_length: int = 1500  # T
     segment_length: int | None = 120  # T_m; None: track each clip from its start to its end
+    # where segments start: uniform over frames (paper Alg. 1) or, enabled, more often where
+    # the policy falls (`mugen_gym.motion.sampling`, BeyondMimic's adaptive sampling)
+    adaptive_sampling: AdaptiveSampling = field(default_factory=AdaptiveSampling)
     termination_height: float = 0.2  # h_0
     deviation: DeviationTermination = field(default_factory=DeviationTermination)
     teacher_history: int = 0  # #HT
@@ -132,6 +136,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.motion_lib = motion_lib or get_task(task).build_library(self.robot, motion_dir=motion_dir, device=device)
         if abs(self.motion_lib.dt - self.cfg.control_dt) > 1e-9:
             raise ValueError(f"motion library at {self.motion_lib.fps} fps, control at {1 / self.cfg.control_dt} Hz")
+        self.sampler = (AdaptiveSampler(self.cfg.adaptive_sampling, self.motion_lib.clip_length, self.motion_lib.fps)
+                        if self.cfg.adaptive_sampling.enabled else None)
         self.sim = BatchedSim(self.robot.model, num_envs, self.cfg.control_dt, self.cfg.substeps, self.cfg.nthread)
         self.randomizer = DomainRandomizer(self.cfg.randomization, self.sim.base_model, self.robot, num_envs)
         self.fk = ForwardKinematics(self.robot, device=self.device)
@@ -235,6 +241,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         deviated = _deviated(err, self.cfg.deviation) & ~fell
 
         terminated = (fell | deviated) & ~blown
+        if self.sampler is not None:
+            self.sampler.record(self.ref_clip, self.ref_frame, terminated)
         clip_end = self.ref_frame >= self.motion_lib.clip_length[self.ref_clip] - 1
         truncated = (self.episode_length >= self.cfg.max_episode_length) | blown
         if self.cfg.segment_length is None:
@@ -307,7 +315,10 @@ class MuGenG1TrackingVecEnv(VectorEnv):
     def _new_segment(self, ids: Tensor, align: bool) -> None:
         self._goal = None
         lib = self.motion_lib
-        clip, start = lib.sample_segments(len(ids), self.cfg.segment_length, self._gen)
+        if self.sampler is not None:
+            clip, start = self.sampler.sample(len(ids), self._gen)
+        else:
+            clip, start = lib.sample_segments(len(ids), self.cfg.segment_length, self._gen)
         self.ref_clip[ids], self.ref_frame[ids] = clip, start
         length = lib.clip_length[clip]
         seg = length - 1 if self.cfg.segment_length is None else torch.minimum(start + self.cfg.segment_length,
@@ -377,6 +388,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         """Scalars for `extras["log"]`, averaged over the episodes that ended this step."""
         self.sim_resets_total += int(blown.sum())
         log = {"Episode/sim_resets": float(blown.sum()), "Episode/sim_resets_total": float(self.sim_resets_total)}
+        if self.sampler is not None:
+            log["Episode/sampling_entropy"] = self.sampler.entropy()
         if done.any():
             length = self.episode_length[done].clamp_min(1).float()
             log["Episode/length"] = float(length.mean())

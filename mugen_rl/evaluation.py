@@ -341,14 +341,17 @@ class ClipResult:
 
 def eval_env_config(policy: LoadedPolicy, max_clip_frames: int, randomize: bool = True):
     """The protocol's env config: the checkpoint's, tracking whole clips (segment_length
-    None), no reset noise, no deviation termination (only falls end a rollout), Tab. domain
+    None), no reset noise, no deviation termination (only falls end a rollout), no adaptive
+    sampling, Tab. domain
     randomization (or none), no episode-length cut."""
     from mugen_gym.env import DeviationTermination
+    from mugen_gym.motion.sampling import AdaptiveSampling
     from mugen_gym.randomization import RandomizationConfig
 
     cfg = policy.env_config(segment_length=None)
     cfg.reset_noise.scale = 0.0
     cfg.deviation = DeviationTermination()
+    cfg.adaptive_sampling = AdaptiveSampling()
     cfg.randomization = RandomizationConfig() if randomize else RandomizationConfig.off()
     cfg.max_episode_length = max(cfg.max_episode_length, max_clip_frames + 1)
     return cfg

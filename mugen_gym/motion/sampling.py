@@ -1,0 +1,120 @@
+"""Adaptive start-state sampling: start more segments where the policy fails.
+
+BeyondMimic's "adaptive sampling" (facts.md's tracker recipe), per clip instead of per
+single motion. Every clip is cut into bins of ``bin_seconds``. Each control step, the
+falls are counted in the bin of the frame the env was tracking when it fell, and every
+bin's count is smoothed by an exponential moving average, f_b <- alpha * falls_b +
+(1 - alpha) * f_b. A new segment starts in bin b with probability
+
+    p_b = (1 - u) * w_b / sum(w) + u * frames_b / frames,    w_b = sum_{k < K} lambda^k f_{b+k},
+
+where the sum runs over the next K bins of the same clip (a fall is often caused a little
+earlier), u is the uniform share that keeps every motion in the data, and the start frame
+is uniform inside the bin. Before the first fall p is the uniform share over frames alone.
+
+The paper itself draws start states uniformly (Alg. 1, RSI); this is off by default. The
+statistics live in the env and are not checkpointed: after a resume they rebuild within
+about 1 / alpha steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+
+@dataclass
+class AdaptiveSampling:
+    """`AdaptiveSampler` settings (BeyondMimic's defaults: 1 s bins, alpha 0.001, K = 1,
+    lambda 0.8, uniform share 0.1)."""
+
+    enabled: bool = False
+    bin_seconds: float = 1.0
+    alpha: float = 0.001  # EMA rate per control step
+    kernel_bins: int = 1  # K
+    decay: float = 0.8  # lambda
+    uniform_ratio: float = 0.1  # u
+
+    def validate(self) -> None:
+        checks = {"bin_seconds": self.bin_seconds > 0, "alpha": 0 < self.alpha <= 1,
+                  "kernel_bins": isinstance(self.kernel_bins, int) and self.kernel_bins >= 1,
+                  "decay": 0 <= self.decay <= 1, "uniform_ratio": 0 <= self.uniform_ratio <= 1}
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"AdaptiveSampling: invalid {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)} "
+                             "(bin_seconds > 0, 0 < alpha <= 1, kernel_bins >= 1, decay and uniform_ratio in [0, 1])")
+
+
+class AdaptiveSampler:
+    """Per-bin fall statistics of a motion library and segment starts drawn from them.
+
+    Args:
+        cfg: the settings.
+        clip_length: (C,) frames per clip.
+        fps: frames per second of the library.
+    """
+
+    def __init__(self, cfg: AdaptiveSampling, clip_length: Tensor, fps: float):
+        cfg.validate()
+        self.cfg = cfg
+        self.device = clip_length.device
+        self.bin_frames = max(1, int(round(cfg.bin_seconds * fps)))
+        lengths = clip_length.long()
+        bins_per_clip = (lengths + self.bin_frames - 1) // self.bin_frames
+        self.clip_first_bin = torch.cumsum(bins_per_clip, 0) - bins_per_clip  # (C,)
+        #: per bin: its clip, first frame and frame count
+        self.bin_clip = torch.repeat_interleave(torch.arange(len(lengths), device=self.device), bins_per_clip)
+        local = torch.arange(len(self.bin_clip), device=self.device) - self.clip_first_bin[self.bin_clip]
+        self.bin_start = local * self.bin_frames
+        self.bin_size = torch.minimum(lengths[self.bin_clip] - self.bin_start,
+                                      torch.full_like(self.bin_start, self.bin_frames))
+        self.clip_length = lengths
+        self.failures = torch.zeros(self.num_bins, dtype=torch.float64, device=self.device)  # f_b
+
+    @property
+    def num_bins(self) -> int:
+        return int(self.bin_clip.numel())
+
+    def bin_of(self, clip: Tensor, frame: Tensor) -> Tensor:
+        """Global bin index of `frame` of `clip` (frames clamped to the clip)."""
+        frame = torch.minimum(frame, self.clip_length[clip] - 1).clamp_min(0)
+        return self.clip_first_bin[clip] + frame // self.bin_frames
+
+    def record(self, clip: Tensor, frame: Tensor, fell: Tensor) -> None:
+        """One control step: count the envs that fell (bool (N,)) at their (clip, frame), then
+        update the moving averages of every bin."""
+        falls = torch.bincount(self.bin_of(clip[fell], frame[fell]), minlength=self.num_bins)
+        a = self.cfg.alpha
+        self.failures = a * falls.to(self.failures.dtype) + (1 - a) * self.failures
+
+    def probabilities(self) -> Tensor:
+        """(num_bins,) start probabilities p_b (module docstring)."""
+        c = self.cfg
+        idx = torch.arange(self.num_bins, device=self.device)
+        w = torch.zeros_like(self.failures)
+        for k in range(c.kernel_bins):  # K is small (1 by default): a loop over kernel taps
+            ahead = (idx + k).clamp_max(self.num_bins - 1)
+            same_clip = (idx + k < self.num_bins) & (self.bin_clip[ahead] == self.bin_clip)
+            w = w + (c.decay ** k) * torch.where(same_clip, self.failures[ahead], torch.zeros_like(w))
+        uniform = self.bin_size.to(w.dtype) / self.bin_size.sum()
+        total = float(w.sum())
+        if total <= 0:
+            return uniform
+        return (1 - c.uniform_ratio) * w / total + c.uniform_ratio * uniform
+
+    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+        """Clip ids and start frames of `n` segments: a bin by `probabilities`, then a uniform
+        frame inside it (at most the clip's second-to-last frame, so a segment has a step)."""
+        b = torch.multinomial(self.probabilities(), n, replacement=True, generator=generator)
+        u = torch.rand(n, generator=generator, dtype=torch.float64).to(self.device)
+        frame = self.bin_start[b] + (u * self.bin_size[b]).long().clamp_max(self.bin_size[b] - 1)
+        clip = self.bin_clip[b]
+        return clip, torch.minimum(frame, (self.clip_length[clip] - 2).clamp_min(0))
+
+    def entropy(self) -> float:
+        """Entropy of `probabilities` over that of the uniform share (1: uniform over frames)."""
+        p, q = self.probabilities(), self.bin_size.double() / self.bin_size.sum()
+        h = lambda x: float(-(x[x > 0] * x[x > 0].log()).sum())  # noqa: E731
+        return h(p) / h(q) if self.num_bins > 1 else 1.0

@@ -1,0 +1,113 @@
+"""Adaptive start-state sampling: bins, the moving average, the kernel, the draw, the env."""
+
+import pytest
+import torch
+
+from mugen_gym.env import EnvConfig, MuGenG1TrackingVecEnv
+from mugen_gym.motion.sampling import AdaptiveSampler, AdaptiveSampling
+
+
+def sampler(lengths=(70, 30), **kw) -> AdaptiveSampler:
+    """10 fps and 1 s bins: clip 0 has bins of 10 x 7 frames, clip 1 of 10 x 3."""
+    return AdaptiveSampler(AdaptiveSampling(enabled=True, **kw), torch.tensor(lengths), fps=10.0)
+
+
+def fall(s: AdaptiveSampler, clip: int, frame: int, times: int = 1) -> None:
+    for _ in range(times):
+        s.record(torch.tensor([clip, 0]), torch.tensor([frame, 0]), torch.tensor([True, False]))
+
+
+def test_bins_cover_every_clip():
+    s = sampler((25, 30))  # 25 frames: bins of 10, 10, 5
+    assert s.num_bins == 6
+    assert s.bin_clip.tolist() == [0, 0, 0, 1, 1, 1]
+    assert s.bin_start.tolist() == [0, 10, 20, 0, 10, 20]
+    assert s.bin_size.tolist() == [10, 10, 5, 10, 10, 10]
+    assert s.bin_of(torch.tensor([0, 0, 1, 1]), torch.tensor([9, 24, 0, 99])).tolist() == [0, 2, 3, 5]
+
+
+def test_without_falls_the_draw_is_uniform_over_frames():
+    s = sampler()
+    assert torch.allclose(s.probabilities(), torch.full((10,), 0.1, dtype=torch.float64))
+    assert s.entropy() == pytest.approx(1.0)
+
+
+def test_fall_counts_follow_the_moving_average():
+    s = sampler(alpha=0.1)
+    fall(s, 1, 15, times=3)  # clip 1, frame 15: global bin 7 + 1 = 8
+    assert float(s.failures[8]) == pytest.approx(1 - 0.9 ** 3)
+    s.record(torch.tensor([0]), torch.tensor([0]), torch.tensor([False]))  # a step without falls decays it
+    assert float(s.failures[8]) == pytest.approx(0.9 * (1 - 0.9 ** 3))
+    assert float(s.failures.sum() - s.failures[8]) == 0.0
+
+
+def test_probabilities_mix_failures_with_the_uniform_share():
+    s = sampler(alpha=1.0, uniform_ratio=0.2)
+    fall(s, 0, 35)  # bin 3 holds every fall
+    p = s.probabilities()
+    assert float(p[3]) == pytest.approx(0.8 + 0.2 * 0.1)
+    assert float(p[0]) == pytest.approx(0.2 * 0.1)
+    assert float(p.sum()) == pytest.approx(1.0)
+    assert s.entropy() < 0.5
+
+
+def test_kernel_spreads_a_fall_to_earlier_bins_of_the_same_clip_only():
+    s = sampler(alpha=1.0, uniform_ratio=0.0, kernel_bins=3, decay=0.5)
+    fall(s, 1, 5)  # clip 1's first bin (global 7): no earlier bin of clip 1
+    fall_bins = s.probabilities()
+    assert float(fall_bins[7]) == pytest.approx(1.0) and float(fall_bins[6]) == 0.0  # bin 6 is clip 0's
+    s = sampler(alpha=1.0, uniform_ratio=0.0, kernel_bins=3, decay=0.5)
+    fall(s, 0, 45)  # bin 4
+    p = s.probabilities()
+    assert p[[2, 3, 4]].tolist() == pytest.approx([0.25 / 1.75, 0.5 / 1.75, 1 / 1.75])
+    assert float(p[5]) == 0.0
+
+
+def test_draws_land_in_the_chosen_bins_at_their_frequencies():
+    s = sampler(alpha=1.0, uniform_ratio=0.5)
+    fall(s, 1, 25)  # clip 1's last bin (global 9): frames 20-29
+    g = torch.Generator().manual_seed(0)
+    clip, frame = s.sample(20000, g)
+    in_bin9 = (clip == 1) & (frame >= 20)
+    assert float(in_bin9.float().mean()) == pytest.approx(0.5 + 0.05, abs=0.015)
+    assert bool((frame <= torch.tensor([70, 30])[clip] - 2).all()) and bool((frame >= 0).all())
+    assert int(frame[clip == 1].max()) == 28  # at most the second-to-last frame
+
+
+def test_bad_settings_name_the_field():
+    with pytest.raises(ValueError, match="uniform_ratio=1.5"):
+        sampler(uniform_ratio=1.5)
+    with pytest.raises(ValueError, match="bin_seconds=0"):
+        sampler(bin_seconds=0)
+
+
+def test_env_starts_segments_where_the_robot_falls(tiny_library):
+    cfg = EnvConfig.from_dict({"adaptive_sampling": {"enabled": True, "alpha": 1.0, "uniform_ratio": 0.0}})
+    env = MuGenG1TrackingVecEnv(16, motion_lib=tiny_library, cfg=cfg)
+    env.reset(seed=0)
+    glide = tiny_library.clip_id("glide")
+    env.sim.qpos[:, 2] = 0.12  # every pelvis below h_0: all 16 envs fall this step
+    env.ref_clip[:] = glide
+    env.ref_frame[:] = 100
+    env._refresh_state()
+    _, _, term, _, info = env.step_tensors(torch.zeros(16, 23))
+    assert bool(term.all())
+    # the falls were counted in glide's bin of frame 101 and the resets started there
+    assert bool((env.ref_clip == glide).all())
+    assert bool(((env.ref_frame >= 90) & (env.ref_frame < 120)).all())
+    assert info["log"]["Episode/sampling_entropy"] == pytest.approx(0.0, abs=1e-9)
+    env.close()
+
+
+def test_off_by_default_and_off_in_evaluation(tiny_library):
+    from mugen_rl.evaluation import eval_env_config
+
+    env = MuGenG1TrackingVecEnv(2, motion_lib=tiny_library)
+    assert env.sampler is None
+    env.close()
+
+    class Policy:
+        def env_config(self, **kw):
+            return EnvConfig.from_dict({"adaptive_sampling": {"enabled": True}, **kw})
+
+    assert eval_env_config(Policy(), 100).adaptive_sampling.enabled is False
