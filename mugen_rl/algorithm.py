@@ -375,5 +375,7 @@ class MuGen:
         if load_optimizers:
             for k, o in self.optimizers.items():
                 o.load_state_dict(state["optimizers"][k])
+                for group in o.param_groups:  # the config's rate, not the saved one: a resume may change it
+                    group["lr"] = self.a["learning_rate"]
         self.initialized = bool(state["initialized"])
         self.nonfinite_skips.update(state.get("nonfinite_skips", {}))

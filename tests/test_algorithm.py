@@ -108,6 +108,16 @@ def test_initialize_fits_the_policies_input_normalization(filled_runner):
     assert not torch.equal(alg.prior.state_norm.mean, torch.zeros_like(alg.prior.state_norm.mean))
 
 
+def test_loading_keeps_the_configured_learning_rate(filled_runner):
+    alg = filled_runner.alg
+    slower = MuGen(alg.teacher_dims, alg.student_dims, alg.action_dim,
+                   deep_merge(alg.cfg, {"algorithm": {"learning_rate": alg.a["learning_rate"] / 4}}))
+    slower.load_state_dict(alg.state_dict())
+    for name, opt in slower.optimizers.items():
+        assert opt.param_groups[0]["lr"] == pytest.approx(alg.a["learning_rate"] / 4), name
+        assert opt.state_dict()["state"].keys() == alg.optimizers[name].state_dict()["state"].keys()
+
+
 def test_checkpoints_without_normalizers_load_as_identity(filled_runner):
     alg = filled_runner.alg
     state = alg.state_dict()

@@ -1,5 +1,9 @@
 """The task registry: names, motion sets of the paper's tables, clear errors."""
 
+import glob
+import json
+from pathlib import Path
+
 import pytest
 
 from mugen_gym.tasks import UnknownTaskError, get_task, task_names
@@ -36,3 +40,13 @@ def test_locomotion_task_lists_the_14_clips(shared_dir, monkeypatch):
     monkeypatch.setenv("MUGEN_MOTION_DIR", str(shared_dir / "motions/lafan1_g1"))
     frames = {c.name: c.num_frames for c in task.clips()}
     assert frames["run1_subject2"] == 7135 and frames["walk4_subject1"] == 4918
+
+
+@pytest.mark.parametrize("path", sorted(glob.glob(str(Path(__file__).resolve().parents[1] / "benchmarks" / "configs" /
+                                                       "*.json"))), ids=lambda p: Path(p).name)
+def test_benchmark_configs_resolve_against_the_current_defaults(path):
+    """A config file that names a removed or misspelt key fails here, not at the start of a run."""
+    from mugen_rl.config import resolve_config
+
+    cfg = resolve_config("g1_walk", json.loads(Path(path).read_text()))
+    assert cfg["task"] == "g1_walk"
