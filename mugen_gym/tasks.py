@@ -86,8 +86,9 @@ _LOCOMOTION = ("walk2_subject4", "walk2_subject3", "walk3_subject2", "walk1_subj
                "walk1_subject1", "walk3_subject5", "walk4_subject1", "walk1_subject2", "walk3_subject3",
                "run2_subject4", "run1_subject5", "run2_subject1", "run1_subject2")
 _BUILTIN_TEST = ("walk_fwd_0.9", "turn_right")
-# g1_walk's runner defaults: the configuration of the committed models/g1_walk checkpoint
-# (72 min on a 2-core CPU, models/g1_walk/README.md). Teacher rollouts of Tab. hyper's
+# g1_walk's runner defaults (72 min on a 2-core CPU): the committed models/g1_walk checkpoint
+# is this configuration to iteration 800, then benchmarks/configs/g1_walk_distill.json's longer
+# distillation of the student (models/g1_walk/README.md). Teacher rollouts of Tab. hyper's
 # l_T = 24 steps through a world model trained on 8-step clips (l_W = 24 made its loss grow
 # 4x in the first 45 iterations); an 8-step teacher horizon, shorter than a fall, left the
 # teacher at SR 0 (see the model card).
