@@ -1,7 +1,7 @@
 """Adaptive start-state sampling: start more segments where the policy fails.
 
-BeyondMimic's "adaptive sampling" (facts.md's tracker recipe), per clip instead of per
-single motion. Every clip is cut into bins of ``bin_seconds``. Each control step, the
+BeyondMimic's "adaptive sampling" (facts.md), over the bins of every clip of a library
+instead of one long motion. Every clip is cut into bins of ``bin_seconds``. Each control step, the
 falls are counted in the bin of the frame the env was tracking when it fell, and every
 bin's count is smoothed by an exponential moving average, f_b <- alpha * falls_b +
 (1 - alpha) * f_b. A new segment starts in bin b with probability
@@ -27,12 +27,12 @@ from torch import Tensor
 
 @dataclass
 class AdaptiveSampling:
-    """`AdaptiveSampler` settings (BeyondMimic's defaults: 1 s bins, alpha 0.001, K = 1,
-    lambda 0.8, uniform share 0.1)."""
+    """`AdaptiveSampler` settings: facts.md's 1 s bins; K = 1, lambda 0.8 and a uniform share
+    of 0.1 as in BeyondMimic's motion command config."""
 
     enabled: bool = False
     bin_seconds: float = 1.0
-    alpha: float = 0.001  # EMA rate per control step
+    alpha: float = 0.001  # EMA rate per control step: a memory of ~1000 steps (~40 iterations of 24)
     kernel_bins: int = 1  # K
     decay: float = 0.8  # lambda
     uniform_ratio: float = 0.1  # u
