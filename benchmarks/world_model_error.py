@@ -26,8 +26,9 @@ import argparse
 
 import torch
 
-from mugen_gym.env import EnvConfig, MuGenG1TrackingVecEnv
+from mugen_gym.env import MuGenG1TrackingVecEnv
 from mugen_gym.kinematics import BodyState
+from mugen_gym.motion.sampling import AdaptiveSampling
 from mugen_gym.rotations import integrate_quat
 from mugen_gym.observations import teacher_goal, teacher_state
 from mugen_gym.robot import JOINT_NAMES
@@ -38,6 +39,13 @@ HORIZONS = (1, 8, 24)
 PROBED_JOINTS = ("left_ankle_pitch_joint", "left_knee_joint", "left_hip_pitch_joint", "waist_yaw_joint")
 
 
+def make_env(policy, num_envs: int, **kw) -> MuGenG1TrackingVecEnv:
+    """The checkpoint's env, start states drawn uniformly (not by the training-time adaptive
+    sampling, so the measurement does not depend on that choice)."""
+    cfg = policy.env_config(adaptive_sampling=AdaptiveSampling())
+    return MuGenG1TrackingVecEnv(num_envs, task=policy.config["task"], cfg=cfg, **kw)
+
+
 def body_state(env: MuGenG1TrackingVecEnv) -> BodyState:
     s = env.sim_state()
     return BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"])
@@ -45,8 +53,7 @@ def body_state(env: MuGenG1TrackingVecEnv) -> BodyState:
 
 def collect(policy, num_envs: int, steps: int, seed: int):
     """(states (T+1, N), references m_{t+1} (T, N), actions (T, N, A), alive (T+1, N)), teacher acting."""
-    cfg = EnvConfig.from_dict(policy.config["env"])
-    env = MuGenG1TrackingVecEnv(num_envs, task=policy.config["task"], cfg=cfg)
+    env = make_env(policy, num_envs)
     env.reset(seed=seed)
     alg = policy.alg
     noise = alg.cfg["algorithm"]["action_noise_std"]
@@ -68,8 +75,7 @@ def collect(policy, num_envs: int, steps: int, seed: int):
 @torch.no_grad()
 def action_sensitivity(policy, num_envs: int, seed: int, warmup: int = 15) -> None:
     """Print sim vs world-model one-step velocity responses to +1 action unit per probed joint."""
-    cfg = EnvConfig.from_dict(policy.config["env"])
-    env = MuGenG1TrackingVecEnv(num_envs, task=policy.config["task"], cfg=cfg, autoreset=False)
+    env = make_env(policy, num_envs, autoreset=False)
     env.reset(seed=seed)
     alg = policy.alg
     alive = torch.ones(num_envs, dtype=torch.bool)

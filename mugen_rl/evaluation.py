@@ -342,8 +342,7 @@ class ClipResult:
 def eval_env_config(policy: LoadedPolicy, max_clip_frames: int, randomize: bool = True):
     """The protocol's env config: the checkpoint's, tracking whole clips (segment_length
     None), no reset noise, no deviation termination (only falls end a rollout), no adaptive
-    sampling, Tab. domain
-    randomization (or none), no episode-length cut."""
+    sampling, Tab. domain randomization (or none), no episode-length cut."""
     from mugen_gym.env import DeviationTermination
     from mugen_gym.motion.sampling import AdaptiveSampling
     from mugen_gym.randomization import RandomizationConfig
