@@ -18,7 +18,7 @@ Observations (a dict of groups, see `observations.py` for the layouts):
 
 Step info holds the paper's per-env metrics (``mjre``, ``mve``), the tracking errors, and
 ``sim_reset`` (envs reset after a simulator blow-up); the torch-level API (`step_tensors`,
-`sim_state`, `reference_goal`) gives the trainer raw states without numpy copies.
+`sim_state`, `reference_goal`, `student_noise`) gives the trainer raw states without numpy copies.
 """
 
 from __future__ import annotations
@@ -175,6 +175,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.last_action = torch.zeros(n, self.num_actions, device=dev)
         self._teacher_hist = torch.zeros(n, self.cfg.teacher_history + 1, obs.TEACHER_FRAME_DIM, device=dev)
         self._student_hist = torch.zeros(n, self.cfg.student_history + 1, obs.STUDENT_FRAME_DIM, device=dev)
+        self._student_noise_hist = torch.zeros_like(self._student_hist)  # the sensor noise in it
         self._rng = np.random.default_rng()
         self._gen = torch.Generator(device=dev)
         self._episode_sums = {k: torch.zeros(n, device=dev) for k in ("reward", "mjre", "mve")}
@@ -278,6 +279,11 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         student = torch.cat([self._student_hist.flatten(1), s_goal], -1)
         return {"teacher": teacher, "student": student}
 
+    def student_noise(self) -> Tensor:
+        """The sensor noise inside the student observation's state frames (N, (#HS + 1) * 52):
+        the student observation minus it is the noise-free one (the trainer redraws the noise)."""
+        return self._student_noise_hist.flatten(1)
+
     def sim_state(self) -> dict[str, Tensor]:
         """Raw state s_t of every env: world-frame body states and joint positions / velocities."""
         body, jpos, jvel = self._robot_state()
@@ -374,11 +380,14 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         t_frame, s_frame = self._frames(body, jpos, jvel, self.default_joint_pos, noise)
         self._teacher_hist = torch.cat([self._teacher_hist[:, 1:], t_frame.unsqueeze(1)], 1)
         self._student_hist = torch.cat([self._student_hist[:, 1:], s_frame.unsqueeze(1)], 1)
+        s_noise = obs.student_frame_noise(noise)
+        self._student_noise_hist = torch.cat([self._student_noise_hist[:, 1:], s_noise.unsqueeze(1)], 1)
         if len(reset_ids):
             fill = lambda hist, frame: hist.index_put((reset_ids,), frame[reset_ids].unsqueeze(1).expand(  # noqa
                 -1, hist.shape[1], -1))
             self._teacher_hist = fill(self._teacher_hist, t_frame)
             self._student_hist = fill(self._student_hist, s_frame)
+            self._student_noise_hist = fill(self._student_noise_hist, s_noise)
 
     def _accumulate(self, values: dict[str, Tensor], exclude: Tensor) -> None:
         for k, v in values.items():

@@ -65,13 +65,15 @@ def projected_gravity(root_quat: Tensor) -> Tensor:
 def student_state(joint_pos: Tensor, joint_vel: Tensor, root_quat: Tensor, root_ang_vel_world: Tensor,
                   default_joint_pos: Tensor, noise: dict[str, Tensor] | None = None) -> Tensor:
     """The student's proprioception (..., STUDENT_FRAME_DIM), with optional sensor noise."""
-    gravity = projected_gravity(root_quat)
-    ang_vel = quat_rotate_inv(root_quat, root_ang_vel_world)
-    jp, jv = joint_pos - default_joint_pos, joint_vel
-    if noise is not None:
-        gravity, ang_vel = gravity + noise["gravity"], ang_vel + noise["ang_vel"]
-        jp, jv = jp + noise["joint_pos"], jv + noise["joint_vel"]
-    return torch.cat([gravity, ang_vel, jp, jv], dim=-1)
+    frame = torch.cat([projected_gravity(root_quat), quat_rotate_inv(root_quat, root_ang_vel_world),
+                       joint_pos - default_joint_pos, joint_vel], dim=-1)
+    return frame if noise is None else frame + student_frame_noise(noise)
+
+
+def student_frame_noise(noise: dict[str, Tensor]) -> Tensor:
+    """Sensor noise (`mugen_gym.randomization.observation_noise`) in the layout of a student
+    state frame (..., STUDENT_FRAME_DIM)."""
+    return torch.cat([noise["gravity"], noise["ang_vel"], noise["joint_pos"], noise["joint_vel"]], dim=-1)
 
 
 def student_goal(ref_joint_pos: Tensor, ref_joint_vel: Tensor, ref_body: BodyState,

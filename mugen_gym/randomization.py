@@ -83,14 +83,21 @@ class DomainRandomizer:
             m.actuator_biasprm[self.act_ids, 2] = -self.kd * draws["kd_scale"][j]
 
     def noise(self, shape_joint: tuple[int, ...], generator: torch.Generator | None, device) -> dict[str, Tensor]:
-        """Uniform observation noise for one step: joint_pos, joint_vel (N, 23), ang_vel, gravity (N, 3)."""
-        n, nj = shape_joint
-        c = self.cfg
+        """Observation noise for one step of all envs (`observation_noise`, shape_joint (N, 23))."""
+        return observation_noise(self.cfg, shape_joint, generator, device)
 
-        def u(r: Range, shape):
-            if not r.enabled:
-                return torch.zeros(shape, device=device)
-            return torch.rand(shape, generator=generator, device=device) * (r.high - r.low) + r.low
 
-        return {"joint_pos": u(c.joint_pos_noise, (n, nj)), "joint_vel": u(c.joint_vel_noise, (n, nj)),
-                "ang_vel": u(c.ang_vel_noise, (n, 3)), "gravity": u(c.gravity_noise, (n, 3))}
+def observation_noise(cfg: RandomizationConfig, shape_joint: tuple[int, ...], generator: torch.Generator | None,
+                      device) -> dict[str, Tensor]:
+    """Uniform observation noise: joint_pos, joint_vel (*shape_joint), ang_vel, gravity
+    (*shape_joint[:-1], 3); zeros for a term that is off."""
+    batch = tuple(shape_joint[:-1])
+
+    def u(r: Range, shape):
+        if not r.enabled:
+            return torch.zeros(shape, device=device)
+        return torch.rand(shape, generator=generator, device=device) * (r.high - r.low) + r.low
+
+    joints = tuple(shape_joint)
+    return {"joint_pos": u(cfg.joint_pos_noise, joints), "joint_vel": u(cfg.joint_vel_noise, joints),
+            "ang_vel": u(cfg.ang_vel_noise, (*batch, 3)), "gravity": u(cfg.gravity_noise, (*batch, 3))}

@@ -65,5 +65,8 @@ class RslRlVecEnv(VecEnv):
     def reference_goal(self):
         return self.env.reference_goal()
 
+    def student_noise(self) -> torch.Tensor:
+        return self.env.student_noise()
+
     def close(self) -> None:
         self.env.close()

@@ -21,8 +21,11 @@ from typing import Iterator
 import torch
 from torch import Tensor, nn
 
+from mugen_gym.env import EnvConfig
 from mugen_gym.kinematics import BodyState
-from mugen_gym.observations import TEACHER_FRAME_DIM, teacher_goal, teacher_state
+from mugen_gym.observations import (NUM_JOINTS, STUDENT_FRAME_DIM, TEACHER_FRAME_DIM, student_frame_noise,
+                                    teacher_goal, teacher_state)
+from mugen_gym.randomization import observation_noise
 from mugen_rl.networks import LatentPolicy, PriorEncoder, VectorQuantizer
 from mugen_rl.state import state_l1
 from mugen_rl.world_model import WorldModel
@@ -103,6 +106,8 @@ class MuGen:
         if teacher_dims[0] % TEACHER_FRAME_DIM:
             raise ValueError(f"teacher state dim {teacher_dims[0]} is not a multiple of {TEACHER_FRAME_DIM}")
         self.teacher_frames = teacher_dims[0] // TEACHER_FRAME_DIM  # #HT + 1
+        self.student_frames = student_dims[0] // STUDENT_FRAME_DIM  # #HS + 1
+        self.noise_cfg = EnvConfig.from_dict(cfg["env"]).randomization  # the env's sensor noise (Tab. domain)
         p = cfg["policy"]
         kind = p["bottleneck"]
         bkw = {"vq": {"decay": p["ema_decay"], "commitment": self.a["beta_commit"],
@@ -115,6 +120,11 @@ class MuGen:
         # the student shares the teacher's bottleneck module (the codebook) and never moves it
         self.student = LatentPolicy(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,
                                     update_codebook=False, **net).to(self.device)
+        # the deployed student: a Polyak average of the trained one's weights (`update_student_average`)
+        self.student_average = LatentPolicy(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,
+                                            update_codebook=False, **net).to(self.device).requires_grad_(False).eval()
+        self.student_average.load_state_dict(self.student.state_dict())
+        self.average_updates = 0
         w = cfg["world_model"]
         self.world_model = WorldModel(num_bodies, action_dim, w["hidden"], activation=w["activation"],
                                       in_std_floor=w["in_std_floor"]).to(self.device)
@@ -219,6 +229,7 @@ class MuGen:
         if self.codebook is not None and not bool(self.codebook.initialized):
             self.teacher.train()
             self.teacher(*self.split_teacher(transitions["obs.teacher"][:, 0]))  # k-means on first training batch
+        self.student_average.load_state_dict(self.student.state_dict())
         self.initialized = True
 
     # ------------------------------------------------------------------ updates
@@ -294,6 +305,8 @@ class MuGen:
         mode: the codebook does not move) on the recorded obs; a = policy means, E = the
         encoder outputs before the bottleneck."""
         obs_t, obs_s = batch["obs.teacher"], batch["obs.student"]
+        if self.a["resample_student_noise"]:
+            obs_s = self.resample_student_noise(obs_s, batch["obs.student_noise"])
         with torch.no_grad(), eval_mode(self.teacher):
             target = self.teacher(*self.split_teacher(obs_t))
         self.student.train()
@@ -308,6 +321,41 @@ class MuGen:
         if target.indices is not None:
             result["student_code_agreement"] = float((out.indices == target.indices).float().mean())
         return result
+
+    @torch.no_grad()
+    def update_student_average(self) -> None:
+        """Once per iteration with student updates: theta_avg <- d theta_avg + (1 - d) theta_S,
+        d = min(decay, (1 + n) / (10 + n)) after n averaging steps (so early on the average
+        follows the student), decay = ``student_average_decay`` (0: the average is the student).
+        Not in the paper: single distilled students differ by up to 0.2 SR 100 iterations apart
+        (models/g1_walk/README.md); the average is what inference, evaluation and export use."""
+        d = min(self.a["student_average_decay"], (1 + self.average_updates) / (10 + self.average_updates))
+        live, params = self.student.state_dict(), dict(self.student.named_parameters())
+        for name, avg in self.student_average.state_dict().items():
+            if name.startswith("bottleneck."):
+                continue  # the shared codebook: the same tensors
+            if name in params:
+                avg.lerp_(live[name], 1.0 - d)
+            else:
+                avg.copy_(live[name])  # normalizer statistics
+        self.average_updates += 1
+
+    def resample_student_noise(self, obs: Tensor, noise: Tensor) -> Tensor:
+        """Student obs of clips (B, L, dim) with their recorded sensor noise (B, L, (#HS + 1) * 52)
+        replaced by a fresh draw, so a replayed record never shows the student the same noise twice.
+        Record t gets draws t .. t + #HS in its history slots (oldest .. newest): consecutive
+        records share the draws of the frames they share, as in the env. (In an episode's first
+        #HS records, whose history repeats s_0, the repeats get distinct draws.) Not in the
+        paper: a record replayed ~85 times with its noise fixed lets the student fit the noise
+        instead of filtering it."""
+        h1 = self.student_frames
+        state, goal = self.split_student(obs)
+        clean = state - noise
+        b, length = obs.shape[:2]
+        fresh = student_frame_noise(observation_noise(self.noise_cfg, (b, length + h1 - 1, NUM_JOINTS), None,
+                                                      obs.device))  # (B, L + #HS, 52)
+        windows = fresh.unfold(1, h1, 1).transpose(-1, -2).flatten(-2)  # record t: frames t .. t + #HS
+        return torch.cat([clean + windows, goal], dim=-1)
 
     def update_prior(self, batch: dict[str, Tensor]) -> dict[str, float]:
         """Code prior p(k | s) on the student's proprioception (its obs without the goal),
@@ -360,6 +408,7 @@ class MuGen:
         """Module state dicts (incl. codebook EMA buffers, world-model normalization), optimizers."""
         return {"models": {k: m.state_dict() for k, m in self.modules.items()},
                 "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
+                "student_average": self.student_average.state_dict(), "average_updates": self.average_updates,
                 "initialized": self.initialized, "nonfinite_skips": dict(self.nonfinite_skips)}
 
     def load_state_dict(self, state: dict, load_optimizers: bool = True) -> None:
@@ -377,5 +426,8 @@ class MuGen:
                 o.load_state_dict(state["optimizers"][k])
                 for group in o.param_groups:  # the config's rate, not the saved one: a resume may change it
                     group["lr"] = self.a["learning_rate"]
+        # checkpoints from before the averaged student: it starts as the loaded student
+        self.student_average.load_state_dict(state.get("student_average", self.student.state_dict()))
+        self.average_updates = int(state.get("average_updates", 0))
         self.initialized = bool(state["initialized"])
         self.nonfinite_skips.update(state.get("nonfinite_skips", {}))

@@ -132,6 +132,11 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "student_batch_size": 64,  # x 32 steps = 2048 samples per minibatch (~40 ms per update)
         "num_student_updates": 16,  # cheap: distill / post iterations are mostly env stepping
         "beta_align": 1.0,
+        # Polyak average of the student's weights, per iteration (MuGen.update_student_average);
+        # the average is the deployed student. 0: off (the deployed student is the trained one)
+        "student_average_decay": 0.0,
+        # redraw the student obs' sensor noise each time a record is replayed (MuGen.resample_student_noise)
+        "resample_student_noise": False,
         # code prior (Sec. "Generation Ability"), trained on the side at a low rate
         "prior_batch_size": 256,
         "num_prior_updates": 1,

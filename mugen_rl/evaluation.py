@@ -106,7 +106,7 @@ class LoadedPolicy:
 
     @property
     def policy(self):
-        return self.alg.student if self.role == "student" else self.alg.teacher
+        return self.alg.student_average if self.role == "student" else self.alg.teacher
 
     @property
     def state_dim(self) -> int:
@@ -148,7 +148,7 @@ class LoadedPolicy:
                                   f"prior (this one has bottleneck {self.bottleneck!r})")
         state = student_obs[..., :self.alg.student_dims[0]]
         k = self.prior.sample(state, deterministic=deterministic)
-        mean, _ = self.alg.student.decode(state, self.codebook.lookup(k))
+        mean, _ = self.alg.student_average.decode(state, self.codebook.lookup(k))
         return mean, k
 
     def env_config(self, **overrides):

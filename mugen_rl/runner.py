@@ -234,6 +234,8 @@ class MuGenRunner:
                 record = {**BodyState(state["pos"], state["quat"], state["lin_vel"], state["ang_vel"]).to_dict("state"),
                           **ref.body.to_dict("ref"), "action": actions, "obs.teacher": ot, "obs.student": os_,
                           "teacher_acted": use_teacher}
+                if self.cfg["algorithm"]["resample_student_noise"]:
+                    record["obs.student_noise"] = self.env.student_noise().to(self.device)
                 self.buffer.add(record, self._episode_start)
                 _, rewards, dones, extras = self.env.step(actions.to(self.env.device))
                 self._episode_start = dones.to(self.device, torch.bool)
@@ -255,6 +257,8 @@ class MuGenRunner:
                 "teacher": ["state.pos", "state.quat", "state.lin_vel", "state.ang_vel", "ref.pos", "ref.quat",
                             "ref.lin_vel", "ref.ang_vel", "obs.teacher"],
                 "student": ["obs.teacher", "obs.student"], "prior": ["obs.teacher", "obs.student"]}
+        if a["resample_student_noise"]:
+            keys["student"] = [*keys["student"], "obs.student_noise"]
         sums: dict[str, list[float]] = {}
         skipped = 0
         for name, n in self.alg.updates_of(stage).items():
@@ -265,6 +269,8 @@ class MuGenRunner:
             for _ in range(n):
                 for k, v in fn(self.buffer.sample(batch_size, length, keys[name])).items():
                     sums.setdefault(k, []).append(v)
+        if "student" in sums:
+            self.alg.update_student_average()
         out = {k: sum(v) / len(v) for k, v in sums.items()}
         out["skipped_updates"] = float(skipped)
         return out
@@ -314,7 +320,7 @@ class MuGenRunner:
         training device it shares the live networks; on another device it is a copy."""
         if role not in ("student", "teacher"):
             raise ValueError(f"role must be 'student' or 'teacher', got {role!r}")
-        policy = self.alg.student if role == "student" else self.alg.teacher
+        policy = self.alg.student_average if role == "student" else self.alg.teacher
         dims = self.alg.student_dims if role == "student" else self.alg.teacher_dims
         if device is not None and torch.device(device) != self.device:
             policy = copy.deepcopy(policy).to(device)

@@ -124,7 +124,7 @@ def export_module(loaded) -> nn.Module:
 
     if isinstance(loaded, RslRlLoadedPolicy):
         return OnnxRslRlStudent(loaded.actor).eval()
-    return OnnxStudent(loaded.alg.student, loaded.codebook is not None).eval()
+    return OnnxStudent(loaded.alg.student_average, loaded.codebook is not None).eval()
 
 
 def _normalization(loaded) -> str:

@@ -8,6 +8,7 @@ from conftest import tiny_train_config
 
 from mugen_gym.kinematics import BodyState
 from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM, teacher_goal, teacher_state
+from mugen_gym.randomization import RandomizationConfig
 from mugen_rl.algorithm import MuGen, NonFiniteGradientError, stage_of, teacher_probability
 from mugen_rl.config import ConfigError, deep_merge, default_config, resolve_config, validate_config
 from mugen_rl.runner import MuGenRunner
@@ -116,6 +117,78 @@ def test_loading_keeps_the_configured_learning_rate(filled_runner):
     for name, opt in slower.optimizers.items():
         assert opt.param_groups[0]["lr"] == pytest.approx(alg.a["learning_rate"] / 4), name
         assert opt.state_dict()["state"].keys() == alg.optimizers[name].state_dict()["state"].keys()
+
+
+def test_student_average_follows_polyak_schedule():
+    alg = tiny_alg(student_average_decay=0.5)
+    name, p0 = "mean_head.bias", alg.student.mean_head.bias.detach().clone()
+    assert torch.equal(alg.student_average.state_dict()[name], p0)  # starts as the student
+    assert alg.student_average.bottleneck is alg.student.bottleneck  # the one shared codebook
+    with torch.no_grad():
+        alg.student.mean_head.bias.copy_(p0 + 1.0)
+        alg.student.state_norm.mean.fill_(3.0)
+    alg.update_student_average()  # n = 0: d = min(0.5, 1/10) = 0.1
+    assert torch.allclose(alg.student_average.mean_head.bias, p0 + 0.9)
+    assert torch.equal(alg.student_average.state_norm.mean, alg.student.state_norm.mean)  # copied
+    with torch.no_grad():
+        alg.student.mean_head.bias.copy_(p0 + 2.0)
+    alg.update_student_average()  # n = 1: d = min(0.5, 2/11)
+    d = 2 / 11
+    assert torch.allclose(alg.student_average.mean_head.bias, d * (p0 + 0.9) + (1 - d) * (p0 + 2.0))
+    for _ in range(20):  # n >= 8: d = 0.5
+        alg.update_student_average()
+    with torch.no_grad():
+        alg.student.mean_head.bias.copy_(p0)
+    before = alg.student_average.mean_head.bias.detach().clone()
+    alg.update_student_average()
+    assert torch.allclose(alg.student_average.mean_head.bias, 0.5 * before + 0.5 * p0)
+    assert alg.average_updates == 23
+    assert not any(p.requires_grad for p in alg.student_average.parameters())
+
+
+def test_student_average_off_is_the_student_and_loads_from_old_checkpoints():
+    alg = tiny_alg(student_average_decay=0.0)
+    with torch.no_grad():
+        for p in alg.student.parameters():
+            p.add_(0.1)
+    alg.update_student_average()
+    for k, v in alg.student.state_dict().items():
+        assert torch.equal(v, alg.student_average.state_dict()[k]), k
+    averaged = tiny_alg(student_average_decay=0.9)
+    with torch.no_grad():
+        averaged.student.mean_head.bias.add_(1.0)
+    averaged.update_student_average()
+    state = averaged.state_dict()
+    fresh = tiny_alg(student_average_decay=0.9)
+    fresh.load_state_dict(state)
+    assert torch.equal(fresh.student_average.mean_head.bias, averaged.student_average.mean_head.bias)
+    assert not torch.equal(fresh.student_average.mean_head.bias, fresh.student.mean_head.bias)
+    assert fresh.average_updates == 1
+    old = {k: v for k, v in state.items() if k not in ("student_average", "average_updates")}
+    fresh.load_state_dict(old)  # written before the average existed: it starts as the student
+    assert torch.equal(fresh.student_average.mean_head.bias, fresh.student.mean_head.bias)
+    assert fresh.average_updates == 0
+
+
+def test_resampled_student_noise_keeps_the_clean_obs_and_shares_frames():
+    alg = tiny_alg(resample_student_noise=True)
+    dim = 6 * STUDENT_FRAME_DIM
+    gen = torch.Generator().manual_seed(0)
+    obs = torch.randn(3, 5, dim + STUDENT_GOAL_DIM, generator=gen)
+    recorded = torch.rand(3, 5, dim, generator=gen) - 0.5
+    out = alg.resample_student_noise(obs, recorded)
+    assert torch.equal(out[..., dim:], obs[..., dim:])  # the goal has no noise
+    fresh = (out[..., :dim] - (obs[..., :dim] - recorded)).unflatten(-1, (6, STUDENT_FRAME_DIM))
+    bounds = [(0, 3, 0.05), (3, 6, 0.5), (6, 29, 0.05), (29, 52, 0.5)]  # gravity, ang vel, jp, jv (Tab. domain)
+    for lo, hi, bound in bounds:
+        largest = fresh[..., lo:hi].abs().max()
+        assert bound / 2 < largest <= bound + 1e-5, (lo, hi)
+    # record t's slot j is record t + 1's slot j - 1: one draw per frame
+    assert torch.allclose(fresh[:, 1:, :-1], fresh[:, :-1, 1:], atol=1e-5)
+    assert not torch.allclose(fresh[:, :, -1], fresh[:, :, -2], atol=1e-3)
+    assert not torch.allclose(fresh, recorded.unflatten(-1, (6, STUDENT_FRAME_DIM)), atol=1e-3)
+    alg.noise_cfg = RandomizationConfig.off()
+    assert torch.allclose(alg.resample_student_noise(obs, recorded)[..., :dim], obs[..., :dim] - recorded)
 
 
 def test_checkpoints_without_normalizers_load_as_identity(filled_runner):

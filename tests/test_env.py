@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 import mugen_gym  # noqa: F401  (registers the env)
 from mugen_gym.env import EnvConfig, MuGenG1TrackingVecEnv
-from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
+from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM, student_state
 from mugen_gym.randomization import RandomizationConfig
 
 
@@ -156,6 +156,22 @@ def test_noise_reaches_only_the_student(tiny_library):
     o2 = env.observations()
     assert np.array_equal(clean, env.sim.state)
     assert torch.allclose(o1["teacher"], o2["teacher"]) and not torch.allclose(o1["student"], o2["student"])
+    env.close()
+
+
+def test_student_noise_is_what_the_student_obs_holds(tiny_library):
+    env = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library)
+    env.reset(seed=0)
+    for _ in range(4):  # histories hold frames of different steps, some after resets
+        env.step(np.zeros((3, 23), dtype=np.float32))
+    state = env.observations()["student"][:, :6 * STUDENT_FRAME_DIM]
+    noise = env.student_noise()
+    assert noise.shape == state.shape and noise.abs().max() > 0
+    s = env.sim_state()
+    clean = student_state(s["joint_pos"], s["joint_vel"], s["quat"][:, 0], s["ang_vel"][:, 0], env.default_joint_pos)
+    assert torch.allclose(state[:, -STUDENT_FRAME_DIM:] - noise[:, -STUDENT_FRAME_DIM:], clean, atol=1e-5)
+    frames = noise.unflatten(-1, (6, STUDENT_FRAME_DIM))
+    assert frames[..., 6:29].abs().max() <= 0.05 and frames[..., 29:].abs().max() <= 0.5  # Tab. domain
     env.close()
 
 

@@ -7,6 +7,7 @@ import pytest
 import torch
 from conftest import tiny_train_config
 
+from mugen_gym.observations import STUDENT_FRAME_DIM
 from mugen_rl.runner import CHECKPOINT_FORMAT, CheckpointError, MuGenRunner
 
 
@@ -34,6 +35,31 @@ def test_save_load_gives_identical_inference(make_env, tmp_path):
         assert torch.equal(v, b.alg.world_model.state_dict()[k]), k
     assert torch.equal(a.alg.codebook.ema_count, b.alg.codebook.ema_count)
     assert b.alg.initialized and b.history["iteration"] == [0.0, 1.0, 2.0]
+
+
+def test_inference_student_is_the_average(make_env):
+    runner = quiet(MuGenRunner(make_env(), tiny_train_config(
+        algorithm={**tiny_train_config()["algorithm"], "student_average_decay": 0.9})))
+    runner.learn(3)  # iterations 1, 2 train the student: two averaging steps
+    assert runner.alg.average_updates == 2
+    obs = runner.env.get_observations()
+    s = runner.alg.split_student(obs["student"])
+    with torch.no_grad():
+        average, live = runner.alg.student_average(*s).mean, runner.alg.student.eval()(*s).mean
+    acted = runner.get_inference_policy("student")(obs)
+    assert torch.equal(acted, average) and not torch.equal(acted, live)
+
+
+def test_student_trains_on_redrawn_noise(make_env):
+    runner = quiet(MuGenRunner(make_env(), tiny_train_config(
+        algorithm={**tiny_train_config()["algorithm"], "resample_student_noise": True})))
+    calls, resample = [], runner.alg.resample_student_noise
+    runner.alg.resample_student_noise = lambda obs, noise: calls.append(noise.shape) or resample(obs, noise)
+    runner.learn(3)  # iterations 1, 2 train the student, one update each
+    noise = runner.buffer.data["obs.student_noise"]
+    assert noise.shape[-1] == 6 * STUDENT_FRAME_DIM and noise.abs().max() > 0
+    assert calls == [torch.Size([8, 4, 6 * STUDENT_FRAME_DIM])] * 2  # student_batch_size x student_horizon
+    assert all(torch.isfinite(torch.tensor(runner.history["loss/student"][1:])))
 
 
 def test_interrupted_run_resumes_at_the_right_iteration(make_env, tmp_path):
