@@ -92,8 +92,9 @@ class LoadedPolicy:
     """The networks of a checkpoint, ready for inference (no env, no optimizer state).
 
     ``alg`` is the `mugen_rl.algorithm.MuGen` the checkpoint restores; ``role`` picks
-    the acting policy. `act` maps env observations to the deterministic action (the
-    mean) and the code indices (VQ only); `generate` is the reference-free policy
+    the acting policy (for the student its Polyak average, `MuGen.update_student_average`).
+    `act` maps env observations to the deterministic action (the mean) and the code
+    indices (VQ only); `generate` is the reference-free policy
     (code prior -> codebook -> student decoder, paper Sec. "Generation Ability").
     """
 

@@ -316,8 +316,9 @@ class MuGenRunner:
 
     # ------------------------------------------------------------------ inference
     def get_inference_policy(self, role: str = "student", device: str | None = None) -> InferencePolicy:
-        """A callable obs -> deterministic action of the ``"student"`` or ``"teacher"``. On the
-        training device it shares the live networks; on another device it is a copy."""
+        """A callable obs -> deterministic action of the ``"student"`` (its Polyak average,
+        `MuGen.update_student_average`) or ``"teacher"``. On the training device it shares the
+        live networks; on another device it is a copy."""
         if role not in ("student", "teacher"):
             raise ValueError(f"role must be 'student' or 'teacher', got {role!r}")
         policy = self.alg.student_average if role == "student" else self.alg.teacher

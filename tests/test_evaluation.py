@@ -72,6 +72,22 @@ def test_protocol_env_config(ckpt):
     assert dev.anchor_height is None and dev.gravity_z is None
 
 
+def test_the_deployed_student_is_the_average(ckpt, tmp_path):
+    from runners.export import export_module
+
+    state = torch.load(str(ckpt), weights_only=True)
+    state["algorithm"]["student_average"]["mean_head.bias"] += 1.0  # an average away from the student
+    path = tmp_path / "averaged.pt"
+    torch.save(state, path)
+    policy = load_policy(str(path))
+    obs = torch.randn(3, policy.alg.student_dims[0] + policy.alg.student_dims[1])
+    action, _ = policy.act({"student": obs})
+    with torch.no_grad():
+        live = policy.alg.student.eval()(*policy.alg.split_student(obs)).mean
+    torch.testing.assert_close(action, live + 1.0)  # the mean head's bias adds to the action
+    assert export_module(policy).policy is policy.alg.student_average
+
+
 def test_evaluate_is_deterministic_and_consistent(ckpt, root):
     policy = load_policy(str(ckpt))
     lib = load_motion_files([str(tiny_library_file(root))])
