@@ -376,11 +376,11 @@ class MuGenG1TrackingVecEnv(VectorEnv):
     def _push_history(self, reset_ids: Tensor) -> None:
         """Append s_t to the teacher and student histories; envs just reset get s_0 throughout."""
         body, jpos, jvel = self._robot_state()
-        noise = self.randomizer.noise((self.num_envs, self.num_actions), self._gen, self.device)
-        t_frame, s_frame = self._frames(body, jpos, jvel, self.default_joint_pos, noise)
+        s_noise = obs.student_frame_noise(self.randomizer.noise((self.num_envs, self.num_actions), self._gen,
+                                                                self.device))
+        t_frame, s_frame = self._frames(body, jpos, jvel, self.default_joint_pos, s_noise)
         self._teacher_hist = torch.cat([self._teacher_hist[:, 1:], t_frame.unsqueeze(1)], 1)
         self._student_hist = torch.cat([self._student_hist[:, 1:], s_frame.unsqueeze(1)], 1)
-        s_noise = obs.student_frame_noise(noise)
         self._student_noise_hist = torch.cat([self._student_noise_hist[:, 1:], s_noise.unsqueeze(1)], 1)
         if len(reset_ids):
             fill = lambda hist, frame: hist.index_put((reset_ids,), frame[reset_ids].unsqueeze(1).expand(  # noqa
@@ -436,7 +436,7 @@ def _deviated(err: dict[str, Tensor], cfg: DeviationTermination) -> Tensor:
 
 
 def _frames(body: BodyState, joint_pos: Tensor, joint_vel: Tensor, default_joint_pos: Tensor,
-            noise: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+            noise: Tensor) -> tuple[Tensor, Tensor]:
     """One teacher and one (noisy) student state frame of s_t."""
     return (obs.teacher_state(body), obs.student_state(joint_pos, joint_vel, body.quat[:, 0], body.ang_vel[:, 0],
                                                        default_joint_pos, noise))

@@ -63,11 +63,12 @@ def projected_gravity(root_quat: Tensor) -> Tensor:
 
 
 def student_state(joint_pos: Tensor, joint_vel: Tensor, root_quat: Tensor, root_ang_vel_world: Tensor,
-                  default_joint_pos: Tensor, noise: dict[str, Tensor] | None = None) -> Tensor:
-    """The student's proprioception (..., STUDENT_FRAME_DIM), with optional sensor noise."""
+                  default_joint_pos: Tensor, noise: Tensor | None = None) -> Tensor:
+    """The student's proprioception (..., STUDENT_FRAME_DIM), plus optional sensor noise in the
+    same layout (`student_frame_noise`)."""
     frame = torch.cat([projected_gravity(root_quat), quat_rotate_inv(root_quat, root_ang_vel_world),
                        joint_pos - default_joint_pos, joint_vel], dim=-1)
-    return frame if noise is None else frame + student_frame_noise(noise)
+    return frame if noise is None else frame + noise
 
 
 def student_frame_noise(noise: dict[str, Tensor]) -> Tensor:
