@@ -48,10 +48,10 @@ TINY = {
 }
 TINY_NUM_ENVS, TINY_ITERATIONS, TINY_EVAL_ENVS, TINY_EVAL_FRAMES = 4, 2, 2, 10
 #: training-time curves: (TensorBoard tag, panel title)
-CURVE_TAGS = [("Train/mean_episode_length", "mean episode length (steps)"),
+CURVE_TAGS = [("Training/mean_episode_length", "mean episode length (steps)"),
               ("Episode/survival", "survival rate of ended episodes"),
               ("Episode/mjre", "MJRE (rad) of ended episodes"),
-              ("Train/mean_reward", "mean episode tracking reward")]
+              ("Training/mean_reward", "mean episode tracking reward")]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -279,8 +279,8 @@ def curves_of(run: dict) -> dict[str, tuple[list[float], list[float]]]:
     from mugen_rl.ppo import read_scalars
 
     scalars = read_scalars(run["run_dir"])
-    if "Perf/total_env_steps" in scalars:  # MuGen logs its count
-        at = dict(zip(*scalars["Perf/total_env_steps"]))
+    if "Performance/total_env_steps" in scalars:  # MuGen logs its count
+        at = dict(zip(*scalars["Performance/total_env_steps"]))
         x_of = lambda step: at.get(step, math.nan)  # noqa: E731
     else:  # rsl-rl: step it has collected (it + 1) x N x S
         with open(os.path.join(run["run_dir"], "config.json")) as f:

@@ -10,10 +10,11 @@ The run directory is rsl-rl's: its runner writes TensorBoard events and ``model_
 into ``log_dir`` itself; ``mugen-train`` adds ``config.json`` before and ``curves.png``
 (`plot_curves`, from the event files) after. rsl-rl's checkpoint ``iter`` (and the ``<it>``
 of its file name) is the index of the last *finished* iteration, so ``model_1.pt`` holds 2
-iterations; `resume` loads one with rsl-rl's own ``load`` and then sets
-``current_learning_iteration`` to ``iter + 1``, the next iteration to run (rsl-rl's ``load``
-leaves it at ``iter``, and its ``learn`` would run iteration ``iter`` a second time).
-rsl-rl also saves when ``it % save_interval == 0`` (so ``model_0.pt`` always) and at the end.
+iterations; `resume` reads one with ``weights_only=True`` (rsl-rl 6's ``OnPolicyRunner.load``
+unpickles with ``weights_only=False``, which could run code from a downloaded file), hands it
+to the algorithm's own ``PPO.load`` and sets ``current_learning_iteration`` to ``iter``:
+rsl-rl 6's ``learn`` starts at ``current_learning_iteration + 1``. rsl-rl also saves when
+``it % save_interval == 0`` (so ``model_0.pt`` always) and at the end.
 
 mugen-eval / mugen-play / mugen-export read these checkpoints through `build_actor`, which
 rebuilds rsl-rl's actor (`rsl_rl.models.MLPModel`) from the run's ``config.json``.
@@ -31,11 +32,11 @@ from mugen_gym.robot import JOINT_NAMES
 from mugen_rl.config import deep_merge, default_config, rsl_rl_runner_config, validate_config
 from mugen_rl.runner import CheckpointError, is_rsl_rl_checkpoint, plot_history, read_checkpoint_file
 
-#: curves.png of a ppo run: history key -> TensorBoard tag (rsl-rl's logger and our env's extras)
-CURVES = {"reward": "Train/mean_reward", "episode_length": "Train/mean_episode_length", "SR": "Episode/survival",
-          "MJRE": "Episode/mjre", "MVE": "Episode/mve", "loss/value": "Loss/value", "loss/surrogate": "Loss/surrogate",
-          "entropy": "Loss/entropy", "action_std": "Policy/mean_std", "learning_rate": "Loss/learning_rate",
-          "fps": "Perf/total_fps"}
+#: curves.png of a ppo run: history key -> TensorBoard tag (rsl-rl 6's logger and our env's extras)
+CURVES = {"reward": "Training/mean_reward", "episode_length": "Training/mean_episode_length",
+          "SR": "Episode/survival", "MJRE": "Episode/mjre", "MVE": "Episode/mve", "loss/value": "Loss/value",
+          "loss/surrogate": "Loss/surrogate", "entropy": "Loss/entropy", "action_std": "Model/mean_policy_std",
+          "learning_rate": "Optimizer/learning_rate", "fps": "Performance/steps_per_second"}
 PANELS = [("mean episode reward (tracking reward)", ["reward"], False),
           ("mean episode length (steps)", ["episode_length"], False), ("survival rate", ["SR"], False),
           ("MJRE (rad) / MVE (m/s)", ["MJRE", "MVE"], False), ("value loss", ["loss/value"], True),
@@ -56,15 +57,30 @@ def completed_iterations(ckpt: dict) -> int:
 
 
 def resume(runner, path: str) -> int:
-    """Load `path` with rsl-rl's ``OnPolicyRunner.load`` (networks, optimizer, iteration) and
-    step past its off-by-one; returns the number of finished iterations (= the next index)."""
+    """Restore `path` (networks, optimizer, iteration) into rsl-rl's runner: read safely, loaded
+    by rsl-rl's ``PPO.load``; returns the number of finished iterations (= the next index)."""
+    ckpt = read_checkpoint_file(path)
+    if not is_rsl_rl_checkpoint(ckpt):
+        raise CheckpointError(f"{path}: not an rsl-rl checkpoint (no actor_state_dict / critic_state_dict / iter)")
+    ckpt = {k: _to_device(v, runner.device) for k, v in ckpt.items()}
     try:
-        runner.load(path, map_location=str(runner.device))
-    except (RuntimeError, KeyError) as e:
+        runner.alg.load(ckpt, None, True)
+    except (RuntimeError, KeyError, ValueError) as e:
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise CheckpointError(f"{path}: networks do not match this config: {first}") from None
-    runner.current_learning_iteration += 1
-    return runner.current_learning_iteration
+    runner.current_learning_iteration = int(ckpt["iter"])
+    return completed_iterations(ckpt)
+
+
+def _to_device(value, device):
+    """`value` (a checkpoint entry) with its tensors moved to `device`, containers kept."""
+    if isinstance(value, torch.Tensor):
+        return value.to(device)
+    if isinstance(value, dict):
+        return {k: _to_device(v, device) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_to_device(v, device) for v in value]
+    return value
 
 
 def close_writer(runner) -> None:

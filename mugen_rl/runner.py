@@ -3,9 +3,10 @@
 Each iteration (paper Alg. 1): collect ``num_steps_per_env`` steps from every env into
 the replay buffer, the acting policy chosen per env and per step (teacher with the
 schedule's probability P, else student); then the stage's minibatch updates
-(`MuGen.updates_of`). Logs go to TensorBoard under rsl-rl's names (``Loss/...``,
-``Perf/...``, ``Train/...``, the env's ``Episode/...``) plus ``WorldModel/...``,
-``Codebook/...`` and ``Schedule/...``.
+(`MuGen.updates_of`). Logs go to TensorBoard under rsl-rl 6's names (``Loss/...``,
+``Performance/...``, ``Training/...``, ``Optimizer/...``, the env's ``Episode/...``,
+``Episode_Reward/...`` and ``Episode_Termination/...``) plus ``WorldModel/...``,
+``Codebook/...`` and ``Schedule/...`` (README, "Logs").
 
 Checkpoints (``model_<iter>.pt``, written atomically) hold everything needed to resume
 except the replay buffer, which refills: ``iter`` is the number of completed iterations
@@ -41,8 +42,8 @@ CURVES = {
     "loss/world_model": "Loss/world_model", "loss/teacher": "Loss/teacher", "loss/teacher_rec": "Loss/teacher_rec",
     "loss/student": "Loss/student", "loss/student_bc": "Loss/student_bc", "SR": "Episode/survival",
     "MJRE": "Episode/mjre", "MVE": "Episode/mve", "wm_error": "WorldModel/error_horizon",
-    "teacher_prob": "Schedule/teacher_prob", "fps": "Perf/total_fps", "episode_length": "Train/mean_episode_length",
-    "perplexity": "Codebook/perplexity", "env_steps": "Perf/total_env_steps",
+    "teacher_prob": "Schedule/teacher_prob", "fps": "Performance/steps_per_second", "episode_length": "Training/mean_episode_length",
+    "perplexity": "Codebook/perplexity", "env_steps": "Performance/total_env_steps",
 }
 
 
@@ -104,8 +105,8 @@ class _Logger:
         self.ep_extras.clear()
         scalars = {k: sum(v) / len(v) for k, v in out.items()}
         if self.rewbuffer:
-            scalars["Train/mean_reward"] = statistics.mean(self.rewbuffer)
-            scalars["Train/mean_episode_length"] = statistics.mean(self.lenbuffer)
+            scalars["Training/mean_reward"] = statistics.mean(self.rewbuffer)
+            scalars["Training/mean_episode_length"] = statistics.mean(self.lenbuffer)
         return scalars
 
     def write(self, scalars: dict[str, float], it: int) -> None:
@@ -127,8 +128,8 @@ def format_summary(s: dict) -> str:
         v = s["scalars"].get(key)
         return "-" if v is None or not math.isfinite(v) else fmt.format(v)
     return (f"[it {s['it'] + 1}/{s['total']}] {s['stage']:<8} P={s['teacher_prob']:.2f} "
-            f"fps={f('Perf/total_fps', '{:.0f}')} wm={f('Loss/world_model')} teacher={f('Loss/teacher')} "
-            f"student={f('Loss/student')} ep_len={f('Train/mean_episode_length', '{:.0f}')} "
+            f"fps={f('Performance/steps_per_second', '{:.0f}')} wm={f('Loss/world_model')} teacher={f('Loss/teacher')} "
+            f"student={f('Loss/student')} ep_len={f('Training/mean_episode_length', '{:.0f}')} "
             f"SR={f('Episode/survival', '{:.2f}')} MJRE={f('Episode/mjre')} "
             f"(collect {s['collect_time']:.1f}s, learn {s['learn_time']:.1f}s)")
 
@@ -281,21 +282,21 @@ class MuGenRunner:
                  "wm_pos_error_last": "WorldModel/pos_error_last",
                  "codebook_perplexity": "Codebook/perplexity", "codebook_dead_codes": "Codebook/dead_codes",
                  "student_code_agreement": "Codebook/student_agreement", "prior_accuracy": "Codebook/prior_accuracy",
-                 "skipped_updates": "Train/skipped_updates", "teacher_final_rec": "Teacher/final_step_rec"}
+                 "skipped_updates": "Training/skipped_updates", "teacher_final_rec": "Teacher/final_step_rec"}
         s = {names.get(k, f"Loss/{k}"): v for k, v in losses.items()}
-        s["Loss/learning_rate"] = self.cfg["algorithm"]["learning_rate"]
+        s["Optimizer/learning_rate"] = self.cfg["algorithm"]["learning_rate"]
         s.update(self.logger.episode_scalars())
         if "Codebook/perplexity" not in s and self.alg.codebook is not None:
             s.update(self._codebook_metrics())
         n = steps * self.num_envs
-        s["Perf/total_fps"] = n / max(collect_time + learn_time, 1e-9)
-        s["Perf/total_env_steps"] = float(self.total_env_steps)
-        s["Perf/collection_time"] = collect_time
-        s["Perf/learning_time"] = learn_time
+        s["Performance/steps_per_second"] = n / max(collect_time + learn_time, 1e-9)
+        s["Performance/total_env_steps"] = float(self.total_env_steps)
+        s["Performance/collection_time"] = collect_time
+        s["Performance/learning_time"] = learn_time
         s["Schedule/teacher_prob"] = p
         s["Schedule/teacher_fraction"] = teacher_frac
         s["Schedule/stage"] = float(STAGES.index(stage))
-        s["Train/nonfinite_skips"] = float(sum(self.alg.nonfinite_skips.values()))
+        s["Training/nonfinite_skips"] = float(sum(self.alg.nonfinite_skips.values()))
         return s
 
     @torch.no_grad()

@@ -111,7 +111,7 @@ class OnnxRslRlStudent(nn.Module):
 
     def __init__(self, actor: nn.Module):
         super().__init__()
-        self.actor = actor.as_onnx(verbose=False)
+        self.actor = actor.as_onnx()
 
     def forward(self, frame: Tensor, goal: Tensor, history: Tensor):
         frames = torch.cat([history, frame.unsqueeze(1)], dim=1)

@@ -290,7 +290,7 @@ class PlainDisplay:
 class RichDisplay:
     """A progress bar and a table of the latest iteration's numbers (rich.live)."""
 
-    COLUMNS = [("steps/s", "Perf/total_fps", "{:.0f}"), ("WM", "Loss/world_model", "{:.2f}"),
+    COLUMNS = [("steps/s", "Performance/steps_per_second", "{:.0f}"), ("WM", "Loss/world_model", "{:.2f}"),
                ("WM h24", "WorldModel/error_h24", "{:.2f}"), ("teacher", "Loss/teacher", "{:.3f}"),
                ("student", "Loss/student", "{:.3f}"), ("SR", "Episode/survival", "{:.2f}"),
                ("MJRE", "Episode/mjre", "{:.3f}"), ("codes", "Codebook/perplexity", "{:.0f}")]

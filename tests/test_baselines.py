@@ -300,5 +300,5 @@ def test_compare_tiny_mode_end_to_end(files, tmp_path, capsys):
     assert all(r["env_steps"] == 64 and 0.0 <= r["SR_seen"] <= 1.0 for r in result["rows"])
     assert (out / "curves.png").stat().st_size > 10_000 and (out / "compare.md").is_file()
     curves = compare.curves_of(result["runs"][1])
-    assert curves["Train/mean_episode_length"][0] == [32.0, 64.0]  # ppo: (it + 1) x 4 envs x 8 steps
+    assert curves["Training/mean_episode_length"][0] == [32.0, 64.0]  # ppo: (it + 1) x 4 envs x 8 steps
     assert compare.main(["--tiny", "--algos", "mugen", "ppo", "mlp", "vae", "--dry-run"]) == 0
