@@ -17,7 +17,9 @@ Observations (a dict of groups, see `observations.py` for the layouts):
 | ``student`` | #HS + 1 local state frames (with sensor noise), then the local goal | (5 + 1) * 52 + 55 |
 
 Step info holds the paper's per-env metrics (``mjre``, ``mve``), the tracking errors, and
-``sim_reset`` (envs reset after a simulator blow-up); the torch-level API (`step_tensors`,
+``sim_reset`` (envs reset after a simulator blow-up). Autoreset is Gymnasium's SAME_STEP: an
+env that ends is reset inside the same `step`, which returns its new first observation and
+puts the last one in ``info["final_obs"]`` (mask ``_final_obs``); the torch-level API (`step_tensors`,
 `sim_state`, `reference_goal`, `student_noise`) gives the trainer raw states without numpy copies.
 """
 
@@ -190,9 +192,25 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         return self._numpy_obs(self.reset_tensors(seed=seed, options=options)), {}
 
     def step(self, actions):
+        """numpy in, numpy out. The info follows Gymnasium's vector convention: every key ``k``
+        with a mask ``_k`` (the envs it holds values for); under autoreset the envs that ended
+        give ``final_obs`` (an object array of per-env observation dicts, None elsewhere) and
+        ``final_info`` (their last step's info), masked by ``_final_obs`` / ``_final_info``."""
         o, r, term, trunc, info = self.step_tensors(torch.as_tensor(np.asarray(actions), dtype=torch.float32,
                                                                     device=self.device))
-        info = {k: v.cpu().numpy() if isinstance(v, Tensor) else v for k, v in info.items() if k != "log"}
+        every = np.ones(self.num_envs, dtype=bool)
+        final_obs, ended = info.pop("final_obs", None), info.pop("_final_obs", None)
+        info = _numpy_info({k: v for k, v in info.items() if k != "log"}, every)
+        if final_obs is not None:
+            ended = ended.cpu().numpy()
+            final = self._numpy_obs(final_obs)
+            info["final_obs"] = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(ended):
+                info["final_obs"][i] = {k: v[i] for k, v in final.items()}
+            info["_final_obs"] = ended
+            info["final_info"] = _numpy_info({k: v for k, v in info.items() if not k.startswith(("_", "final"))},
+                                             ended)
+            info["_final_info"] = ended
         return self._numpy_obs(o), r.cpu().numpy(), term.cpu().numpy(), trunc.cpu().numpy(), info
 
     def render(self):
@@ -217,7 +235,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             self._gen.manual_seed(seed)
         ids = torch.arange(self.num_envs, device=self.device)
         self._reset_envs(ids, options)
-        self._push_history(ids)
+        self._push_history(self._draw_student_noise(), reset_ids=ids)
         return self.observations()
 
     def step_tensors(self, actions: Tensor):
@@ -262,13 +280,18 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             seg_over = (self.ref_frame >= self.segment_end) & ~done
             if seg_over.any():
                 self._new_segment(seg_over.nonzero().squeeze(-1), align=True)
+        noise = self._draw_student_noise()
+        self._push_history(noise)
+        observations = self.observations()
         done_ids = done.nonzero().squeeze(-1)
-        if not self.autoreset:
-            done_ids = done_ids[:0]  # done envs wait for reset() (single-env view, evaluation)
-        if len(done_ids):
+        if self.autoreset and len(done_ids):
+            # Gymnasium's SAME_STEP autoreset: the ended envs' last observation goes into the
+            # info, the returned one is their new episode's first
+            info["final_obs"], info["_final_obs"] = observations, done
             self._reset_envs(done_ids)
-        self._push_history(done_ids)
-        return self.observations(), reward, terminated, truncated, info
+            self._push_history(noise, reset_ids=done_ids)
+            observations = self.observations()
+        return observations, reward, terminated, truncated, info
 
     def observations(self) -> dict[str, Tensor]:
         """Current teacher and student observations (N, dim) (history already holds s_t)."""
@@ -373,21 +396,26 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.episode_length[ids] = 0
         self.last_action[ids] = 0.0
 
-    def _push_history(self, reset_ids: Tensor) -> None:
-        """Append s_t to the teacher and student histories; envs just reset get s_0 throughout."""
+    def _draw_student_noise(self) -> Tensor:
+        """This step's sensor noise (Tab. domain) in the student frame's layout, (N, 52)."""
+        return obs.student_frame_noise(self.randomizer.noise((self.num_envs, self.num_actions), self._gen,
+                                                             self.device))
+
+    def _push_history(self, s_noise: Tensor, reset_ids: Tensor | None = None) -> None:
+        """Append s_t to the teacher and student histories (no `reset_ids`), or give the envs
+        `reset_ids`, just reset, their s_0 throughout."""
         body, jpos, jvel = self._robot_state()
-        s_noise = obs.student_frame_noise(self.randomizer.noise((self.num_envs, self.num_actions), self._gen,
-                                                                self.device))
         t_frame, s_frame = self._frames(body, jpos, jvel, self.default_joint_pos, s_noise)
-        self._teacher_hist = torch.cat([self._teacher_hist[:, 1:], t_frame.unsqueeze(1)], 1)
-        self._student_hist = torch.cat([self._student_hist[:, 1:], s_frame.unsqueeze(1)], 1)
-        self._student_noise_hist = torch.cat([self._student_noise_hist[:, 1:], s_noise.unsqueeze(1)], 1)
-        if len(reset_ids):
-            fill = lambda hist, frame: hist.index_put((reset_ids,), frame[reset_ids].unsqueeze(1).expand(  # noqa
-                -1, hist.shape[1], -1))
-            self._teacher_hist = fill(self._teacher_hist, t_frame)
-            self._student_hist = fill(self._student_hist, s_frame)
-            self._student_noise_hist = fill(self._student_noise_hist, s_noise)
+        if reset_ids is None:
+            self._teacher_hist = torch.cat([self._teacher_hist[:, 1:], t_frame.unsqueeze(1)], 1)
+            self._student_hist = torch.cat([self._student_hist[:, 1:], s_frame.unsqueeze(1)], 1)
+            self._student_noise_hist = torch.cat([self._student_noise_hist[:, 1:], s_noise.unsqueeze(1)], 1)
+            return
+        fill = lambda hist, frame: hist.index_put((reset_ids,), frame[reset_ids].unsqueeze(1).expand(  # noqa
+            -1, hist.shape[1], -1))
+        self._teacher_hist = fill(self._teacher_hist, t_frame)
+        self._student_hist = fill(self._student_hist, s_frame)
+        self._student_noise_hist = fill(self._student_noise_hist, s_noise)
 
     def _accumulate(self, values: dict[str, Tensor], exclude: Tensor) -> None:
         for k, v in values.items():
@@ -412,6 +440,18 @@ class MuGenG1TrackingVecEnv(VectorEnv):
     @staticmethod
     def _numpy_obs(o: dict[str, Tensor]) -> dict[str, np.ndarray]:
         return {k: v.cpu().numpy() for k, v in o.items()}
+
+
+def _numpy_info(info: dict, mask: np.ndarray) -> dict:
+    """`info` with tensors as numpy arrays (nested dicts too) and a ``_key`` mask for each key."""
+    out = {}
+    for k, v in info.items():
+        if isinstance(v, dict):
+            v = _numpy_info(v, mask)
+        elif isinstance(v, Tensor):
+            v = v.cpu().numpy()
+        out[k], out[f"_{k}"] = v, mask.copy()
+    return out
 
 
 # ---------------------------------------------------------------- per-step tensor work

@@ -1,10 +1,12 @@
-"""`RslRlVecEnv`: our env behind rsl-rl's `rsl_rl.env.VecEnv` contract (rsl-rl-lib 5.x).
+"""`RslRlVecEnv`: our env behind rsl-rl's `rsl_rl.env.VecEnv` contract (rsl-rl-lib 6.x).
 
 Observations come as a `TensorDict` with the groups ``teacher`` and ``student``; a runner
 config maps them, e.g. ``obs_groups = {"actor": ["student"], "critic": ["teacher"]}``.
-``extras["time_outs"]`` marks truncations and ``extras["log"]`` carries the env's episode
-scalars (survival, MJRE, MVE, simulator resets), which rsl-rl's logger averages per
-iteration. `sim_state()` and `reference_goal()` pass through for MuGen's trainer.
+``extras["time_outs"]`` marks truncations, ``extras["final_obs"]`` (a step in which an env
+ended) holds the ended envs' last observations before their reset, as rsl-rl 6's off-policy
+algorithms need (rows of the other envs are their current observations), and
+``extras["log"]`` carries the env's episode scalars (survival, MJRE, MVE, reward terms,
+termination causes, simulator resets), which rsl-rl's logger averages per iteration. `sim_state()` and `reference_goal()` pass through for MuGen's trainer.
 """
 
 from __future__ import annotations
@@ -57,6 +59,8 @@ class RslRlVecEnv(VecEnv):
         self._obs = self._wrap(obs)
         extras = {"time_outs": truncated, "log": info["log"], "mjre": info["mjre"], "mve": info["mve"],
                   "sim_reset": info["sim_reset"]}
+        if "final_obs" in info:
+            extras["final_obs"] = self._wrap(info["final_obs"])
         return self._obs, reward, terminated | truncated, extras
 
     def sim_state(self) -> dict[str, torch.Tensor]:

@@ -152,7 +152,7 @@ def test_noise_reaches_only_the_student(tiny_library):
     env.reset(seed=0)
     clean = copy.deepcopy(env.sim.state)
     o1 = env.observations()
-    env._push_history(torch.arange(2))  # resample noise for the same state
+    env._push_history(env._draw_student_noise(), reset_ids=torch.arange(2))  # new noise, same state
     o2 = env.observations()
     assert np.array_equal(clean, env.sim.state)
     assert torch.allclose(o1["teacher"], o2["teacher"]) and not torch.allclose(o1["student"], o2["student"])
@@ -246,3 +246,98 @@ def test_compiled_step_matches_eager(tiny_library):
         assert torch.allclose(o1["teacher"], o2["teacher"], atol=1e-4)
         assert torch.allclose(o1["student"], o2["student"], atol=1e-4)
         assert torch.allclose(r1, r2, atol=1e-4) and torch.equal(te1, te2) and torch.equal(tr1, tr2)
+
+
+def _check_vector_obs(env, obs):
+    """What Gymnasium's vector API promises of an observation batch."""
+    assert env.observation_space.contains(obs)
+    assert all(v.dtype == np.float32 and v.shape[0] == env.num_envs for v in obs.values())
+
+
+def _assert_gymnasium_info(info, n):
+    """Numpy only (no torch tensors, nested dicts too) and a ``_key`` mask beside every key."""
+    for k, v in info.items():
+        if k.startswith("_"):
+            assert isinstance(v, np.ndarray) and v.dtype == np.bool_ and v.shape == (n,), k
+            continue
+        assert f"_{k}" in info, f"no mask _{k}"
+        if isinstance(v, dict):
+            _assert_gymnasium_info(v, n)
+        else:
+            assert isinstance(v, np.ndarray) and not isinstance(v, torch.Tensor), (k, type(v))
+
+
+def test_vector_env_contract_and_seed_determinism(tiny_library):
+    env = gym.make_vec("MuGenG1Tracking-v0", num_envs=4, motion_lib=tiny_library)
+    assert env.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+    first, _ = env.reset(seed=7)
+    _check_vector_obs(env, first)
+    actions = np.random.default_rng(0).uniform(-0.3, 0.3, (4, 23)).astype(np.float32)
+    obs, rew, term, trunc, info = env.step(actions)
+    _check_vector_obs(env, obs)
+    assert rew.dtype == np.float32 and term.dtype == np.bool_ and trunc.dtype == np.bool_
+    _assert_gymnasium_info(info, 4)
+    again, _ = env.reset(seed=7)
+    assert all(np.array_equal(first[k], again[k]) for k in first)  # same seed, same start
+    obs2, rew2, *_ = env.step(actions)
+    assert np.array_equal(rew, rew2) and all(np.array_equal(obs[k], obs2[k]) for k in obs)
+    env.close()
+
+
+def _fall_in_env_1(env):
+    env.reset(seed=0)
+    env.sim.qpos[1, 2] = 0.12  # pelvis below h_0: env 1 terminates in the next step
+    env._refresh_state()
+    return env.step(np.zeros((3, 23), np.float32))
+
+
+def test_same_step_autoreset_returns_final_obs(tiny_library):
+    """Gymnasium's SAME_STEP: the ended env's last observation is in info["final_obs"], the
+    returned one is its new episode's first; the same last observation an env without
+    autoreset returns."""
+    env = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=quiet_cfg())
+    obs, _, term, _, info = _fall_in_env_1(env)
+    held = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=quiet_cfg(), autoreset=False)
+    last, *_ = _fall_in_env_1(held)
+    assert term.tolist() == [False, True, False]
+    assert info["_final_obs"].tolist() == [False, True, False] and info["_final_info"].tolist() == [False, True, False]
+    assert info["final_obs"][0] is None and info["final_obs"][2] is None
+    final = info["final_obs"][1]
+    for k in ("teacher", "student"):
+        np.testing.assert_array_equal(final[k], last[k][1])  # the fallen state, before the reset
+        assert not np.allclose(obs[k][1], last[k][1])  # the returned row is the reset one
+        np.testing.assert_array_equal(obs[k][[0, 2]], last[k][[0, 2]])
+    assert info["final_info"]["_mjre"].tolist() == [False, True, False]
+    assert info["final_info"]["mjre"][1] == info["mjre"][1]
+    _assert_gymnasium_info(info, 3)
+    # the torch API and rsl-rl's adapter carry the same final observations
+    from mugen_gym.rsl_rl_env import RslRlVecEnv
+
+    adapter = RslRlVecEnv(MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=quiet_cfg()))
+    adapter.reset(seed=0)
+    adapter.env.sim.qpos[1, 2] = 0.12
+    adapter.env._refresh_state()
+    _, _, dones, extras = adapter.step(torch.zeros(3, 23))
+    assert dones.tolist() == [False, True, False]
+    assert torch.equal(extras["final_obs"]["teacher"][1], torch.as_tensor(last["teacher"][1]))
+    _, _, dones, extras = adapter.step(torch.zeros(3, 23))
+    assert not dones.any() and "final_obs" not in extras
+    for e in (env, held, adapter):
+        e.close()
+
+
+def test_single_env_needs_reset_after_the_episode_ends(tiny_library):
+    env = gym.make("MuGenG1Tracking-v0", motion_lib=tiny_library, cfg=quiet_cfg())
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(np.zeros(23, np.float32))
+    env.reset(seed=0)
+    vec = env.unwrapped.vec
+    vec.sim.qpos[0, 2] = 0.12
+    vec._refresh_state()
+    _, _, terminated, _, info = env.step(np.zeros(23, np.float32))
+    assert terminated and "final_obs" not in info and not any(k.startswith("_") for k in info)
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(np.zeros(23, np.float32))
+    env.reset(seed=1)
+    env.step(np.zeros(23, np.float32))
+    env.close()

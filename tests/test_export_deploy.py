@@ -137,9 +137,13 @@ def test_deploy_side_needs_no_torch(onnx_file, reference, tmp_path):
     ref_file = tmp_path / "ref.npz"
     reference.save(ref_file)
     assert load_reference(ref_file).name == "glide"
-    code = ("import sys, runners.deploy as d; rc = d.main(['--onnx', sys.argv[1], '--motion', sys.argv[2], "
+    # the packages of a training install that requirements-deploy.txt leaves out cannot be imported
+    blocked = ["torch", "tensordict", "rsl_rl", "matplotlib", "tensorboard", "mink", "yourdfpy", "onnx",
+               "onnxscript", "imageio", "imageio_ffmpeg", "rich", "git", "wandb"]
+    code = (f"import sys; sys.modules.update(dict.fromkeys({blocked!r})); "
+            "import mugen_gym.deploy, runners.deploy as d; rc = d.main(['--onnx', sys.argv[1], '--motion', sys.argv[2], "
             "'--seconds', '0.3', '--json', sys.argv[3]]); "
-            "assert 'torch' not in sys.modules and 'mugen_rl' not in sys.modules, 'torch imported'; sys.exit(rc)")
+            "assert 'mugen_rl' not in sys.modules, 'the trainer imported'; sys.exit(rc)")
     p = subprocess.run([sys.executable, "-c", code, str(onnx_file), str(ref_file), str(tmp_path / "r.json")],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
