@@ -32,6 +32,8 @@ import os
 import sys
 import time
 
+from runners.progress import progress
+
 ALGOS = ("mugen", "mlp", "vae", "ppo")
 MUGEN_FAMILY = ("mugen", "mlp", "vae")
 #: --tiny: networks and clips small enough for an iteration well under a second
@@ -334,12 +336,16 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or os.path.join("runs", "compare", args.task, datetime.datetime.now().strftime("%Y-%m-%d_%H-%M-%S"))
     os.makedirs(out, exist_ok=True)
     runs, rows = [], []
-    for seed in args.seeds:  # sequential: never two trainings at once
-        for e in entries:
-            run = train_one(args, e, seed, out)
-            run["env_steps"] = collected_env_steps(run)
-            rows.append(row_of(run, evaluate_one(args, run, out)))
-            runs.append(run)
+    with progress("compare", 2 * len(args.seeds) * len(entries), "jobs") as advance:
+        for seed in args.seeds:  # sequential: never two trainings at once
+            for e in entries:
+                advance(0, f"training {e['algo']}_seed{seed}")
+                run = train_one(args, e, seed, out)
+                run["env_steps"] = collected_env_steps(run)
+                advance(1, f"evaluating {e['algo']}_seed{seed}")
+                rows.append(row_of(run, evaluate_one(args, run, out)))
+                runs.append(run)
+                advance(1)
     table = rows + (mean_rows(rows) if len(args.seeds) > 1 else [])
     text = markdown(table)
     print()

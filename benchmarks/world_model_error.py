@@ -34,6 +34,7 @@ from mugen_gym.observations import teacher_goal, teacher_state
 from mugen_gym.robot import JOINT_NAMES
 from mugen_rl.evaluation import load_policy
 from mugen_rl.state import state_errors, state_l1
+from runners.progress import progress
 
 HORIZONS = (1, 8, 24)
 PROBED_JOINTS = ("left_ankle_pitch_joint", "left_knee_joint", "left_hip_pitch_joint", "waist_yaw_joint")
@@ -58,8 +59,9 @@ def collect(policy, num_envs: int, steps: int, seed: int):
     alg = policy.alg
     noise = alg.cfg["algorithm"]["action_noise_std"]
     states, refs, actions, alive = [], [], [], [torch.ones(num_envs, dtype=torch.bool)]
-    with torch.inference_mode():
+    with torch.inference_mode(), progress("world_model_error: collecting", steps) as advance:
         for _ in range(steps):
+            advance()
             states.append(body_state(env))
             refs.append(env.reference_goal().body)
             o = env.observations()
@@ -132,8 +134,9 @@ def main() -> None:
     h_max = max(HORIZONS)
     starts = [t for t in range(0, args.steps - h_max, 4)]
     errs = {"world model": {h: [] for h in HORIZONS}, "constant velocity": {h: [] for h in HORIZONS}}
-    with torch.no_grad():
+    with torch.no_grad(), progress("world_model_error: windows", len(starts), "windows") as advance:
         for t0 in starts:
+            advance()
             valid = alive[t0 + h_max]  # the env ran the whole window without a reset
             if not valid.any():
                 continue

@@ -42,7 +42,7 @@ from mugen_gym.randomization import DomainRandomizer, RandomizationConfig
 from mugen_gym.robot import Robot
 from mugen_gym.rotations import axis_angle_to_quat, quat_conj, quat_mul, quat_rotate, quat_rotate_inv, yaw_quat
 from mugen_gym.sim import BatchedSim
-from mugen_gym.tracking import RewardConfig, tracking_errors, tracking_reward
+from mugen_gym.tracking import REWARD_TERMS, RewardConfig, reward_terms, tracking_errors
 
 
 @dataclass
@@ -181,6 +181,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._rng = np.random.default_rng()
         self._gen = torch.Generator(device=dev)
         self._episode_sums = {k: torch.zeros(n, device=dev) for k in ("reward", "mjre", "mve")}
+        self._episode_sums.update({f"reward/{k}": torch.zeros(n, device=dev) for k in REWARD_TERMS})
         self._renderer = None
         self._viewer = None
         self.sim_resets_total = 0
@@ -229,7 +230,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
 
     # ------------------------------------------------------------ torch API
     def reset_tensors(self, seed: int | None = None, options: dict | None = None) -> dict[str, Tensor]:
-        """Reset every env (``options={"clip": name}``: all at that clip's frame 0); the observations."""
+        """Reset every env (``options={"clip": name}``: all at that clip's frame 0; a list of
+        ``num_envs`` names: env i at its clip's frame 0); the observations."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
             self._gen.manual_seed(seed)
@@ -254,8 +256,9 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._goal = None
         body, jpos, _ = self._robot_state()
         ref = self._reference(self.ref_frame)
-        err, reward, fell = self._measure(body, jpos, ref.body, ref.joint_pos, actions, self.last_action,
-                                          self.cfg.reward, self._non_foot, self.cfg.termination_height)
+        err, terms, fell = self._measure(body, jpos, ref.body, ref.joint_pos, actions, self.last_action,
+                                         self.cfg.reward, self._non_foot, self.cfg.termination_height)
+        reward = torch.stack(list(terms.values())).sum(0)
         self.last_action.copy_(actions)
         deviated = _deviated(err, self.cfg.deviation) & ~fell
 
@@ -270,10 +273,13 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         done = terminated | truncated
         reward = torch.where(blown, torch.zeros_like(reward), reward)
 
-        self._accumulate({"reward": reward, "mjre": err["joint_rot"], "mve": err["root_vel"]}, blown)
+        self._accumulate({"reward": reward, "mjre": err["joint_rot"], "mve": err["root_vel"],
+                          **{f"reward/{k}": v for k, v in terms.items()}}, blown)
         info = {"mjre": err["joint_rot"], "mve": err["root_vel"], "errors": err, "sim_reset": blown,
                 "time_outs": truncated}
-        info["log"] = self._episode_log(done, terminated, blown, deviated)
+        causes = {"fell": fell & ~blown, "deviation": deviated & ~blown, "sim_reset": blown,
+                  "time_out": truncated & ~blown}
+        info["log"] = self._episode_log(done, terminated, deviated, causes)
 
         # segments that ran out continue with a new one where the robot stands (paper Alg. 1)
         if self.cfg.segment_length is not None:
@@ -370,8 +376,14 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         n = len(ids)
         ids_np = ids.cpu().numpy()
         self._new_segment(ids, align=False)
-        if options and "clip" in options:  # evaluation: a named clip from its first frame
-            self.ref_clip[ids] = self.motion_lib.clip_id(options["clip"])
+        if options and "clip" in options:  # evaluation: a named clip (or one per env) from its first frame
+            clip = options["clip"]
+            if isinstance(clip, str):
+                self.ref_clip[ids] = self.motion_lib.clip_id(clip)
+            else:
+                if len(clip) != n:
+                    raise ValueError(f"options['clip']: {len(clip)} clip names for {n} envs")
+                self.ref_clip[ids] = torch.tensor([self.motion_lib.clip_id(c) for c in clip], device=self.device)
             self.ref_frame[ids] = 0
             self.segment_end[ids] = self.motion_lib.clip_length[self.ref_clip[ids]] - 1
         ref = self._reference(self.ref_frame[ids], ids)
@@ -421,10 +433,16 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         for k, v in values.items():
             self._episode_sums[k] += torch.where(exclude, torch.zeros_like(v), v)
 
-    def _episode_log(self, done: Tensor, terminated: Tensor, blown: Tensor, deviated: Tensor) -> dict[str, float]:
-        """Scalars for `extras["log"]`, averaged over the episodes that ended this step."""
+    def _episode_log(self, done: Tensor, terminated: Tensor, deviated: Tensor,
+                     causes: dict[str, Tensor]) -> dict[str, float]:
+        """Scalars for `extras["log"]`: every step, the number of envs that ended by each cause
+        (``Episode_Termination/<cause>``, as mjlab logs them) and the simulator resets; averaged
+        over the episodes that ended this step, their length, survival, per-step means of the
+        reward, MJRE and MVE, and of each reward term (``Episode_Reward/<term>``)."""
+        blown = causes["sim_reset"]
         self.sim_resets_total += int(blown.sum())
         log = {"Episode/sim_resets": float(blown.sum()), "Episode/sim_resets_total": float(self.sim_resets_total)}
+        log.update({f"Episode_Termination/{k}": float(v.sum()) for k, v in causes.items()})
         if self.sampler is not None:
             log["Episode/sampling_entropy"] = self.sampler.entropy()
         if done.any():
@@ -433,7 +451,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             log["Episode/survival"] = float((~terminated[done]).float().mean())
             log["Episode/deviation_terminations"] = float(deviated[done].float().mean())
             for k, v in self._episode_sums.items():
-                log[f"Episode/{k}"] = float((v[done] / length).mean())
+                tag = f"Episode_Reward/{k[7:]}" if k.startswith("reward/") else f"Episode/{k}"
+                log[tag] = float((v[done] / length).mean())
                 v[done] = 0.0
         return log
 
@@ -458,11 +477,11 @@ def _numpy_info(info: dict, mask: np.ndarray) -> dict:
 # Pure functions of tensors, so that `EnvConfig.compile` can hand them to torch.compile.
 def _measure(body: BodyState, joint_pos: Tensor, ref: BodyState, ref_joint_pos: Tensor, action: Tensor,
              last_action: Tensor, reward_cfg: RewardConfig, non_foot: Tensor, height: float):
-    """Tracking errors, reward and the fall test (a non-foot link below h_0) of s_{t+1}."""
+    """Tracking errors, the reward's terms and the fall test (a non-foot link below h_0) of s_{t+1}."""
     err = tracking_errors(body, joint_pos, ref, ref_joint_pos, reward_cfg.anchor_body)
-    reward = tracking_reward(err, action, last_action, reward_cfg)
+    terms = reward_terms(err, action, last_action, reward_cfg)
     fell = (body.pos[:, non_foot, 2] < height).any(-1)
-    return err, reward, fell
+    return err, terms, fell
 
 
 def _deviated(err: dict[str, Tensor], cfg: DeviationTermination) -> Tensor:

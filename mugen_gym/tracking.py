@@ -66,12 +66,24 @@ def _gravity_z(quat: Tensor) -> Tensor:
     return quat_rotate_inv(quat, down)[..., 2]
 
 
+#: the names of `reward_terms`, in its order
+REWARD_TERMS = ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel", "action_rate")
+
+
+def reward_terms(err: dict[str, Tensor], action: Tensor, last_action: Tensor, cfg: RewardConfig) -> dict[str, Tensor]:
+    """The reward's named terms, each (N,) and weighted: the exponential tracking kernels and
+    the (negative) action-rate penalty. The env logs each as ``Episode_Reward/<name>``."""
+    return {
+        "anchor_pos": torch.exp(-err["anchor_pos"] ** 2 / cfg.sigma_anchor_pos ** 2),
+        "anchor_ori": torch.exp(-err["anchor_ori"] ** 2 / cfg.sigma_anchor_ori ** 2),
+        "body_pos": torch.exp(-err["body_pos_sq"] / cfg.sigma_body_pos ** 2),
+        "body_ori": torch.exp(-err["body_ori_sq"] / cfg.sigma_body_ori ** 2),
+        "body_lin_vel": torch.exp(-err["body_lin_vel_sq"] / cfg.sigma_body_lin_vel ** 2),
+        "body_ang_vel": torch.exp(-err["body_ang_vel_sq"] / cfg.sigma_body_ang_vel ** 2),
+        "action_rate": -cfg.action_rate_weight * ((action - last_action) ** 2).sum(-1),
+    }
+
+
 def tracking_reward(err: dict[str, Tensor], action: Tensor, last_action: Tensor, cfg: RewardConfig) -> Tensor:
     """Sum of the exponential tracking terms minus the action-rate penalty, (N,)."""
-    r = (torch.exp(-err["anchor_pos"] ** 2 / cfg.sigma_anchor_pos ** 2)
-         + torch.exp(-err["anchor_ori"] ** 2 / cfg.sigma_anchor_ori ** 2)
-         + torch.exp(-err["body_pos_sq"] / cfg.sigma_body_pos ** 2)
-         + torch.exp(-err["body_ori_sq"] / cfg.sigma_body_ori ** 2)
-         + torch.exp(-err["body_lin_vel_sq"] / cfg.sigma_body_lin_vel ** 2)
-         + torch.exp(-err["body_ang_vel_sq"] / cfg.sigma_body_ang_vel ** 2))
-    return r - cfg.action_rate_weight * ((action - last_action) ** 2).sum(-1)
+    return torch.stack(list(reward_terms(err, action, last_action, cfg).values())).sum(0)

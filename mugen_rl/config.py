@@ -184,7 +184,10 @@ DEFAULT_CONFIG: dict[str, Any] = {
                    "obs_normalization": True},
         "check_for_nan": True,
     },
-    "logger": "tensorboard",  # the only writer for now (rsl-rl's key)
+    # "tensorboard" or "wandb" (rsl-rl's WandbLogWriter: TensorBoard events and a W&B run), both
+    # algorithms (mugen_rl.logger); wandb_project names the W&B project
+    "logger": "tensorboard",
+    "wandb_project": "mugen",
     "env": None,  # filled with the EnvConfig fields by default_config()
 }
 
@@ -254,8 +257,10 @@ def validate_config(cfg: dict) -> dict:
     need = max(a["wm_horizon"] + 1, a["teacher_horizon"], a["student_horizon"])
     if cfg["buffer_steps"] < need:
         raise ConfigError(f"buffer_steps {cfg['buffer_steps']} is shorter than the longest clip ({need} steps)")
-    if cfg["logger"] != "tensorboard":
-        raise ConfigError(f"logger must be 'tensorboard', got {cfg['logger']!r}")
+    from mugen_rl.logger import LOGGERS
+
+    if cfg["logger"] not in LOGGERS:
+        raise ConfigError(f"logger must be one of {', '.join(LOGGERS)}, got {cfg['logger']!r}")
     if a["optimizer"] not in ("adam", "radam"):
         raise ConfigError(f"algorithm.optimizer must be 'adam' or 'radam', got {a['optimizer']!r}")
     if a["teacher_frame"] not in ("own", "target"):
@@ -290,9 +295,11 @@ def rsl_rl_runner_config(cfg: dict) -> dict:
     """The train_cfg dict for rsl-rl's `OnPolicyRunner` from a resolved ``ppo`` config: the
     ``ppo`` section plus the shared ``num_steps_per_env``, ``save_interval``, ``run_name`` and
     ``logger``. A fresh deep copy (the runner mutates it)."""
+    from mugen_rl.logger import rsl_rl_logger_config
+
     p = copy.deepcopy(cfg["ppo"])
     return {"num_steps_per_env": cfg["num_steps_per_env"], "save_interval": cfg["save_interval"],
-            "run_name": cfg["run_name"], "logger": cfg["logger"], "obs_groups": p["obs_groups"],
+            "run_name": cfg["run_name"], "logger": rsl_rl_logger_config(cfg), "obs_groups": p["obs_groups"],
             "algorithm": p["algorithm"], "actor": p["actor"], "critic": p["critic"],
             "check_for_nan": p["check_for_nan"]}
 

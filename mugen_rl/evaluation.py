@@ -359,12 +359,16 @@ def eval_env_config(policy: LoadedPolicy, max_clip_frames: int, randomize: bool 
 
 def evaluate_library(policy: LoadedPolicy, lib, num_envs: int = DEFAULT_NUM_ENVS, seed: int = 0,
                      max_frames: int | None = None, randomize: bool = True,
-                     on_step: Callable[[str, int], None] | None = None) -> list[ClipResult]:
+                     on_step: Callable[[int, str], None] | None = None, max_batch_envs: int = 1024,
+                     early_stop: bool = True) -> list[ClipResult]:
     """Track every clip of `lib` with `num_envs` envs by the protocol; one `ClipResult` each.
 
-    Clip i is reset with seed ``seed + i`` (randomization draws, observation noise).
-    `max_frames` cuts clips (not the paper's protocol; for quick checks). `on_step(clip,
-    step)` is called after every control step (progress display).
+    Clips are stepped side by side, as many as fit `max_batch_envs` envs in one batched env
+    (longest first, so that a batch's clips have similar lengths); batch b is reset with seed
+    ``seed + b`` (randomization draws, observation noise). A batch stops once none of its envs
+    is both standing and short of its clip's end (`early_stop`; the results are the same).
+    `max_frames` cuts clips (not the paper's protocol; for quick checks). `on_step(n, clip)` is
+    called as control steps of clips are done (progress display).
     """
     from mugen_gym.env import MuGenG1TrackingVecEnv
 
@@ -375,44 +379,68 @@ def evaluate_library(policy: LoadedPolicy, lib, num_envs: int = DEFAULT_NUM_ENVS
     if max_frames is not None:
         lengths = [min(n, max_frames) for n in lengths]
     cfg = eval_env_config(policy, max(lengths), randomize)
-    env = MuGenG1TrackingVecEnv(num_envs=num_envs, motion_lib=lib, cfg=cfg, autoreset=False)
-    results = []
-    try:
-        with torch.inference_mode():
-            for ci, (name, frames) in enumerate(zip(lib.names, lengths)):
-                results.append(_rollout_clip(env, policy, name, frames, seed + ci, on_step))
-    finally:
-        env.close()
-    return results
+    per_batch = max(1, max_batch_envs // num_envs)
+    order = sorted(range(lib.num_clips), key=lambda i: -lengths[i])
+    results: dict[int, ClipResult] = {}
+    for b, first in enumerate(range(0, len(order), per_batch)):
+        clips = order[first:first + per_batch]
+        env = MuGenG1TrackingVecEnv(num_envs=num_envs * len(clips), motion_lib=lib, cfg=cfg, autoreset=False)
+        try:
+            with torch.inference_mode():
+                batch = _rollout(env, policy, [lib.names[i] for i in clips], [lengths[i] for i in clips], num_envs,
+                                 seed + b, on_step, early_stop)
+        finally:
+            env.close()
+        results.update(zip(clips, batch))
+    return [results[i] for i in range(lib.num_clips)]
 
 
-def _rollout_clip(env, policy: LoadedPolicy, name: str, frames: int, seed: int, on_step) -> ClipResult:
-    n, lib = env.num_envs, env.motion_lib
-    k = policy.num_codes
-    env.reset(seed=seed, options={"clip": name})
+def _rollout(env, policy: LoadedPolicy, names: list[str], frames: list[int], num_envs: int, seed: int, on_step,
+             early_stop: bool) -> list[ClipResult]:
+    """`num_envs` envs per clip, clip c in envs ``c * num_envs ..``, each from its frame 0 to its last."""
+    n, lib, k, nj = env.num_envs, env.motion_lib, policy.num_codes, len(JOINT_NAMES)
+    clip_of = torch.arange(len(names)).repeat_interleave(num_envs)  # (n,) clip of each env in this batch
+    steps = torch.tensor([f - 1 for f in frames])  # frame 0 is the initial state; a step reaches the next frame
+    env.reset(seed=seed, options={"clip": [names[c] for c in clip_of.tolist()]})
     alive = torch.ones(n, dtype=torch.bool)
     mjre, mve = torch.zeros(n, dtype=torch.float64), torch.zeros(n, dtype=torch.float64)
-    joint_err = torch.zeros(n, len(JOINT_NAMES), dtype=torch.float64)
-    codes = torch.zeros(k, dtype=torch.long) if k else None
+    joint_err = torch.zeros(n, nj, dtype=torch.float64)
+    codes = torch.zeros(len(names), k, dtype=torch.long) if k else None
     alive_steps = torch.zeros(n, dtype=torch.float64)
-    steps = frames - 1  # frame 0 is the initial state; each step reaches the next frame
-    for t in range(steps):
+    env_steps = steps[clip_of]
+    label = names[0] if len(names) == 1 else f"{names[0]} +{len(names) - 1} clips"
+    for t in range(int(steps.max())):
+        running = t < env_steps  # envs whose clip has a step t
         action, idx = policy.act(env.observations())
         if codes is not None and idx is not None:
-            codes += torch.bincount(idx[alive], minlength=k)
+            up = alive & running
+            codes.index_put_((clip_of[up], idx[up]), torch.ones(int(up.sum()), dtype=torch.long), accumulate=True)
         _, _, terminated, _, info = env.step_tensors(action)
-        alive &= ~(terminated | info["sim_reset"])
-        alive_steps += alive.double()
-        mjre += info["mjre"].double()
-        mve += info["mve"].double()
+        alive &= ~((terminated | info["sim_reset"]) & running)
+        w = running.double()
+        alive_steps += (alive & running).double()
+        mjre += info["mjre"].double() * w
+        mve += info["mve"].double() * w
         ref = lib.joint_pos[lib.global_index(env.ref_clip, env.ref_frame)]
-        joint_err += (env.sim_state()["joint_pos"] - ref).abs().double()
+        joint_err += (env.sim_state()["joint_pos"] - ref).abs().double() * w[:, None]
+        done_now = (steps > t).sum()
         if on_step is not None:
-            on_step(name, t)
-    s = summarize(~alive, mjre, mve, torch.full((n,), max(steps, 1)))
-    jm = (joint_err[alive] / max(steps, 1)).mean(0) if alive.any() else torch.full((len(JOINT_NAMES),), math.nan)
-    return ClipResult(name, frames, s["SR"], s["MJRE"], s["MVE"], n, s["num_success"], jm.tolist(),
-                      codes.tolist() if codes is not None else None, float(alive_steps.mean()) / max(steps, 1))
+            on_step(int(done_now), label)
+        if early_stop and not (alive & (t + 1 < env_steps)).any():
+            if on_step is not None:  # the steps skipped: every env fell or reached its clip's end
+                on_step(int((steps - t - 1).clamp_min(0).sum()), label)
+            break
+    out = []
+    for c, name in enumerate(names):
+        e = clip_of == c
+        total = max(int(steps[c]), 1)
+        s = summarize(~alive[e], mjre[e], mve[e], torch.full((num_envs,), total))
+        ok = alive[e]
+        jm = (joint_err[e][ok] / total).mean(0) if ok.any() else torch.full((nj,), math.nan)
+        out.append(ClipResult(name, frames[c], s["SR"], s["MJRE"], s["MVE"], num_envs, s["num_success"], jm.tolist(),
+                              codes[c].tolist() if codes is not None else None,
+                              float(alive_steps[e].mean()) / total))
+    return out
 
 
 def set_report(results: list[ClipResult], source: str) -> dict:
@@ -423,17 +451,18 @@ def set_report(results: list[ClipResult], source: str) -> dict:
 
 
 def evaluate(policy: LoadedPolicy, sets: dict[str, tuple], num_envs: int = DEFAULT_NUM_ENVS, seed: int = 0,
-             max_frames: int | None = None, randomize: bool = True, on_step=None) -> dict:
+             max_frames: int | None = None, randomize: bool = True, on_step=None, max_batch_envs: int = 1024) -> dict:
     """The whole report: ``sets`` maps "seen" / "unseen" to (MotionLibrary, source text)."""
     report = {"model": policy.describe(),
               "protocol": {"num_envs_per_clip": num_envs, "paper_num_envs_per_clip": PAPER_NUM_ENVS, "seed": seed,
                            "randomization": "paper Tab. domain" if randomize else "off", "reset_noise": 0.0,
                            "from_frame": 0, "max_frames": max_frames, "resets": "none (a fallen env stays failed)",
+                           "max_batch_envs": max_batch_envs,
                            "MJRE_MVE_over": "successful rollouts",
                            "aggregate": "SR weighted by env count, MJRE/MVE by successful env count"}}
     for key, (lib, source) in sets.items():
-        report[key] = set_report(evaluate_library(policy, lib, num_envs, seed, max_frames, randomize, on_step),
-                                 source)
+        report[key] = set_report(evaluate_library(policy, lib, num_envs, seed, max_frames, randomize, on_step,
+                                                  max_batch_envs), source)
     return report
 
 

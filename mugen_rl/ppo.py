@@ -30,6 +30,7 @@ import torch
 from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
 from mugen_gym.robot import JOINT_NAMES
 from mugen_rl.config import deep_merge, default_config, rsl_rl_runner_config, validate_config
+from mugen_rl.logger import project_repository
 from mugen_rl.runner import CheckpointError, is_rsl_rl_checkpoint, plot_history, read_checkpoint_file
 
 #: curves.png of a ppo run: history key -> TensorBoard tag (rsl-rl 6's logger and our env's extras)
@@ -48,7 +49,9 @@ def make_runner(env, cfg: dict, log_dir: str | None = None, device: str = "cpu")
     """rsl-rl's `OnPolicyRunner` on `env` for a resolved ``algo: ppo`` config."""
     from rsl_rl.runners import OnPolicyRunner
 
-    return OnPolicyRunner(env, rsl_rl_runner_config(cfg), log_dir=log_dir, device=device)
+    runner = OnPolicyRunner(env, rsl_rl_runner_config(cfg), log_dir=log_dir, device=device)
+    runner.add_git_repo_to_log(project_repository())  # rsl-rl writes git/<repo>.diff for each
+    return runner
 
 
 def completed_iterations(ckpt: dict) -> int:

@@ -19,10 +19,8 @@ import copy
 import math
 import os
 import random
-import statistics
 import tempfile
 import time
-from collections import deque
 from typing import Callable
 
 import numpy as np
@@ -35,6 +33,7 @@ from mugen_gym.robot import JOINT_NAMES
 from mugen_rl.algorithm import STAGES, MuGen, eval_mode
 from mugen_rl.buffer import ReplayBuffer
 from mugen_rl.config import FORMAT_VERSION, deep_merge, default_config, env_steps_of, validate_config
+from mugen_rl.logger import EpisodeLogger
 
 CHECKPOINT_FORMAT = f"mugen-checkpoint-{FORMAT_VERSION}"
 #: curves kept in memory (and in checkpoints) for curves.png: name -> logged scalar
@@ -63,63 +62,6 @@ class InferencePolicy(torch.nn.Module):
         x = x.to(next(self.policy.parameters()).device)
         with torch.no_grad(), eval_mode(self.policy):
             return self.policy(x[..., :self.state_dim], x[..., self.state_dim:]).mean
-
-
-class _Logger:
-    """rsl-rl's Logger bookkeeping (episode extras averaged per iteration, reward / length
-    over the last 100 episodes) with a TensorBoard SummaryWriter."""
-
-    def __init__(self, num_envs: int, device: torch.device):
-        self.writer = None
-        self.ep_extras: list[dict] = []
-        self.rewbuffer: deque = deque(maxlen=100)
-        self.lenbuffer: deque = deque(maxlen=100)
-        self.cur_reward_sum = torch.zeros(num_envs, device=device)
-        self.cur_episode_length = torch.zeros(num_envs, device=device)
-
-    def open(self, log_dir: str | None) -> None:
-        if log_dir is not None and self.writer is None:
-            from torch.utils.tensorboard import SummaryWriter
-
-            os.makedirs(log_dir, exist_ok=True)
-            self.writer = SummaryWriter(log_dir=log_dir, flush_secs=10)
-
-    def process_env_step(self, rewards: Tensor, dones: Tensor, extras: dict) -> None:
-        if "log" in extras:
-            self.ep_extras.append(extras["log"])
-        self.cur_reward_sum += rewards
-        self.cur_episode_length += 1
-        ids = dones.nonzero().squeeze(-1)
-        if len(ids):
-            self.rewbuffer.extend(self.cur_reward_sum[ids].tolist())
-            self.lenbuffer.extend(self.cur_episode_length[ids].tolist())
-            self.cur_reward_sum[ids] = 0
-            self.cur_episode_length[ids] = 0
-
-    def episode_scalars(self) -> dict[str, float]:
-        """Each extras key averaged over the steps that reported it; clears the extras."""
-        out: dict[str, list[float]] = {}
-        for e in self.ep_extras:
-            for k, v in e.items():
-                out.setdefault(k if "/" in k else f"Episode/{k}", []).append(float(v))
-        self.ep_extras.clear()
-        scalars = {k: sum(v) / len(v) for k, v in out.items()}
-        if self.rewbuffer:
-            scalars["Training/mean_reward"] = statistics.mean(self.rewbuffer)
-            scalars["Training/mean_episode_length"] = statistics.mean(self.lenbuffer)
-        return scalars
-
-    def write(self, scalars: dict[str, float], it: int) -> None:
-        if self.writer is not None:
-            for k, v in scalars.items():
-                if v is not None and math.isfinite(v):
-                    self.writer.add_scalar(k, v, it)
-
-    def close(self) -> None:
-        if self.writer is not None:
-            self.writer.flush()
-            self.writer.close()
-            self.writer = None
 
 
 def format_summary(s: dict) -> str:
@@ -173,7 +115,7 @@ class MuGenRunner:
         self.alg = MuGen((t_state, TEACHER_FRAME_DIM), (s_state, STUDENT_GOAL_DIM), env.num_actions, self.cfg,
                          self.device)
         self.buffer = ReplayBuffer(self.cfg["buffer_steps"], self.num_envs, self.device)
-        self.logger = _Logger(self.num_envs, self.device)
+        self.logger = EpisodeLogger(self.num_envs, self.device)
         self.current_learning_iteration = 0
         self.total_env_steps = 0  # transitions collected over the run (resumes included)
         self.history: dict[str, list[float]] = {"iteration": [], **{k: [] for k in CURVES}}
@@ -184,7 +126,7 @@ class MuGenRunner:
     def learn(self, num_learning_iterations: int) -> None:
         """Run iterations current .. current + n - 1; checkpoints every ``save_interval``
         completed iterations and at the end (with a log dir)."""
-        self.logger.open(self.log_dir)
+        self.logger.open(self.cfg["logger"], self.log_dir, self.cfg["wandb_project"], self.cfg["env"], self.cfg)
         start = self.current_learning_iteration
         total = start + num_learning_iterations
         a = self.cfg["algorithm"]

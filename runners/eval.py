@@ -3,11 +3,13 @@
     mugen-eval --checkpoint PATH [--task T] [--role student|teacher] [--motions FILE ...]
                [--num-envs N] [--seed S] [--json OUT.json] [--markdown OUT.md] [--plot DIR]
                [--motion-dir DIR] [--sets seen unseen] [--max-frames N] [--name NAME]
-               [--no-randomization]
+               [--no-randomization] [--max-batch-envs N]
 
 Each clip is tracked by N envs (default 64; the paper uses 1024), each with its own
 domain-randomization draw, from frame 0 to the clip's end, no reset noise, no resets
-(`mugen_rl.evaluation`). Sets: ``seen`` are the motions the checkpoint was trained on
+(`mugen_rl.evaluation`); clips are stepped side by side in batches of up to
+``--max-batch-envs`` envs, and a batch stops once all its envs fell or finished. Progress: a
+bar on a terminal, a line every 30 s otherwise. Sets: ``seen`` are the motions the checkpoint was trained on
 (``--task``'s train motions, else the checkpoint's ``motion_lib``, else its task's);
 ``unseen`` are ``--motions`` (LAFAN1 G1 CSVs or MuGen motion libraries, ``.npz``), else
 the task's test motions. Prints a table; ``--json``, ``--markdown`` (the paper's Tab.
@@ -35,7 +37,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--motions", nargs="+", metavar="FILE", help="unseen motions: LAFAN1 G1 .csv or motion library .npz")
     p.add_argument("--num-envs", type=int, default=DEFAULT_NUM_ENVS,
                    help=f"envs per clip (default {DEFAULT_NUM_ENVS}; the paper uses {PAPER_NUM_ENVS})")
-    p.add_argument("--seed", type=int, default=0, help="seed of the randomization draws (clip i uses seed + i)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the randomization draws (the b-th batch of clips uses seed + b)")
+    p.add_argument("--max-batch-envs", type=int, default=1024,
+                   help="clips stepped side by side in one batch of at most this many envs (default 1024)")
     p.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")
     p.add_argument("--markdown", metavar="OUT.md", help="write the paper's Tab. baseline row as Markdown")
     p.add_argument("--plot", metavar="DIR", help="write per-clip charts, a joint-error heat map, code usage (PNG)")
@@ -92,11 +97,14 @@ def motion_sets(args, policy) -> dict[str, tuple]:
 def run(args: argparse.Namespace) -> int:
     if args.num_envs < 1:
         raise UserError(f"--num-envs must be positive, got {args.num_envs}")
+    if args.max_batch_envs < 1:
+        raise UserError(f"--max-batch-envs must be positive, got {args.max_batch_envs}")
     if args.max_frames is not None and args.max_frames < 2:
         raise UserError(f"--max-frames must be at least 2, got {args.max_frames}")
     from rich.console import Console
 
     from mugen_rl.evaluation import evaluate, load_policy, markdown_table, plot_report, rich_table, write_json
+    from runners.progress import progress
 
     policy = load_policy(args.checkpoint, args.role)
     sets = motion_sets(args, policy)
@@ -107,9 +115,9 @@ def run(args: argparse.Namespace) -> int:
     clips = sum(lib.num_clips for lib, _ in sets.values())
     print(f"{PROG}: {policy.role} of {args.checkpoint}: {clips} clips, {args.num_envs} envs each, "
           f"{total} control steps", file=sys.stderr, flush=True)
-    with _progress(console, total) as on_step:
+    with progress(PROG, total, "control steps") as on_step:
         report = evaluate(policy, sets, args.num_envs, args.seed, args.max_frames, not args.no_randomization,
-                          on_step)
+                          on_step, args.max_batch_envs)
     console.print(rich_table(report))
     if args.json:
         write_json(report, args.json)
@@ -124,29 +132,6 @@ def run(args: argparse.Namespace) -> int:
         for path in plot_report(report, args.plot):
             print(f"{PROG}: wrote {path}")
     return 0
-
-
-class _progress:
-    """A rich progress bar over control steps on a terminal; nothing otherwise."""
-
-    def __init__(self, console, total: int):
-        self.console, self.total, self.bar = console, total, None
-
-    def __enter__(self):
-        if not self.console.is_terminal:
-            return None
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                            console=self.console, transient=True)
-        self.bar.__enter__()
-        task = self.bar.add_task("evaluating", total=self.total)
-        return lambda clip, step: self.bar.update(task, advance=1, description=clip)
-
-    def __exit__(self, *exc):
-        if self.bar is not None:
-            self.bar.__exit__(*exc)
-        return False
 
 
 if __name__ == "__main__":

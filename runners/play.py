@@ -84,11 +84,11 @@ def motion_library(args, policy):
 
 def run(args: argparse.Namespace) -> int:
     import torch
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from mugen_gym.env import MuGenG1TrackingVecEnv
     from mugen_gym.render import render_env
     from mugen_rl.evaluation import eval_env_config, load_policy
+    from runners.progress import progress
 
     if args.frames is not None and args.frames < 1:
         raise UserError(f"--frames must be positive, got {args.frames}")
@@ -125,9 +125,7 @@ def run(args: argparse.Namespace) -> int:
                 writer = _video_writer(video)
                 writer.append_data(first)
             mode = "generating (code prior)" if args.generate else f"tracking {clip}"
-            with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                          transient=False) as bar:
-                task = bar.add_task(mode, total=frames)
+            with progress(PROG, frames, "frames") as advance:
                 t0 = time.perf_counter()
                 for i in range(frames):
                     obs = env.observations()
@@ -146,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
                         restarts += fell
                         env.reset(options={"clip": clip})
                     desc = mode + (f", code {codes[-1]}" if codes else "") + (f", {restarts} falls" if restarts else "")
-                    bar.update(task, advance=1, description=desc)
+                    advance(1, desc)
                     if args.viewer:
                         wait = t0 + (i + 1) * cfg.control_dt - time.perf_counter()
                         if wait > 0:

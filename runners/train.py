@@ -4,6 +4,7 @@
                 [--seed S] [--device cpu|cuda] [--run-name X] [--resume PATH|latest]
                 [--teacher-history N] [--student-history N]
                 [--log-dir DIR] [--motion-dir DIR] [--motion-lib FILE] [--config FILE.json]
+                [--logger tensorboard|wandb] [--wandb-project NAME]
 
 Algorithms (`mugen_rl.config`): ``mugen`` (VQ bottleneck), ``vae`` and ``mlp`` (the paper's
 ablation baselines: the same model-based trainer with a VAE / no bottleneck) run
@@ -11,7 +12,8 @@ ablation baselines: the same model-based trainer with a VAE / no bottleneck) run
 ``--teacher-history`` / ``--student-history`` set the env's #HT / #HS (paper Tab. ablation).
 
 A run directory ``<log-dir>/<task>/<timestamp>[_<run-name>]`` holds ``config.json`` (the
-resolved config), TensorBoard events, checkpoints ``model_<iter>.pt`` and ``curves.png``.
+resolved config), TensorBoard events (and a W&B run with ``--logger wandb``), ``git/`` (the
+commit and uncommitted diff of the code), checkpoints ``model_<iter>.pt`` and ``curves.png``.
 ``iter`` is the number of completed iterations for MuGen runs; rsl-rl's ppo checkpoints
 are named by the index of their last finished iteration (``model_1.pt`` after 2).
 ``--max-iterations`` is the total the run should reach: ``--resume`` continues a run in
@@ -59,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
     p.add_argument("--motion-lib", help="a saved MotionLibrary .npz to train on instead of the task's motions")
     p.add_argument("--config", help="JSON file of config overrides (same shape as a run's config.json)")
+    p.add_argument("--logger", choices=["tensorboard", "wandb"],
+                   help="tensorboard (default) or wandb (W&B and TensorBoard; WANDB_MODE=offline works offline)")
+    p.add_argument("--wandb-project", help="W&B project name (default: mugen)")
     return p
 
 
@@ -91,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
     file_overrides = _read_json(args.config) if args.config else {}
     cli = {k: v for k, v in {"algo": args.algo, "num_envs": args.num_envs, "max_iterations": args.max_iterations,
                               "seed": args.seed, "device": args.device, "run_name": args.run_name,
-                              "motion_dir": args.motion_dir, "motion_lib": args.motion_lib}.items() if v is not None}
+                              "motion_dir": args.motion_dir, "motion_lib": args.motion_lib, "logger": args.logger,
+                              "wandb_project": args.wandb_project}.items() if v is not None}
     histories = {k: v for k, v in {"teacher_history": args.teacher_history,
                                     "student_history": args.student_history}.items() if v is not None}
     if histories:
@@ -177,6 +183,7 @@ def train_ppo(env, cfg: dict, run_dir: str, resume_path: str | None) -> int:
     """algo ppo: rsl-rl's OnPolicyRunner (unchanged) up to ``max_iterations`` finished
     iterations; rsl-rl writes the events and checkpoints, we add curves.png."""
     from mugen_rl import ppo
+    from mugen_rl.logger import end_wandb, wandb_dir
 
     done = 0
     with torch.inference_mode():  # as MuGenRunner: env state tensors stay usable in rsl-rl's rollouts
@@ -193,13 +200,15 @@ def train_ppo(env, cfg: dict, run_dir: str, resume_path: str | None) -> int:
               flush=True)
         return 0
     try:
-        runner.learn(remaining)
+        with wandb_dir(run_dir):  # rsl-rl starts its W&B run inside learn()
+            runner.learn(remaining)
     except KeyboardInterrupt:
         print("mugen-train: interrupted; rsl-rl's last periodic checkpoint (every save_interval iterations) is "
               "the newest", file=sys.stderr)
         return 130
     finally:
         ppo.close_writer(runner)
+        end_wandb()
         if any(f.startswith("events.out.tfevents") for f in os.listdir(run_dir)):
             ppo.plot_curves(run_dir)
     last = runner.current_learning_iteration

@@ -177,3 +177,75 @@ def test_console_entry_point_one_line_error(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert p.stderr.strip().splitlines()[-1] == f"mugen-eval: error: checkpoint not found: {tmp_path / 'none.pt'}"
+
+
+# ---------------------------------------------------------------------- batching, early stop, progress
+def _comparable(results):
+    return [json.loads(json.dumps(r.to_dict()).replace("NaN", "null")) for r in results]
+
+
+def test_batched_clips_match_one_clip_at_a_time(ckpt, root, robot):
+    """Without randomization a rollout is deterministic, so clips stepped side by side (one
+    batch) give each clip what it gets alone; clips of different lengths stop at their own end."""
+    from conftest import synthetic_clip
+
+    from mugen_gym.motion.library import MotionLibrary
+    from mugen_rl.evaluation import evaluate_library
+
+    policy = load_policy(str(ckpt))
+    lib = MotionLibrary.from_clips([synthetic_clip(robot, "stand", 0.0, 30), synthetic_clip(robot, "glide", 0.3, 18)],
+                                   robot)
+    steps = []
+    batched = evaluate_library(policy, lib, num_envs=2, randomize=False, max_batch_envs=4,
+                               on_step=lambda n, item: steps.append(n))
+    alone = evaluate_library(policy, lib, num_envs=2, randomize=False, max_batch_envs=2)
+    assert [r.frames for r in batched] == [30, 18]
+    for b, a in zip(batched, alone):
+        assert b.name == a.name and b.SR == a.SR and b.num_success == a.num_success
+        assert b.MJRE == pytest.approx(a.MJRE, rel=1e-5, nan_ok=True)
+        assert b.alive_fraction == pytest.approx(a.alive_fraction)
+        assert b.code_counts == a.code_counts
+    assert sum(steps) == 29 + 17  # progress counts every clip's control steps once
+
+
+def test_early_stop_once_every_env_fell_changes_nothing(ckpt, root, robot):
+    from conftest import synthetic_clip
+
+    from mugen_gym.motion.library import MotionLibrary
+    from mugen_rl.evaluation import evaluate_library
+
+    policy = load_policy(str(ckpt))
+    # a clip 0.6 m under the ground: every env falls at once (a non-foot link below h_0)
+    low = synthetic_clip(robot, "sunk", 0.0, 200)
+    low.root_pos[:, 2] -= 0.6
+    lib = MotionLibrary.from_clips([low, synthetic_clip(robot, "stand", 0.0, 40)], robot)
+    calls = []
+    stopped = evaluate_library(policy, lib, num_envs=3, seed=4, on_step=lambda n, item: calls.append(n))
+    full = evaluate_library(policy, lib, num_envs=3, seed=4, early_stop=False)
+    assert _comparable(stopped) == _comparable(full)
+    assert stopped[0].SR == 0.0 and sum(calls) == 199 + 39
+    assert len(calls) < 199  # it did not step the long clip to its end
+
+
+def test_plain_progress_lines_when_not_a_terminal():
+    import io
+
+    from runners.progress import PlainProgress, progress
+
+    t = iter([0.0, 5.0, 31.0, 40.0, 61.0])
+    out = io.StringIO()
+    p = PlainProgress("mugen-eval", 100, "steps", 30.0, out, clock=lambda: next(t))
+    p(10, "walk")  # 5 s: quiet
+    p(20, "walk")  # 31 s: a line
+    p(30, "run")  # 40 s: quiet
+    p(40, "run")  # 61 s: done
+    lines = out.getvalue().splitlines()
+    assert lines == ["mugen-eval: 30/100 steps (30%) walk, 31 s, eta 72 s",
+                     "mugen-eval: 100/100 steps (100%) run, 61 s, eta 0 s"]
+    t = iter([0.0, 31.0])
+    quiet = PlainProgress("compare", 4, "jobs", 30.0, out := io.StringIO(), clock=lambda: next(t))
+    quiet.item = "training ppo"
+    quiet.beat()  # the heartbeat: a long item still prints a line
+    assert out.getvalue() == "compare: 0/4 jobs (0%) training ppo, 31 s, eta ?\n"
+    with progress("x", 3, stream=io.StringIO()) as advance:
+        assert isinstance(advance, PlainProgress)

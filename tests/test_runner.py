@@ -84,7 +84,7 @@ def test_save_interval_and_rng_restore(make_env, tmp_path):
     r.learn(3)
     events = [os.path.basename(f) for f in glob.glob(str(tmp_path / "events.*"))]
     assert len(events) == 1
-    assert sorted(os.listdir(tmp_path)) == sorted(["model_2.pt", "model_3.pt", "curves.png", *events])
+    assert sorted(set(os.listdir(tmp_path)) - {"git"}) == sorted(["model_2.pt", "model_3.pt", "curves.png", *events])
     r.save(str(tmp_path / "x.pt"))
     expected = torch.rand(5)
     r.load(str(tmp_path / "x.pt"))

@@ -1,0 +1,110 @@
+"""Run logging: named reward terms and termination causes, rsl-rl 6 tag names, the code
+state in the run directory, and W&B (offline) for both runners."""
+
+import glob
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import tiny_train_config
+from test_baselines import TINY_PPO
+from test_env import quiet_cfg
+
+from mugen_gym.env import MuGenG1TrackingVecEnv
+from mugen_gym.tracking import REWARD_TERMS, RewardConfig, reward_terms, tracking_reward
+from mugen_rl.ppo import read_scalars
+from runners.train import main as train_main
+
+
+def test_reward_terms_sum_to_the_reward():
+    err = {"anchor_pos": torch.tensor([0.0, 0.3]), "anchor_ori": torch.tensor([0.0, 0.4]),
+           "body_pos_sq": torch.tensor([0.0, 0.09]), "body_ori_sq": torch.zeros(2),
+           "body_lin_vel_sq": torch.zeros(2), "body_ang_vel_sq": torch.zeros(2)}
+    a, last = torch.ones(2, 3), torch.zeros(2, 3)
+    terms = reward_terms(err, a, last, RewardConfig())
+    assert tuple(terms) == REWARD_TERMS
+    # at one sigma a kernel is exp(-1); the action-rate penalty is -0.1 * |a - a'|^2 = -0.3
+    assert torch.allclose(terms["anchor_pos"], torch.tensor([1.0, float(np.exp(-1))]))
+    assert torch.allclose(terms["body_pos"], torch.tensor([1.0, float(np.exp(-1))]))
+    assert torch.allclose(terms["action_rate"], torch.tensor([-0.3, -0.3]))
+    assert torch.allclose(tracking_reward(err, a, last, RewardConfig()), torch.stack(list(terms.values())).sum(0))
+
+
+def test_env_logs_reward_terms_and_termination_causes(tiny_library):
+    env = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=quiet_cfg())
+    env.reset(seed=0)
+    rewards = []
+    for _ in range(3):
+        _, r, _, _, info = env.step_tensors(torch.zeros(3, 23))
+        rewards.append(r[1])
+        assert info["log"]["Episode_Termination/fell"] == 0.0
+    env.sim.qpos[1, 2] = 0.12  # env 1 falls in the next step
+    env._refresh_state()
+    _, r, term, _, info = env.step_tensors(torch.zeros(3, 23))
+    rewards.append(r[1])
+    log = info["log"]
+    assert term.tolist() == [False, True, False]
+    assert log["Episode_Termination/fell"] == 1.0 and log["Episode_Termination/time_out"] == 0.0
+    assert log["Episode_Termination/sim_reset"] == 0.0 and log["Episode_Termination/deviation"] == 0.0
+    assert {f"Episode_Reward/{k}" for k in REWARD_TERMS} <= set(log)
+    # per-step means of the ended episode: the terms add up to its mean reward
+    assert np.isclose(sum(log[f"Episode_Reward/{k}"] for k in REWARD_TERMS), log["Episode/reward"], atol=1e-5)
+    assert np.isclose(log["Episode/reward"], float(torch.stack(rewards).mean()), atol=1e-5)
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def tiny_files(tmp_path_factory, tiny_library):
+    root = tmp_path_factory.mktemp("logging")
+    lib = root / "tiny_lib.npz"
+    tiny_library.save(lib)
+    cfg = root / "tiny.json"
+    train = tiny_train_config()
+    train["env"] = {**train.get("env", {}), "max_episode_length": 5}  # episodes end inside 2 iterations
+    cfg.write_text(json.dumps({**train, "ppo": TINY_PPO}))
+    return root, lib, cfg
+
+
+def _train(tiny_files, algo, *extra):
+    root, lib, cfg = tiny_files
+    logs = root / f"runs_{algo}_{'_'.join(extra)}"
+    argv = ["--task", "g1_walk", "--algo", algo, "--motion-lib", str(lib), "--config", str(cfg), "--num-envs", "4",
+            "--log-dir", str(logs), *extra]
+    assert train_main([*argv, "--max-iterations", "2"]) == 0
+    (run,) = glob.glob(str(logs / "g1_walk" / "*"))
+    return Path(run), argv
+
+
+@pytest.mark.parametrize("algo", ["mugen", "ppo"])
+def test_tensorboard_tags_and_code_state(tiny_files, algo):
+    run, _ = _train(tiny_files, algo)
+    tags = set(read_scalars(str(run)))
+    assert {"Training/mean_episode_length", "Performance/steps_per_second", "Performance/collection_time",
+            "Episode/survival", "Episode_Termination/fell"} <= tags, tags
+    assert any(t.startswith("Episode_Reward/") for t in tags)
+    assert not any(t.startswith(("Perf/", "Train/")) for t in tags)  # rsl-rl 5's names are gone
+    diff = run / "git" / f"{Path(__file__).resolve().parents[1].name}.diff"
+    if (Path(__file__).resolve().parents[1] / ".git").exists():
+        text = diff.read_text()
+        assert "--- git commit ---" in text and "--- git diff ---" in text
+
+
+@pytest.mark.parametrize("algo", ["mugen", "ppo"])
+def test_wandb_offline_and_resume(tiny_files, algo, monkeypatch):
+    """--logger wandb in offline mode (no network): a W&B run in the run directory next to the
+    TensorBoard events; --resume continues at the exact next iteration."""
+    pytest.importorskip("wandb")
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.delenv("WANDB_DIR", raising=False)
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    run, argv = _train(tiny_files, algo, "--logger", "wandb", "--wandb-project", "mugen-test")
+    assert glob.glob(str(run / "wandb" / "offline-run-*")), os.listdir(run)
+    assert json.loads((run / "config.json").read_text())["logger"] == "wandb"
+    assert train_main([*argv, "--max-iterations", "3", "--resume", "latest"]) == 0
+    steps, _ = read_scalars(str(run))["Performance/steps_per_second"]
+    assert steps == [0, 1, 2]  # every iteration logged once
+    last = "model_3.pt" if algo == "mugen" else "model_2.pt"  # rsl-rl names by the last index
+    assert torch.load(run / last, weights_only=True)["iter"] == (3 if algo == "mugen" else 2)
