@@ -120,6 +120,8 @@ class MuGenRunner:
         self.total_env_steps = 0  # transitions collected over the run (resumes included)
         self.history: dict[str, list[float]] = {"iteration": [], **{k: [] for k in CURVES}}
         self.on_iteration: Callable[[dict], None] | None = None
+        self.update_times: dict[str, float] = {}  # seconds per module in the last `update`
+        self.sync_timing = False
         self._reset_env(self.cfg["seed"])
 
     # ------------------------------------------------------------------ learning
@@ -204,19 +206,30 @@ class MuGenRunner:
             keys["student"] = [*keys["student"], "obs.student_noise"]
         sums: dict[str, list[float]] = {}
         skipped = 0
+        self.update_times = {}
         for name, n in self.alg.updates_of(stage).items():
             fn, batch_size, length = plan[name]
             if n and self.buffer.num_valid_starts(length) == 0:
                 skipped += n  # no clip of that length yet (episodes too short)
                 continue
+            t0 = self._clock()
             for _ in range(n):
                 for k, v in fn(self.buffer.sample(batch_size, length, keys[name])).items():
                     sums.setdefault(k, []).append(v)
+            if n:
+                self.update_times[name] = self._clock() - t0
         if "student" in sums:
             self.alg.update_student_average()
         out = {k: sum(v) / len(v) for k, v in sums.items()}
         out["skipped_updates"] = float(skipped)
         return out
+
+    def _clock(self) -> float:
+        """Wall time for the per-module update times (``Performance/<module>_time``); with
+        ``sync_timing`` it waits for the GPU first (benchmarks only: a sync costs a GPU run)."""
+        if self.sync_timing and self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        return time.perf_counter()
 
     def _scalars(self, it, stage, p, teacher_frac, losses, steps, collect_time, learn_time) -> dict[str, float]:
         names = {"wm_error_h1": "WorldModel/error_h1", "wm_error_h8": "WorldModel/error_h8",
@@ -235,6 +248,7 @@ class MuGenRunner:
         s["Performance/total_env_steps"] = float(self.total_env_steps)
         s["Performance/collection_time"] = collect_time
         s["Performance/learning_time"] = learn_time
+        s.update({f"Performance/{name}_time": t for name, t in self.update_times.items()})
         s["Schedule/teacher_prob"] = p
         s["Schedule/teacher_fraction"] = teacher_frac
         s["Schedule/stage"] = float(STAGES.index(stage))

@@ -26,6 +26,7 @@ class PlainProgress:
         self.last = self.start
 
         self.item: str | None = None
+        self._finished = False  # the 100% line was printed
         self._lock = threading.Lock()
 
     def __call__(self, n: int = 1, item: str | None = None) -> None:
@@ -33,7 +34,9 @@ class PlainProgress:
             self.done += n
             self.item = item if item is not None else self.item
             now = self.clock()
-            if now - self.last >= self.every_s or (self.done >= self.total > 0 and self.last != now):
+            finished = self.done >= self.total and not self._finished
+            if now - self.last >= self.every_s or finished:
+                self._finished |= finished
                 self._print(now)
 
     def beat(self) -> None:

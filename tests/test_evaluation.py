@@ -232,13 +232,14 @@ def test_plain_progress_lines_when_not_a_terminal():
 
     from runners.progress import PlainProgress, progress
 
-    t = iter([0.0, 5.0, 31.0, 40.0, 61.0])
+    t = iter([0.0, 5.0, 31.0, 40.0, 61.0, 62.0])
     out = io.StringIO()
     p = PlainProgress("mugen-eval", 100, "steps", 30.0, out, clock=lambda: next(t))
     p(10, "walk")  # 5 s: quiet
     p(20, "walk")  # 31 s: a line
     p(30, "run")  # 40 s: quiet
     p(40, "run")  # 61 s: done
+    p(0)  # nothing more to say: no second 100% line
     lines = out.getvalue().splitlines()
     assert lines == ["mugen-eval: 30/100 steps (30%) walk, 31 s, eta 72 s",
                      "mugen-eval: 100/100 steps (100%) run, 61 s, eta 0 s"]
