@@ -44,7 +44,9 @@ TINY = {
     "prior": {"hidden": [32]},
     "algorithm": {"wm_horizon": 4, "teacher_horizon": 4, "student_horizon": 4, "wm_batch_size": 8,
                   "teacher_batch_size": 8, "student_batch_size": 8, "prior_batch_size": 16, "num_wm_updates": 1,
-                  "num_teacher_updates": 1, "num_student_updates": 1, "num_prior_updates": 1, "init_samples": 64},
+                  "num_teacher_updates": 1, "num_student_updates": 1, "num_prior_updates": 1, "init_samples": 64,
+                  "compile": False},
+    "env": {"compile": False},
     "ppo": {"algorithm": {"num_learning_epochs": 1, "num_mini_batches": 2}, "actor": {"hidden_dims": [32, 32]},
             "critic": {"hidden_dims": [32, 32]}},
 }

@@ -6,7 +6,7 @@ with random controls. The env is measured with random actions, observations and
 everything included. Prints one line per size and, last, ``ratio: X.XX`` (env / limit at
 the largest size).
 
-    python benchmarks/env_throughput.py [--sizes 64 256] [--steps 150] [--compile]
+    python benchmarks/env_throughput.py [--sizes 64 256] [--steps 150] [--compile | --training]
 """
 
 from __future__ import annotations
@@ -52,8 +52,8 @@ def raw_limit(robot: Robot, num_envs: int, steps: int, substeps: int, nthread: i
     return steps * num_envs * substeps / elapsed
 
 
-def env_rate(num_envs: int, steps: int, compile: bool) -> float:
-    env = MuGenG1TrackingVecEnv(num_envs, cfg={"compile": compile})
+def env_rate(num_envs: int, steps: int, compile: bool, final_obs: bool) -> float:
+    env = MuGenG1TrackingVecEnv(num_envs, cfg={"compile": compile, "final_obs": final_obs})
     env.reset(seed=0)
     warmup = torch.zeros(num_envs, env.num_actions)
     for _ in range(3):  # torch.compile's one-off compile (and first-call costs) are not timed
@@ -73,14 +73,17 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 256])
     parser.add_argument("--steps", type=int, default=150)
     parser.add_argument("--compile", action="store_true", help="EnvConfig.compile: torch.compile the step's tensor work")
+    parser.add_argument("--training", action="store_true",
+                        help="mugen-train's env configuration: compiled, no final observations")
     args = parser.parse_args()
     torch.set_num_threads(1)  # the physics threads use the cores; torch ops are small
     nthread = os.cpu_count() or 1
     robot = Robot.default()
-    print(f"cores: {nthread}, torch threads: {torch.get_num_threads()}, compile: {args.compile}")
+    compile, final_obs = args.compile or args.training, not args.training
+    print(f"cores: {nthread}, torch threads: {torch.get_num_threads()}, compile: {compile}, final_obs: {final_obs}")
     ratio = 0.0
     for n in args.sizes:
-        env_sps = env_rate(n, args.steps, args.compile)
+        env_sps = env_rate(n, args.steps, compile, final_obs)
         limit = raw_limit(robot, n, args.steps, 6, nthread)
         ratio = env_sps / limit
         print(f"envs {n:5d}: env {env_sps:10.0f} physics steps/s, raw rollout limit {limit:10.0f}, "

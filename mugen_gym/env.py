@@ -91,10 +91,15 @@ class EnvConfig:
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     nthread: int | None = None
-    # torch.compile the per-step tensor work (FK of all envs, tracking errors and reward,
-    # observation features): about 3x less overhead per step on a CPU, after a one-off
-    # compile of tens of seconds when the env is built (benchmarks/env_throughput.py --compile)
+    # torch.compile the per-step tensor work (FK of all envs, reference placement, tracking
+    # errors and reward, observation features): about 3x less overhead per step on a CPU, after
+    # a one-off compile of tens of seconds when the env is built (benchmarks/env_throughput.py
+    # --compile). mugen-train turns it on (mugen_rl.config)
     compile: bool = False
+    # SAME_STEP autoreset's final observations (info["final_obs"]): one more observation pass on
+    # steps where an env ends. Gymnasium users and off-policy learners need them; mugen-train's
+    # MuGen and PPO runners do not read them and turn them off
+    final_obs: bool = True
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "EnvConfig":
@@ -154,6 +159,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._measure = jit(_measure)
         self._frames = jit(_frames)
         self._goals = jit(_goals)
+        self._align_all = jit(align_to)  # the per-step placement of all envs' references
 
         self.teacher_dim = (self.cfg.teacher_history + 1) * obs.TEACHER_FRAME_DIM + obs.TEACHER_FRAME_DIM
         self.student_dim = (self.cfg.student_history + 1) * obs.STUDENT_FRAME_DIM + obs.STUDENT_GOAL_DIM
@@ -288,16 +294,17 @@ class MuGenG1TrackingVecEnv(VectorEnv):
                 self._new_segment(seg_over.nonzero().squeeze(-1), align=True)
         noise = self._draw_student_noise()
         self._push_history(noise)
-        observations = self.observations()
+        observations = self.observations() if self.cfg.final_obs or not self.autoreset else None
         done_ids = done.nonzero().squeeze(-1)
         if self.autoreset and len(done_ids):
             # Gymnasium's SAME_STEP autoreset: the ended envs' last observation goes into the
             # info, the returned one is their new episode's first
-            info["final_obs"], info["_final_obs"] = observations, done
+            if self.cfg.final_obs:
+                info["final_obs"], info["_final_obs"] = observations, done
             self._reset_envs(done_ids)
             self._push_history(noise, reset_ids=done_ids)
-            observations = self.observations()
-        return observations, reward, terminated, truncated, info
+            observations = None
+        return observations if observations is not None else self.observations(), reward, terminated, truncated, info
 
     def observations(self) -> dict[str, Tensor]:
         """Current teacher and student observations (N, dim) (history already holds s_t)."""
@@ -344,7 +351,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
     def _reference(self, frame: Tensor, ids: Tensor | slice = slice(None)) -> RefFrames:
         """Reference frames at `frame` of the envs `ids`, placed like their segments."""
         ref = self.motion_lib.frames(self.motion_lib.global_index(self.ref_clip[ids], frame))
-        return RefFrames(align_to(ref.body, self.align_quat[ids], self.align_offset[ids]), ref.joint_pos,
+        align = self._align_all if isinstance(ids, slice) else align_to  # resets: eager (their sizes vary)
+        return RefFrames(align(ref.body, self.align_quat[ids], self.align_offset[ids]), ref.joint_pos,
                          ref.joint_vel)
 
     def _new_segment(self, ids: Tensor, align: bool) -> None:

@@ -127,7 +127,11 @@ class MuGen:
         self.average_updates = 0
         w = cfg["world_model"]
         self.world_model = WorldModel(num_bodies, action_dim, w["hidden"], activation=w["activation"],
-                                      in_std_floor=w["in_std_floor"]).to(self.device)
+                                      in_std_floor=w["in_std_floor"], compile=self.a["compile"]).to(self.device)
+        # the per-step features and losses of the rollouts through the world model, compiled
+        # like its step (``algorithm.compile``): the same functions, fused
+        jit = (lambda f: torch.compile(f, dynamic=False)) if self.a["compile"] else (lambda f: f)
+        self._teacher_state, self._teacher_goal, self._state_l1 = jit(teacher_state), jit(teacher_goal), jit(state_l1)
         self.prior = None
         if self.codebook is not None:
             self.prior = PriorEncoder(student_dims[0], p["num_codes"], cfg["prior"]["hidden"],
@@ -241,7 +245,7 @@ class MuGen:
         target = states[:, 1:]
         self.world_model.train()
         pred = self.world_model.rollout(states[:, 0], actions)
-        loss = WorldModel.loss(pred, target, self.a["wm_weights"], self.a["gamma"])
+        loss = WorldModel.loss(pred, target, self.a["wm_weights"], self.a["gamma"], self._state_l1)
         self._step("world_model", loss)
         err = WorldModel.step_errors(pred, target)  # (T, 4)
         weighted = (err * torch.as_tensor(self.a["wm_weights"], device=err.device)).sum(-1)
@@ -275,13 +279,13 @@ class MuGen:
             for t in range(horizon):
                 ref = refs[:, t]
                 if t > 0:
-                    hist = torch.cat([hist[:, 1:], teacher_state(s).unsqueeze(1)], 1)
-                out = self.teacher(hist.flatten(1), teacher_goal(ref, s))
+                    hist = torch.cat([hist[:, 1:], self._teacher_state(s).unsqueeze(1)], 1)
+                out = self.teacher(hist.flatten(1), self._teacher_goal(ref, s))
                 action = out.mean + noise * torch.randn_like(out.mean) if noise > 0 else \
                     out.mean + out.std * torch.randn_like(out.std)
                 s = self.world_model(s, action)
                 g = a["gamma"] ** t
-                terms["rec"] = terms["rec"] + g * state_l1(s, ref, a["teacher_weights"], frame).mean()
+                terms["rec"] = terms["rec"] + g * self._state_l1(s, ref, a["teacher_weights"], frame).mean()
                 terms["latent"] = terms["latent"] + g * out.latent_loss.mean()
                 terms["l2"] = terms["l2"] + g * a["beta_l2"] * action.norm(dim=-1).mean()
                 if prev_action is not None:

@@ -55,21 +55,25 @@ class ReplayBuffer:
         self.stamp[slot] = self._steps
         self._steps += 1
 
-    def valid_starts(self, length: int) -> Tensor:
-        """(capacity, num_envs) bool: clips of ``length`` steps may start here."""
+    def valid_starts(self, length: int, recent: int | None = None) -> Tensor:
+        """(capacity, num_envs) bool: clips of ``length`` steps may start here; with `recent`,
+        only clips that lie within the newest `recent` steps."""
         if not 1 <= length <= self.capacity:
             raise ValueError(f"clip length {length} must be in [1, {self.capacity}]")
         end = (torch.arange(self.capacity, device=self.device) + length - 1) % self.capacity
         contiguous = (self.stamp >= 0) & (self.stamp[end] == self.stamp + length - 1)
+        if recent is not None:
+            contiguous &= self.stamp >= self._steps - recent
         return contiguous[:, None] & (self.episode == self.episode[end])
 
-    def num_valid_starts(self, length: int) -> int:
-        return int(self.valid_starts(length).sum())
+    def num_valid_starts(self, length: int, recent: int | None = None) -> int:
+        return int(self.valid_starts(length, recent).sum())
 
-    def sample(self, batch_size: int, length: int, keys: Iterable[str] | None = None) -> dict[str, Tensor]:
+    def sample(self, batch_size: int, length: int, keys: Iterable[str] | None = None,
+               recent: int | None = None) -> dict[str, Tensor]:
         """Clips {key: (batch_size, length, ...)} drawn uniformly (with replacement) among
-        valid (start, env) pairs."""
-        pairs = self.valid_starts(length).nonzero()
+        valid (start, env) pairs (within the newest `recent` steps, if given)."""
+        pairs = self.valid_starts(length, recent).nonzero()
         if pairs.shape[0] == 0:
             raise ValueError(f"no valid clip of length {length}: {self._steps} steps written, "
                              f"capacity {self.capacity}; collect longer episodes or sample shorter clips")

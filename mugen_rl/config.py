@@ -38,9 +38,11 @@ class ConfigError(ValueError):
 
 
 def _env_defaults() -> dict:
+    """`EnvConfig`'s defaults, with the trainer's two differences: the per-step tensor work
+    compiled (it pays over a training run) and no final observations (no runner reads them)."""
     from mugen_gym.env import EnvConfig
 
-    return dataclasses.asdict(EnvConfig())
+    return {**dataclasses.asdict(EnvConfig()), "compile": True, "final_obs": False}
 
 
 DEFAULT_CONFIG: dict[str, Any] = {
@@ -64,6 +66,10 @@ DEFAULT_CONFIG: dict[str, Any] = {
     # buff_len 256 (Tab. hyper) steps per env: 64 x 256 = 16 k transitions, the last ~10
     # iterations (~110 MB of records).
     "buffer_steps": 256,
+    # the world model and the teacher sample clips from the newest this-many steps per env
+    # (None: the whole buffer); with buffer_steps > 256 the student and the prior see older
+    # data while the world model and teacher keep Tab. hyper's buff_len of 256
+    "model_buffer_steps": None,
     "schedule": {
         # pretrain [0, 100): world model + teacher; warmup [100, 300): + student;
         # distill [300, 400): teacher hands over linearly; post >= 400: student only.
@@ -97,6 +103,10 @@ DEFAULT_CONFIG: dict[str, Any] = {
     },
     "prior": {"hidden": [256, 256], "activation": "elu"},
     "algorithm": {
+        # torch.compile the world-model step and the rollouts' per-step features and losses:
+        # world-model / teacher updates 3.1x / 2.7x faster on the 2-core CPU, after a one-off
+        # compile of ~2 min (cached on disk by PyTorch: seconds in later runs)
+        "compile": True,
         "optimizer": "adam",  # "adam" or "radam" (facts.md)
         "learning_rate": 2e-4,  # Tab. hyper
         "max_grad_norm": 1.0,  # facts.md
@@ -253,6 +263,10 @@ def validate_config(cfg: dict) -> dict:
     for k in ("num_envs", "num_steps_per_env", "save_interval", "buffer_steps"):
         if not isinstance(cfg[k], int) or cfg[k] < 1:
             raise ConfigError(f"{k} must be a positive integer, got {cfg[k]!r}")
+    m, a = cfg["model_buffer_steps"], cfg["algorithm"]
+    if m is not None and (not isinstance(m, int) or m < max(a["wm_horizon"] + 1, a["teacher_horizon"])):
+        raise ConfigError(f"model_buffer_steps must be None or an integer of at least the world model's and the "
+                          f"teacher's clip length, got {m!r} (a value >= buffer_steps means the whole buffer)")
     a = cfg["algorithm"]
     need = max(a["wm_horizon"] + 1, a["teacher_horizon"], a["student_horizon"])
     if cfg["buffer_steps"] < need:

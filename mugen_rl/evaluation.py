@@ -349,6 +349,7 @@ def eval_env_config(policy: LoadedPolicy, max_clip_frames: int, randomize: bool 
     from mugen_gym.randomization import RandomizationConfig
 
     cfg = policy.env_config(segment_length=None)
+    cfg.compile = False  # a batch size of its own each time: a compile would not pay
     cfg.reset_noise.scale = 0.0
     cfg.deviation = DeviationTermination()
     cfg.adaptive_sampling = AdaptiveSampling()

@@ -194,10 +194,11 @@ class MuGenRunner:
         if not self.alg.initialized:
             n = min(a["init_samples"], max(1, len(self.buffer)))
             self.alg.initialize(self.buffer.sample(n, 2))
-        plan = {"world_model": (self.alg.update_world_model, a["wm_batch_size"], a["wm_horizon"] + 1),
-                "teacher": (self.alg.update_teacher, a["teacher_batch_size"], a["teacher_horizon"]),
-                "student": (self.alg.update_student, a["student_batch_size"], a["student_horizon"]),
-                "prior": (self.alg.update_prior, a["prior_batch_size"], 1)}
+        recent = self.cfg["model_buffer_steps"]  # the world model and teacher learn from the newest steps
+        plan = {"world_model": (self.alg.update_world_model, a["wm_batch_size"], a["wm_horizon"] + 1, recent),
+                "teacher": (self.alg.update_teacher, a["teacher_batch_size"], a["teacher_horizon"], recent),
+                "student": (self.alg.update_student, a["student_batch_size"], a["student_horizon"], None),
+                "prior": (self.alg.update_prior, a["prior_batch_size"], 1, None)}
         keys = {"world_model": ["state.pos", "state.quat", "state.lin_vel", "state.ang_vel", "action"],
                 "teacher": ["state.pos", "state.quat", "state.lin_vel", "state.ang_vel", "ref.pos", "ref.quat",
                             "ref.lin_vel", "ref.ang_vel", "obs.teacher"],
@@ -208,13 +209,13 @@ class MuGenRunner:
         skipped = 0
         self.update_times = {}
         for name, n in self.alg.updates_of(stage).items():
-            fn, batch_size, length = plan[name]
-            if n and self.buffer.num_valid_starts(length) == 0:
+            fn, batch_size, length, window = plan[name]
+            if n and self.buffer.num_valid_starts(length, window) == 0:
                 skipped += n  # no clip of that length yet (episodes too short)
                 continue
             t0 = self._clock()
             for _ in range(n):
-                for k, v in fn(self.buffer.sample(batch_size, length, keys[name])).items():
+                for k, v in fn(self.buffer.sample(batch_size, length, keys[name], window)).items():
                     sums.setdefault(k, []).append(v)
             if n:
                 self.update_times[name] = self._clock() - t0

@@ -30,8 +30,11 @@ class WorldModel(nn.Module):
 
     def __init__(self, num_bodies: int = 24, action_dim: int = 23, hidden: Sequence[int] = (512,) * 4,
                  dt: float = 1 / 30, activation: str = "elu", in_std_floor: float = 0.1,
-                 out_std_floor: float = 1e-3):
+                 out_std_floor: float = 1e-3, compile: bool = False):
         super().__init__()
+        # torch.compile of one step fuses its ~150 small tensor ops (features, integration) and
+        # their backward; ~3x faster updates on a 2-core CPU (benchmarks/train_speed.py)
+        self._step = torch.compile(self._forward, dynamic=False) if compile else self._forward
         self.num_bodies, self.action_dim, self.dt = num_bodies, action_dim, dt
         self.in_std_floor, self.out_std_floor = in_std_floor, out_std_floor
         in_dim, out_dim = num_bodies * FEATURES_PER_BODY + 1 + action_dim, num_bodies * 6
@@ -66,6 +69,9 @@ class WorldModel(nn.Module):
 
     def forward(self, state: BodyState, action: Tensor) -> BodyState:
         """One differentiable step: v' = v + dv, w' = w + dw, p' = p + v' dt, q' = q (+) w' dt."""
+        return self._step(state, action)
+
+    def _forward(self, state: BodyState, action: Tensor) -> BodyState:
         x = (self.features(state, action) - self.in_mean) / self.in_std
         d = (self.net(x) * self.out_std + self.out_mean).unflatten(-1, (self.num_bodies, 6))
         h = state.heading().unsqueeze(-2).expand_as(state.quat)
@@ -84,9 +90,10 @@ class WorldModel(nn.Module):
 
     @staticmethod
     def loss(pred: BodyState, target: BodyState, weights: Sequence[float] = (2, 1, 10, 5),
-             gamma: float = 1.0) -> Tensor:
-        """Eq. 2: sum_t gamma^t ||W_W (s_{t+1}^sim - s_{t+1}^W)||_1, batch mean; states (..., T, B, k)."""
-        per_step = state_l1(pred, target, weights)
+             gamma: float = 1.0, l1=state_l1) -> Tensor:
+        """Eq. 2: sum_t gamma^t ||W_W (s_{t+1}^sim - s_{t+1}^W)||_1, batch mean; states (..., T, B, k).
+        `l1`: `state_l1` or a compiled copy of it."""
+        per_step = l1(pred, target, weights)
         per_step = per_step.reshape(-1, per_step.shape[-1]).mean(0)
         discount = gamma ** torch.arange(per_step.shape[0], dtype=per_step.dtype, device=per_step.device)
         return (discount * per_step).sum()

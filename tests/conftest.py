@@ -66,7 +66,8 @@ def tiny_train_config(**top) -> dict:
         "algorithm": {"wm_horizon": 4, "teacher_horizon": 4, "student_horizon": 4, "wm_batch_size": 8,
                       "teacher_batch_size": 8, "student_batch_size": 8, "prior_batch_size": 16,
                       "num_wm_updates": 1, "num_teacher_updates": 1, "num_student_updates": 1,
-                      "num_prior_updates": 1, "init_samples": 64},
+                      "num_prior_updates": 1, "init_samples": 64, "compile": False},
+        "env": {"compile": False},  # the trainer compiles its env by default: tests stay eager
     }
     cfg.update(top)
     return cfg

@@ -338,3 +338,32 @@ def test_rollout_inputs_match_env_obs_with_a_perfect_world_model(make_env):
     assert len(seen) == horizon
     for t, x in enumerate(seen):
         torch.testing.assert_close(x, batch["obs.teacher"][:, t], atol=1e-4, rtol=1e-4)
+
+
+def test_compiled_updates_match_eager(filled_runner):
+    """algorithm.compile (torch.compile of the world-model step, the teacher's features and
+    the state L1) computes the same losses and gradients as eager code (the optimizer steps
+    are left out: Adam's first step is about lr * sign(g), which float noise can flip)."""
+    cfg = copy.deepcopy(filled_runner.cfg)
+    buf = filled_runner.buffer
+    torch.manual_seed(3)
+    wm_batch, t_batch = buf.sample(8, 5), buf.sample(8, 4)
+    results = {}
+    for compiled in (False, True):
+        cfg["algorithm"]["compile"] = compiled
+        alg = MuGen(filled_runner.alg.teacher_dims, filled_runner.alg.student_dims, 23, cfg)
+        alg.load_state_dict(filled_runner.alg.state_dict())
+        for opt in alg.optimizers.values():
+            opt.step = lambda *a, **k: None  # keep the weights: compare the gradients
+        torch.manual_seed(5)  # the same action noise in both
+        losses = alg.update_world_model(wm_batch)
+        wm_grads = [p.grad.clone() for p in alg.world_model.parameters()]
+        losses.update(alg.update_teacher(t_batch))
+        t_grads = [p.grad.clone() for p in alg.teacher.parameters() if p.grad is not None]
+        results[compiled] = losses, wm_grads, t_grads
+    (eager, wm_e, t_e), (comp, wm_c, t_c) = results[False], results[True]
+    for k in ("world_model", "wm_error_h1", "teacher", "teacher_rec", "teacher_latent", "teacher_smooth"):
+        assert comp[k] == pytest.approx(eager[k], rel=1e-4, abs=1e-6), k
+    assert len(wm_e) == len(wm_c) and len(t_e) == len(t_c) > 0
+    for a, b in zip(wm_e + t_e, wm_c + t_c):
+        assert torch.allclose(a, b, rtol=1e-3, atol=1e-6 * a.abs().max().item() + 1e-9)

@@ -89,3 +89,15 @@ def test_no_valid_clip_raises():
         buf.sample(4, 3)
     with pytest.raises(ValueError):
         buf.sample(4, 9)  # longer than the ring
+
+
+def test_recent_windows_lie_in_the_newest_steps():
+    """model_buffer_steps: the world model and teacher sample only clips within the newest N steps."""
+    buf = ReplayBuffer(capacity=10, num_envs=2)
+    for t in range(14):  # 14 steps into a ring of 10: stamps 4..13 are held
+        buf.add({"t": torch.full((2,), float(t))}, torch.tensor([t == 0, t == 0]))
+    assert buf.num_valid_starts(3) == 2 * 8  # starts at stamps 4..11
+    assert buf.num_valid_starts(3, recent=5) == 2 * 3  # clips inside stamps 9..13: starts 9, 10, 11
+    clips = buf.sample(200, 3, recent=5)["t"]
+    assert clips[:, 0].min() >= 9 and clips[:, -1].max() <= 13
+    assert set(clips[:, 0].tolist()) == {9.0, 10.0, 11.0}
