@@ -154,7 +154,10 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._qpos_adr, self._dof_adr = self.robot.qpos_adr, self.robot.dof_adr
         self._non_foot = torch.as_tensor(self.robot.non_foot_body_idx, device=self.device)
         jit = (lambda f: torch.compile(f, dynamic=False)) if self.cfg.compile else (lambda f: f)
-        qa, da = self._qpos_adr, self._dof_adr
+        # index tensors made here, outside any inference mode: a compiled FK first called inside
+        # the trainer's inference mode must not convert numpy indices there
+        qa = torch.as_tensor(self._qpos_adr, dtype=torch.long, device=self.device)
+        da = torch.as_tensor(self._dof_adr, dtype=torch.long, device=self.device)
         self._fk_all = jit(lambda qpos, qvel: self.fk.from_qpos_qvel(qpos, qvel, qa, da))
         self._measure = jit(_measure)
         self._frames = jit(_frames)

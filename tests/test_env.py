@@ -238,8 +238,9 @@ def test_compiled_step_matches_eager(tiny_library):
             for c in (False, True)]
     outs = []
     for env in envs:
-        env.reset(seed=5)
-        steps = [env.step_tensors(torch.full((3, 23), 0.1 * k)) for k in range(6)]  # crosses a reset
+        with torch.inference_mode():  # as the trainer drives it
+            env.reset(seed=5)
+            steps = [env.step_tensors(torch.full((3, 23), 0.1 * k)) for k in range(6)]  # crosses a reset
         outs.append(steps)
         env.close()
     for (o1, r1, te1, tr1, i1), (o2, r2, te2, tr2, i2) in zip(*outs):
