@@ -136,15 +136,19 @@ class MuGen:
         if self.codebook is not None:
             self.prior = PriorEncoder(student_dims[0], p["num_codes"], cfg["prior"]["hidden"],
                                       cfg["prior"]["activation"]).to(self.device)
-        opt = {"adam": torch.optim.Adam, "radam": torch.optim.RAdam}[self.a["optimizer"]]
         lr = self.a["learning_rate"]
         self.modules = {"world_model": self.world_model, "teacher": self.teacher, "student": self.student}
         if self.prior is not None:
             self.modules["prior"] = self.prior
-        self.optimizers = {k: opt(m.parameters(), lr=lr) for k, m in self.modules.items()}
+        self._fused = self.a["optimizer"] == "adam"  # fused Adam: sync-free skips of non-finite steps
+        if self._fused:
+            self.optimizers = {k: torch.optim.Adam(m.parameters(), lr=lr, fused=True) for k, m in self.modules.items()}
+        else:
+            self.optimizers = {k: torch.optim.RAdam(m.parameters(), lr=lr) for k, m in self.modules.items()}
         self.initialized = False  # world-model normalization and codebook init done
-        self.nonfinite_skips = {k: 0 for k in self.modules}  # total skipped steps
-        self._consecutive_skips = {k: 0 for k in self.modules}
+        # skipped (non-finite) updates, total and in a row, as device tensors (no host reads per update)
+        self._skips = {k: torch.zeros((), dtype=torch.long, device=self.device) for k in self.modules}
+        self._consecutive = {k: torch.zeros((), dtype=torch.long, device=self.device) for k in self.modules}
         self.stage = "pretrain"
 
     # ------------------------------------------------------------------ schedule
@@ -249,12 +253,12 @@ class MuGen:
         self._step("world_model", loss)
         err = WorldModel.step_errors(pred, target)  # (T, 4)
         weighted = (err * torch.as_tensor(self.a["wm_weights"], device=err.device)).sum(-1)
-        out = {"world_model": float(loss.detach())}
+        out = {"world_model": loss.detach()}
         for h in (1, 8, 24):
             if h <= weighted.shape[0]:
-                out[f"wm_error_h{h}"] = float(weighted[h - 1])
-        out["wm_error_last"] = float(weighted[-1])  # at the clip's horizon l_W
-        out["wm_pos_error_last"] = float(err[-1, 0])
+                out[f"wm_error_h{h}"] = weighted[h - 1]
+        out["wm_error_last"] = weighted[-1]  # at the clip's horizon l_W
+        out["wm_pos_error_last"] = err[-1, 0]
         return out
 
     def update_teacher(self, batch: dict[str, Tensor]) -> dict[str, float]:
@@ -296,8 +300,10 @@ class MuGen:
                     indices.append(out.indices)
             loss = terms["rec"] + terms["latent"] + terms["smooth"] + terms["l2"]
             self._step("teacher", loss)
-        result = {"teacher": float(loss.detach()), **{f"teacher_{k}": float(v.detach()) for k, v in terms.items()},
-                  "teacher_final_rec": float(state_l1(s.detach(), refs[:, -1], a["teacher_weights"], frame).mean())}
+        with torch.no_grad():
+            final_rec = state_l1(s.detach(), refs[:, -1], a["teacher_weights"], frame).mean()
+        result = {"teacher": loss.detach(), **{f"teacher_{k}": v.detach() for k, v in terms.items()},
+                  "teacher_final_rec": final_rec}
         if indices and self.codebook is not None:
             m = self.codebook.metrics(torch.stack(indices))
             result["codebook_perplexity"], result["codebook_dead_codes"] = m["perplexity"], m["dead_codes"]
@@ -320,10 +326,9 @@ class MuGen:
         align = ((out.z - target.z).norm(dim=-1).mean(0) * discount).sum()
         loss = bc + self.a["beta_align"] * align
         self._step("student", loss)
-        result = {"student": float(loss.detach()), "student_bc": float(bc.detach()),
-                  "student_align": float(align.detach())}
+        result = {"student": loss.detach(), "student_bc": bc.detach(), "student_align": align.detach()}
         if target.indices is not None:
-            result["student_code_agreement"] = float((out.indices == target.indices).float().mean())
+            result["student_code_agreement"] = (out.indices == target.indices).float().mean()
         return result
 
     @torch.no_grad()
@@ -374,30 +379,39 @@ class MuGen:
         self._step("prior", loss)
         with torch.no_grad():
             acc = (self.prior(state).argmax(-1) == labels).float().mean()
-        return {"prior": float(loss.detach()), "prior_accuracy": float(acc)}
+        return {"prior": loss.detach(), "prior_accuracy": acc}
 
     def _step(self, name: str, loss: Tensor) -> None:
         """Backward, clip to max_grad_norm, step; a non-finite loss or gradient skips the step
-        (counted) and raises after ``max_nonfinite_skips`` consecutive skips."""
+        (counted). With Adam this never reads a value back to the host: the fused Adam skips
+        the step itself when told, by a tensor, that the gradient is not finite (as PyTorch's
+        GradScaler does); `check_nonfinite` raises after ``max_nonfinite_skips`` consecutive
+        skips, once per iteration."""
         opt = self.optimizers[name]
         opt.zero_grad(set_to_none=True)
         params = [p for p in self.modules[name].parameters() if p.requires_grad]
-        if torch.isfinite(loss):
-            loss.backward()
-            norm = nn.utils.clip_grad_norm_(params, self.a["max_grad_norm"])
-            finite = bool(torch.isfinite(norm))
-        else:
-            finite = False
-        if finite:
+        loss.backward()
+        norm = nn.utils.clip_grad_norm_(params, self.a["max_grad_norm"])
+        bad = ~(torch.isfinite(loss.detach()) & torch.isfinite(norm))
+        if self._fused:
+            opt.found_inf = bad.float()
             opt.step()
-            self._consecutive_skips[name] = 0
-            return
-        opt.zero_grad(set_to_none=True)
-        self.nonfinite_skips[name] += 1
-        self._consecutive_skips[name] += 1
-        if self._consecutive_skips[name] >= self.a["max_nonfinite_skips"]:
-            raise NonFiniteGradientError(f"{name}: {self._consecutive_skips[name]} consecutive updates with a "
-                                         f"non-finite loss or gradient (loss {float(loss.detach())})")
+        elif not bool(bad):  # RAdam has no fused form: it asks the host
+            opt.step()
+        self._skips[name] += bad.long()
+        self._consecutive[name] = (self._consecutive[name] + 1) * bad.long()
+
+    def check_nonfinite(self) -> None:
+        """Raise `NonFiniteGradientError` if a module skipped ``max_nonfinite_skips`` updates
+        in a row (one host read of the counters; the runner calls it once an iteration)."""
+        for name, n in zip(self._consecutive, torch.stack(list(self._consecutive.values())).tolist()):
+            if n >= self.a["max_nonfinite_skips"]:
+                raise NonFiniteGradientError(f"{name}: {n} consecutive updates with a non-finite loss or gradient")
+
+    @property
+    def nonfinite_skips(self) -> dict[str, int]:
+        """Skipped updates per module over the run (a host read)."""
+        return dict(zip(self._skips, torch.stack(list(self._skips.values())).tolist()))
 
     # ------------------------------------------------------------------ state
     def train_mode(self) -> None:
@@ -413,7 +427,7 @@ class MuGen:
         return {"models": {k: m.state_dict() for k, m in self.modules.items()},
                 "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
                 "student_average": self.student_average.state_dict(), "average_updates": self.average_updates,
-                "initialized": self.initialized, "nonfinite_skips": dict(self.nonfinite_skips)}
+                "initialized": self.initialized, "nonfinite_skips": self.nonfinite_skips}
 
     def load_state_dict(self, state: dict, load_optimizers: bool = True) -> None:
         missing = set(self.modules) ^ set(state["models"])
@@ -430,8 +444,12 @@ class MuGen:
                 o.load_state_dict(state["optimizers"][k])
                 for group in o.param_groups:  # the config's rate, not the saved one: a resume may change it
                     group["lr"] = self.a["learning_rate"]
+                    if self._fused:  # checkpoints of the unfused optimizer
+                        group["fused"], group["foreach"] = True, None
         # checkpoints from before the averaged student: it starts as the loaded student
         self.student_average.load_state_dict(state.get("student_average", self.student.state_dict()))
         self.average_updates = int(state.get("average_updates", 0))
         self.initialized = bool(state["initialized"])
-        self.nonfinite_skips.update(state.get("nonfinite_skips", {}))
+        for k, n in state.get("nonfinite_skips", {}).items():
+            if k in self._skips:
+                self._skips[k].fill_(int(n))

@@ -70,14 +70,17 @@ class ReplayBuffer:
         return int(self.valid_starts(length, recent).sum())
 
     def sample(self, batch_size: int, length: int, keys: Iterable[str] | None = None,
-               recent: int | None = None) -> dict[str, Tensor]:
+               recent: int | None = None, check: bool = True) -> dict[str, Tensor]:
         """Clips {key: (batch_size, length, ...)} drawn uniformly (with replacement) among
-        valid (start, env) pairs (within the newest `recent` steps, if given)."""
-        pairs = self.valid_starts(length, recent).nonzero()
-        if pairs.shape[0] == 0:
+        valid (start, env) pairs (within the newest `recent` steps, if given). The draw reads
+        nothing back to the host; `check` (one host read) first makes sure a valid clip exists,
+        which a caller that counted them (`num_valid_starts`) may skip."""
+        valid = self.valid_starts(length, recent)
+        if check and not bool(valid.any()):
             raise ValueError(f"no valid clip of length {length}: {self._steps} steps written, "
                              f"capacity {self.capacity}; collect longer episodes or sample shorter clips")
-        pick = pairs[torch.randint(pairs.shape[0], (batch_size,), device=self.device)]
-        t = (pick[:, :1] + torch.arange(length, device=self.device)) % self.capacity
-        env = pick[:, 1:].expand(-1, length)
+        flat = torch.multinomial(valid.flatten().float(), batch_size, replacement=True)
+        start, env = flat // self.num_envs, flat % self.num_envs
+        t = (start[:, None] + torch.arange(length, device=self.device)) % self.capacity
+        env = env[:, None].expand(-1, length)
         return {k: self.data[k][t, env] for k in (self.data if keys is None else keys)}

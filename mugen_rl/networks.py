@@ -75,6 +75,11 @@ class VectorQuantizer(nn.Module):
         self.register_buffer("ema_count", torch.ones(num_codes))
         self.register_buffer("ema_sum", codebook.clone())
         self.register_buffer("initialized", torch.tensor(False))
+        self._known_initialized = False  # a host-side copy of `initialized`, so forward need not read it
+
+    def _load_from_state_dict(self, *args, **kwargs):
+        super()._load_from_state_dict(*args, **kwargs)
+        self._known_initialized = False  # read the loaded flag once, at the next update
 
     def freeze(self) -> None:
         self.frozen = True
@@ -86,8 +91,10 @@ class VectorQuantizer(nn.Module):
         """z (..., D) -> (zq straight-through (..., D), indices (...), commitment loss (...))."""
         flat = z.detach().reshape(-1, self.code_dim)
         if self.training and update and not self.frozen:
-            if not bool(self.initialized):
-                self._kmeans_init(flat)
+            if not self._known_initialized:  # one host read, not one per forward
+                if not bool(self.initialized):
+                    self._kmeans_init(flat)
+                self._known_initialized = True
             idx = self.assign(flat)
             self._ema_update(flat, idx)
         else:
@@ -136,21 +143,21 @@ class VectorQuantizer(nn.Module):
         total = self.ema_count.sum()
         smoothed = (self.ema_count + self.eps) / (total + self.num_codes * self.eps) * total
         self.codebook.copy_(self.ema_sum / smoothed[:, None])
-        dead = self.ema_count < self.dead_threshold
-        if dead.any():
-            fresh = flat[torch.randint(flat.shape[0], (int(dead.sum()),), device=flat.device)]
-            self.codebook[dead] = fresh
-            self.ema_sum[dead] = fresh
-            self.ema_count[dead] = 1.0
+        # dead codes restart at random encoder outputs; written without asking the host whether
+        # any code is dead (a GPU would wait for that answer at every rollout step)
+        dead = (self.ema_count < self.dead_threshold)[:, None]
+        fresh = flat[torch.randint(flat.shape[0], (self.num_codes,), device=flat.device)]
+        self.codebook.copy_(torch.where(dead, fresh, self.codebook))
+        self.ema_sum.copy_(torch.where(dead, fresh, self.ema_sum))
+        self.ema_count.copy_(torch.where(dead[:, 0], torch.ones_like(self.ema_count), self.ema_count))
 
     @torch.no_grad()
-    def metrics(self, indices: Tensor) -> dict[str, float]:
-        """Perplexity exp(H) of the code usage in ``indices`` and the number of dead codes."""
+    def metrics(self, indices: Tensor) -> dict[str, Tensor]:
+        """Perplexity exp(H) of the code usage in ``indices`` and the number of dead codes (0-d tensors)."""
         p = torch.bincount(indices.flatten(), minlength=self.num_codes).float()
         p = p / p.sum()
         entropy = -(p * p.clamp_min(1e-12).log()).sum()
-        return {"perplexity": float(entropy.exp()),
-                "dead_codes": int((self.ema_count < self.dead_threshold).sum())}
+        return {"perplexity": entropy.exp(), "dead_codes": (self.ema_count < self.dead_threshold).sum().float()}
 
 
 class GaussianBottleneck(nn.Module):

@@ -215,13 +215,16 @@ class MuGenRunner:
                 continue
             t0 = self._clock()
             for _ in range(n):
-                for k, v in fn(self.buffer.sample(batch_size, length, keys[name], window)).items():
+                for k, v in fn(self.buffer.sample(batch_size, length, keys[name], window, check=False)).items():
                     sums.setdefault(k, []).append(v)
             if n:
                 self.update_times[name] = self._clock() - t0
         if "student" in sums:
             self.alg.update_student_average()
-        out = {k: sum(v) / len(v) for k, v in sums.items()}
+        self.alg.check_nonfinite()
+        # the updates' numbers stay on the device until here: one host read per iteration
+        means = torch.stack([torch.stack(v).float().mean() for v in sums.values()]).tolist() if sums else []
+        out = dict(zip(sums, means))
         out["skipped_updates"] = float(skipped)
         return out
 
@@ -265,7 +268,7 @@ class MuGenRunner:
         with eval_mode(self.alg.teacher):
             idx = self.alg.teacher(*self.alg.split_teacher(obs)).indices
         m = self.alg.codebook.metrics(idx)
-        return {"Codebook/perplexity": m["perplexity"], "Codebook/dead_codes": float(m["dead_codes"])}
+        return {"Codebook/perplexity": float(m["perplexity"]), "Codebook/dead_codes": float(m["dead_codes"])}
 
     def _record_history(self, it: int, scalars: dict[str, float]) -> None:
         self.history["iteration"].append(float(it))

@@ -94,7 +94,7 @@ def test_baseline_bottlenecks_train(algo):
     assert alg.codebook is None and alg.prior is None
     obs_s = torch.randn(8, 4, 6 * STUDENT_FRAME_DIM + STUDENT_GOAL_DIM)
     out = alg.update_student({"obs.teacher": torch.randn(8, 4, 2 * TEACHER_FRAME_DIM), "obs.student": obs_s})
-    assert torch.isfinite(torch.tensor(out["student"]))
+    assert torch.isfinite(torch.as_tensor(out["student"]))
 
 
 # ------------------------------------------------------------------ data and gradients
@@ -281,9 +281,15 @@ def test_nonfinite_loss_skips_then_raises():
     before = snapshot(alg.world_model)
     for _ in range(2):
         alg._step("world_model", alg.world_model.net[0].weight.sum() * float("nan"))
-    assert alg.nonfinite_skips["world_model"] == 2 and not changed(before, alg.world_model)
-    with pytest.raises(NonFiniteGradientError, match="world_model: 3 consecutive"):
+    assert alg.nonfinite_skips["world_model"] == 2 and not changed(before, alg.world_model)  # skipped
+    alg.check_nonfinite()  # 2 in a row: fine
+    alg._step("world_model", alg.world_model.net[0].weight.sum())  # a finite step resets the run
+    assert changed(before, alg.world_model)
+    for _ in range(3):
         alg._step("world_model", alg.world_model.net[0].weight.sum() * float("inf"))
+    assert alg.nonfinite_skips["world_model"] == 5
+    with pytest.raises(NonFiniteGradientError, match="world_model: 3 consecutive"):
+        alg.check_nonfinite()
 
 
 # ------------------------------------------------------------------ acting
@@ -363,7 +369,7 @@ def test_compiled_updates_match_eager(filled_runner):
         results[compiled] = losses, wm_grads, t_grads
     (eager, wm_e, t_e), (comp, wm_c, t_c) = results[False], results[True]
     for k in ("world_model", "wm_error_h1", "teacher", "teacher_rec", "teacher_latent", "teacher_smooth"):
-        assert comp[k] == pytest.approx(eager[k], rel=1e-4, abs=1e-6), k
+        assert float(comp[k]) == pytest.approx(float(eager[k]), rel=1e-4, abs=1e-6), k
     assert len(wm_e) == len(wm_c) and len(t_e) == len(t_c) > 0
     for a, b in zip(wm_e + t_e, wm_c + t_c):
         assert torch.allclose(a, b, rtol=1e-3, atol=1e-6 * a.abs().max().item() + 1e-9)

@@ -161,3 +161,30 @@ def test_tensorboard_tags(make_env, tmp_path):
                 "Schedule/stage", "Episode/sim_resets"}
     assert expected <= tags, expected - tags
     assert [e.value for e in acc.Scalars("Schedule/stage")] == [0.0, 1.0, 2.0]
+
+
+def test_updates_read_nothing_back_per_update(make_env, monkeypatch):
+    """GPU readiness: an iteration's updates read values back to the host (a device sync on a
+    GPU) a fixed number of times, however many updates and rollout steps it runs: none inside
+    the update loops or the rollouts through the world model."""
+    r = quiet(MuGenRunner(make_env(), tiny_train_config()))
+    r.learn(3)  # buffer filled, normalization and codebook initialized
+    reads = {"n": 0}
+    for name in ("item", "tolist", "numpy", "nonzero", "__bool__", "__float__", "__int__", "__index__"):
+        original = getattr(torch.Tensor, name)
+
+        def counted(self, *args, _original=original, **kwargs):
+            reads["n"] += 1
+            return _original(self, *args, **kwargs)
+
+        monkeypatch.setattr(torch.Tensor, name, counted)
+    a = r.cfg["algorithm"]
+    for stage in ("pretrain", "warmup", "distill"):
+        found = {}
+        for n, horizon in ((1, 4), (3, 8)):
+            a.update(num_wm_updates=n, num_teacher_updates=n, num_student_updates=n, num_prior_updates=n,
+                     wm_horizon=horizon, teacher_horizon=horizon, student_horizon=horizon)
+            reads["n"] = 0
+            r.update(stage)
+            found[n] = reads["n"]
+        assert found[1] == found[3], (stage, found)
