@@ -6,7 +6,8 @@ substeps, and the reference advances one frame. Episodes follow the paper's Alg.
 reference-state initialization at a random frame of a random segment of ``T_m = 120``
 frames (plus reset noise); when the segment runs out a new one is drawn and placed where
 the robot stands (heading and ground position); an episode ends when a non-foot link
-falls below ``h_0 = 0.2 m`` (terminated) or after ``T = 1500`` steps (truncated). Domain
+falls below ``h_0 = 0.2 m`` (terminated; below its reference's height minus 0.1 m where the
+reference itself takes the link that low, `fallen`) or after ``T = 1500`` steps (truncated). Domain
 randomization follows Tab. domain (`randomization.py`).
 
 Observations (a dict of groups, see `observations.py` for the layouts):
@@ -83,6 +84,10 @@ class EnvConfig:
     # the policy falls (`mugen_gym.motion.sampling`, BeyondMimic's adaptive sampling)
     adaptive_sampling: AdaptiveSampling = field(default_factory=AdaptiveSampling)
     termination_height: float = 0.2  # h_0
+    # a link counts as down below min(h_0, its reference's height - termination_margin): the
+    # paper's rule (Tab. hyper, h_0) wherever the reference keeps the link 0.3 m up, and no fall
+    # for a robot that follows a reference whose knee dips below h_0 (LAFAN1 does, to -0.11 m)
+    termination_margin: float = 0.1
     deviation: DeviationTermination = field(default_factory=DeviationTermination)
     teacher_history: int = 0  # #HT
     student_history: int = 5  # #HS
@@ -266,7 +271,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         body, jpos, _ = self._robot_state()
         ref = self._reference(self.ref_frame)
         err, terms, fell = self._measure(body, jpos, ref.body, ref.joint_pos, actions, self.last_action,
-                                         self.cfg.reward, self._non_foot, self.cfg.termination_height)
+                                         self.cfg.reward, self._non_foot, self.cfg.termination_height,
+                                         self.cfg.termination_margin)
         reward = torch.stack(list(terms.values())).sum(0)
         self.last_action.copy_(actions)
         deviated = _deviated(err, self.cfg.deviation) & ~fell
@@ -487,12 +493,18 @@ def _numpy_info(info: dict, mask: np.ndarray) -> dict:
 # ---------------------------------------------------------------- per-step tensor work
 # Pure functions of tensors, so that `EnvConfig.compile` can hand them to torch.compile.
 def _measure(body: BodyState, joint_pos: Tensor, ref: BodyState, ref_joint_pos: Tensor, action: Tensor,
-             last_action: Tensor, reward_cfg: RewardConfig, non_foot: Tensor, height: float):
-    """Tracking errors, the reward's terms and the fall test (a non-foot link below h_0) of s_{t+1}."""
+             last_action: Tensor, reward_cfg: RewardConfig, non_foot: Tensor, height: float, margin: float):
+    """Tracking errors, the reward's terms and the fall test of s_{t+1} (`fallen`)."""
     err = tracking_errors(body, joint_pos, ref, ref_joint_pos, reward_cfg.anchor_body)
     terms = reward_terms(err, action, last_action, reward_cfg)
-    fell = (body.pos[:, non_foot, 2] < height).any(-1)
-    return err, terms, fell
+    return err, terms, fallen(body, ref, non_foot, height, margin)
+
+
+def fallen(body: BodyState, ref: BodyState, non_foot: Tensor, height: float, margin: float) -> Tensor:
+    """(N,) a non-foot link is below min(h_0, its reference's height - margin) (paper Tab. hyper's
+    h_0 where the reference is well above it; a perfect tracker of any reference never falls)."""
+    limit = torch.clamp(ref.pos[:, non_foot, 2] - margin, max=height)
+    return (body.pos[:, non_foot, 2] < limit).any(-1)
 
 
 def _deviated(err: dict[str, Tensor], cfg: DeviationTermination) -> Tensor:

@@ -39,6 +39,10 @@ class RandomizationConfig:
     joint_pos_noise: Range = field(default_factory=lambda: Range(-0.05, 0.05))
     joint_vel_noise: Range = field(default_factory=lambda: Range(-0.5, 0.5))
     ang_vel_noise: Range = field(default_factory=lambda: Range(-0.5, 0.5))
+    # Tab. domain lists "Gravity obs (m/s^2)" +-0.05 (its description column is pasted from the
+    # dof-velocity row). Our projected gravity is a unit vector, as legged_gym's projected_gravity,
+    # whose noise_scales.gravity is this same 0.05; in m/s^2 it would be 0.005 here. We read the
+    # range as legged_gym's, on the unit vector: 0.05 is the 3-degree tilt noise of an IMU
     gravity_noise: Range = field(default_factory=lambda: Range(-0.05, 0.05))
 
     @classmethod

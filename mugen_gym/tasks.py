@@ -73,7 +73,8 @@ def _lafan1_motion(directory: str, spec: str) -> MotionClip:
         clip = load_lafan1_csv(os.path.join(directory, "walk1_subject1.csv"))
         start, stop = find_gait_cycle(clip, 800)
         repeats = -(-1590 // (stop - start))
-        looped = loop_gait_cycle(clip, start, stop, repeats, name="walk_straight")
+        # straightened: the raw cycle turns -0.057 rad per repetition (about 124 degrees over the clip)
+        looped = loop_gait_cycle(clip, start, stop, repeats, name="walk_straight", straight=True)
         return looped.slice(0, 1590) if looped.num_frames > 1590 else looped
     return load_segment(directory, spec)
 

@@ -111,7 +111,7 @@ class MuGen:
         p = cfg["policy"]
         kind = p["bottleneck"]
         bkw = {"vq": {"decay": p["ema_decay"], "commitment": self.a["beta_commit"],
-                      "dead_threshold": p["dead_threshold"]},
+                      "dead_threshold": p["dead_threshold"], "dead_fraction": p["dead_fraction"]},
                "vae": {"beta": p["vae_beta"]}, "none": {}}[kind]
         net = dict(emb_dim=p["emb_dim"], encoder_hidden=p["encoder_hidden"], decoder_hidden=p["decoder_hidden"],
                    code_dim=p["code_dim"], num_codes=p["num_codes"], activation=p["activation"])

@@ -84,3 +84,11 @@ class ReplayBuffer:
         t = (start[:, None] + torch.arange(length, device=self.device)) % self.capacity
         env = env[:, None].expand(-1, length)
         return {k: self.data[k][t, env] for k in (self.data if keys is None else keys)}
+
+    def sample_records(self, batch_size: int, length: int, keys: Iterable[str] | None = None,
+                       check: bool = True) -> dict[str, Tensor]:
+        """{key: (batch_size, length, ...)} of batch_size x length records drawn independently and
+        uniformly (with replacement) from all stored records: every record is equally likely,
+        those just before an episode's end too (which windows of `length` under-sample)."""
+        flat = self.sample(batch_size * length, 1, keys, check=check)
+        return {k: v.reshape(batch_size, length, *v.shape[2:]) for k, v in flat.items()}

@@ -89,7 +89,12 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "num_codes": 256,  # perplexity ~200 of 256 after 80 iterations on LAFAN1 walking
         "activation": "elu",
         "ema_decay": 0.99,  # facts.md VQ practice
-        "dead_threshold": 0.5,
+        # a code is dead (restarted at an encoder output) below this fraction of the uniform
+        # usage share; dead_threshold: the older absolute EMA count (0.5 with 128 rows per
+        # update and 256 codes is the uniform share itself: 235 of 256 codes of models/g1_walk
+        # were below it), kept for checkpoints trained with it
+        "dead_fraction": 0.03,
+        "dead_threshold": None,
         "vae_beta": 0.05,  # KL weight of the "vae" baseline (not given by the paper)
         # inputs of teacher, student and prior normalized by statistics fixed from the first data
         # (as the world model's, facts.md); the raw features mix metres, rad/s and 6-D rotations
@@ -142,6 +147,10 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "student_batch_size": 64,  # x 32 steps = 2048 samples per minibatch (~40 ms per update)
         "num_student_updates": 16,  # cheap: distill / post iterations are mostly env stepping
         "beta_align": 1.0,
+        # the student's l_S records per sample: "uniform", drawn one by one from the whole buffer
+        # (every stored record equally likely; Eq. 4 is per step), or "clips", l_S consecutive
+        # records of one episode (Alg. 2's clips); "clips" is needed for gamma < 1
+        "student_records": "uniform",
         # Polyak average of the student's weights, per iteration (MuGen.update_student_average);
         # the average is the deployed student. 0: off (the deployed student is the trained one)
         "student_average_decay": 0.0,
@@ -277,6 +286,11 @@ def validate_config(cfg: dict) -> dict:
         raise ConfigError(f"logger must be one of {', '.join(LOGGERS)}, got {cfg['logger']!r}")
     if a["optimizer"] not in ("adam", "radam"):
         raise ConfigError(f"algorithm.optimizer must be 'adam' or 'radam', got {a['optimizer']!r}")
+    if a["student_records"] not in ("uniform", "clips"):
+        raise ConfigError(f"algorithm.student_records must be 'uniform' or 'clips', got {a['student_records']!r}")
+    if a["student_records"] == "uniform" and a["gamma"] != 1.0:
+        raise ConfigError("algorithm.student_records 'uniform' drops the order of Eq. 4's steps: it needs "
+                          f"gamma = 1 (got {a['gamma']}); use 'clips'")
     if a["teacher_frame"] not in ("own", "target"):
         raise ConfigError(f"algorithm.teacher_frame must be 'own' or 'target', got {a['teacher_frame']!r}")
     from mugen_gym.env import EnvConfig

@@ -58,17 +58,23 @@ class VectorQuantizer(nn.Module):
     they are learned by EMA, not by the optimizer, and round-trip through ``state_dict``.
     The codebook moves only in training mode, when ``forward(update=True)`` and not
     ``frozen`` (the student and the distillation stage use it frozen, Sec. "Skill Embeddings").
-    It is k-means-initialized from the first such batch; codes whose EMA count falls below
-    ``dead_threshold`` are restarted at random current encoder outputs.
+    It is k-means-initialized from the first such batch; dead codes are restarted at random
+    current encoder outputs. A code is dead when its EMA count falls below ``dead_fraction``
+    of the uniform share (the EMA of rows per update / number of codes), so the rule does not
+    depend on the batch size; ``dead_threshold`` (an absolute count) is the older rule, which
+    checkpoints that were trained with it keep. ``restarts`` counts restarted codes.
     """
 
     def __init__(self, num_codes: int, code_dim: int, decay: float = 0.99, commitment: float = 0.05,
-                 dead_threshold: float = 0.5, eps: float = 1e-5, kmeans_iters: int = 10):
+                 dead_threshold: float | None = None, eps: float = 1e-5, kmeans_iters: int = 10,
+                 dead_fraction: float = 0.03):
         super().__init__()
         self.num_codes, self.code_dim = num_codes, code_dim
         self.in_dim = code_dim
         self.decay, self.commitment = decay, commitment
         self.dead_threshold, self.eps, self.kmeans_iters = dead_threshold, eps, kmeans_iters
+        self.dead_fraction = dead_fraction
+        self.register_buffer("restarts", torch.zeros((), dtype=torch.long), persistent=False)
         self.frozen = False
         codebook = torch.randn(num_codes, code_dim)
         self.register_buffer("codebook", codebook)
@@ -145,7 +151,8 @@ class VectorQuantizer(nn.Module):
         self.codebook.copy_(self.ema_sum / smoothed[:, None])
         # dead codes restart at random encoder outputs; written without asking the host whether
         # any code is dead (a GPU would wait for that answer at every rollout step)
-        dead = (self.ema_count < self.dead_threshold)[:, None]
+        dead = self.dead()[:, None]
+        self.restarts += dead.sum()
         fresh = flat[torch.randint(flat.shape[0], (self.num_codes,), device=flat.device)]
         self.codebook.copy_(torch.where(dead, fresh, self.codebook))
         self.ema_sum.copy_(torch.where(dead, fresh, self.ema_sum))
@@ -157,7 +164,13 @@ class VectorQuantizer(nn.Module):
         p = torch.bincount(indices.flatten(), minlength=self.num_codes).float()
         p = p / p.sum()
         entropy = -(p * p.clamp_min(1e-12).log()).sum()
-        return {"perplexity": entropy.exp(), "dead_codes": (self.ema_count < self.dead_threshold).sum().float()}
+        return {"perplexity": entropy.exp(), "dead_codes": self.dead().sum().float()}
+
+    def dead(self) -> Tensor:
+        """(K,) bool: codes used too little (see the class docstring)."""
+        if self.dead_threshold is not None:
+            return self.ema_count < self.dead_threshold
+        return self.ema_count < self.dead_fraction * self.ema_count.sum() / self.num_codes
 
 
 class GaussianBottleneck(nn.Module):

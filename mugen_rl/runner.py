@@ -121,6 +121,7 @@ class MuGenRunner:
         self.history: dict[str, list[float]] = {"iteration": [], **{k: [] for k in CURVES}}
         self.on_iteration: Callable[[dict], None] | None = None
         self.update_times: dict[str, float] = {}  # seconds per module in the last `update`
+        self._restarts_seen = 0
         self.sync_timing = False
         self._reset_env(self.cfg["seed"])
 
@@ -195,9 +196,14 @@ class MuGenRunner:
             n = min(a["init_samples"], max(1, len(self.buffer)))
             self.alg.initialize(self.buffer.sample(n, 2))
         recent = self.cfg["model_buffer_steps"]  # the world model and teacher learn from the newest steps
+        # Eq. 4 is a sum of per-step terms: with gamma = 1 its records need not be consecutive, and
+        # drawing them one by one gives every stored record, the last ones before a fall too, the
+        # same chance (windows of l_S reach a record k steps before its episode's end min(k + 1, l_S)
+        # times, and never one of an episode shorter than l_S)
+        student_length = 1 if a["student_records"] == "uniform" else a["student_horizon"]
         plan = {"world_model": (self.alg.update_world_model, a["wm_batch_size"], a["wm_horizon"] + 1, recent),
                 "teacher": (self.alg.update_teacher, a["teacher_batch_size"], a["teacher_horizon"], recent),
-                "student": (self.alg.update_student, a["student_batch_size"], a["student_horizon"], None),
+                "student": (self.alg.update_student, a["student_batch_size"], student_length, None),
                 "prior": (self.alg.update_prior, a["prior_batch_size"], 1, None)}
         keys = {"world_model": ["state.pos", "state.quat", "state.lin_vel", "state.ang_vel", "action"],
                 "teacher": ["state.pos", "state.quat", "state.lin_vel", "state.ang_vel", "ref.pos", "ref.quat",
@@ -215,7 +221,11 @@ class MuGenRunner:
                 continue
             t0 = self._clock()
             for _ in range(n):
-                for k, v in fn(self.buffer.sample(batch_size, length, keys[name], window, check=False)).items():
+                if name == "student" and a["student_records"] == "uniform":
+                    batch = self.buffer.sample_records(batch_size, a["student_horizon"], keys[name], check=False)
+                else:
+                    batch = self.buffer.sample(batch_size, length, keys[name], window, check=False)
+                for k, v in fn(batch).items():
                     sums.setdefault(k, []).append(v)
             if n:
                 self.update_times[name] = self._clock() - t0
@@ -257,6 +267,10 @@ class MuGenRunner:
         s["Schedule/teacher_fraction"] = teacher_frac
         s["Schedule/stage"] = float(STAGES.index(stage))
         s["Training/nonfinite_skips"] = float(sum(self.alg.nonfinite_skips.values()))
+        if self.alg.codebook is not None:  # codes restarted this iteration
+            total = int(self.alg.codebook.restarts)
+            s["Codebook/restarts"] = float(total - self._restarts_seen)
+            self._restarts_seen = total
         return s
 
     @torch.no_grad()

@@ -101,3 +101,19 @@ def test_recent_windows_lie_in_the_newest_steps():
     clips = buf.sample(200, 3, recent=5)["t"]
     assert clips[:, 0].min() >= 9 and clips[:, -1].max() <= 13
     assert set(clips[:, 0].tolist()) == {9.0, 10.0, 11.0}
+
+
+def test_record_sampling_gives_every_record_the_same_chance():
+    """The student's records (algorithm.student_records "uniform"): each stored record equally
+    likely, the last ones before an episode's end and short episodes' too; windows of 8
+    never reach an episode of 5 steps and reach an episode's last record in 1 of 8 windows."""
+    torch.manual_seed(0)
+    buf = ReplayBuffer(capacity=40, num_envs=1)
+    for t in range(40):  # episodes of 5, 30 and 5 steps
+        buf.add({"t": torch.tensor([float(t)])}, torch.tensor([t in (0, 5, 35)]))
+    counts = torch.bincount(buf.sample_records(4000, 8)["t"].long().flatten(), minlength=40).float()
+    expected = 4000 * 8 / 40
+    assert counts.min() > 0.85 * expected and counts.max() < 1.15 * expected
+    windows = torch.bincount(buf.sample(4000, 8)["t"].long().flatten(), minlength=40)
+    assert windows[:5].sum() == 0 and windows[35:].sum() == 0  # the short episodes: never
+    assert windows[34] < windows[20] / 4  # the long episode's last record: rarely

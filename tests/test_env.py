@@ -342,3 +342,40 @@ def test_single_env_needs_reset_after_the_episode_ends(tiny_library):
     env.reset(seed=1)
     env.step(np.zeros(23, np.float32))
     env.close()
+
+
+def test_fall_rule_follows_the_reference_near_the_ground():
+    """A link is down below min(h_0, reference height - margin): the paper's h_0 where the
+    reference keeps it high, the reference's own height (less 0.1 m) where it dips lower."""
+    from mugen_gym.env import fallen
+    from mugen_gym.kinematics import BodyState
+
+    def body(z):
+        pos = torch.zeros(len(z), 2, 3)
+        pos[:, 1, 2] = torch.tensor(z)
+        return BodyState(pos, torch.zeros(len(z), 2, 4), torch.zeros(len(z), 2, 3), torch.zeros(len(z), 2, 3))
+
+    non_foot = torch.tensor([1])
+    robot = body([0.15, 0.15, 0.19, 0.14, 0.04, 0.21])
+    ref = body([0.5, 0.15, 0.3, 0.25, 0.15, 0.5])
+    # h_0 (ref 0.3 m and up); the reference less 0.1 m below that: 0.15 for 0.25, 0.05 for 0.15
+    assert fallen(robot, ref, non_foot, 0.2, 0.1).tolist() == [True, False, True, True, True, False]
+
+
+@pytest.mark.shared
+def test_a_perfect_tracker_never_falls_on_lafan1(shared_dir, robot):
+    """Replaying every LAFAN1 clip of ../shared kinematically (the robot exactly on its
+    reference) reports no fall on any frame; the paper's plain h_0 rule would (knees of the
+    references go below 0.2 m)."""
+    from mugen_gym.env import fallen
+    from mugen_gym.motion.csv_io import load_lafan1_csv
+    from mugen_gym.motion.library import MotionLibrary
+
+    non_foot = torch.as_tensor(robot.non_foot_body_idx)
+    plain_rule_falls = 0
+    for csv in sorted((shared_dir / "motions" / "lafan1_g1").glob("*.csv")):
+        lib = MotionLibrary.from_clips([load_lafan1_csv(str(csv))], robot)
+        ref = lib.frames(torch.arange(int(lib.clip_length[0])))
+        assert not fallen(ref.body, ref.body, non_foot, 0.2, 0.1).any(), csv.name
+        plain_rule_falls += int((ref.body.pos[:, non_foot, 2] < 0.2).any(-1).sum())
+    assert plain_rule_falls > 1000  # 2707 frames of the locomotion set, by the issue's count

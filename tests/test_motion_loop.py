@@ -111,3 +111,38 @@ def test_walk_straight_from_real_clip():
     travel = np.linalg.norm(out.root_pos[-1, :2] - out.root_pos[0, :2])
     cycle = np.linalg.norm(clip.root_pos[stop, :2] - clip.root_pos[start, :2])
     assert travel > 8 * cycle  # distance accumulates over the 10 cycles
+
+
+def test_straight_loop_neither_turns_nor_drifts_sideways():
+    """A cycle that turns (0.3 rad/s) looped with straight=True keeps its start heading at
+    every seam and goes straight ahead: its end lies on the start heading's line."""
+    clip = synthetic(turn_rate=0.3, frames=100)
+    looped = loop_gait_cycle(clip, 10, 10 + PERIOD, 20, straight=True)
+    yaw = _yaw(looped.root_quat)
+    seams = yaw[::PERIOD]
+    assert np.allclose(seams, seams[0], atol=1e-9)  # same heading at every repetition's start
+    heading = np.array([np.cos(yaw[0]), np.sin(yaw[0])])
+    travel = looped.root_pos[::PERIOD, :2] - looped.root_pos[0, :2]
+    sideways = travel[:, 0] * heading[1] - travel[:, 1] * heading[0]
+    assert np.abs(sideways).max() < 1e-9 and travel[-1] @ heading > 20 * 0.9 * 1.2 * PERIOD / 30
+    plain = loop_gait_cycle(clip, 10, 10 + PERIOD, 20)
+    assert np.ptp(np.unwrap(_yaw(plain.root_quat))) > 5.0  # unstraightened it turns by 0.3 rad/s x 20 s
+    jumps, inside = seam_jumps(looped, PERIOD)
+    assert jumps.max() < 2 * inside  # still seamless
+    np.testing.assert_array_equal(looped.joint_pos, plain.joint_pos)
+
+
+@pytest.mark.shared
+def test_walk_straight_keeps_its_heading(shared_dir, robot):
+    """The task's hand-crafted walk_straight (paper Tab. dataset2): end heading within 2 degrees
+    of the start (unstraightened, the cycle's drift adds up to about 124 degrees)."""
+    from mugen_gym.tasks import _lafan1_motion
+
+    clip = _lafan1_motion(str(shared_dir / "motions" / "lafan1_g1"), "walk_straight")
+    yaw = np.unwrap(_yaw(clip.root_quat))
+    assert clip.num_frames == 1590
+    assert abs(yaw[-42:].mean() - yaw[:42].mean()) < np.radians(2)
+    heading = np.array([np.cos(yaw[0]), np.sin(yaw[0])])
+    travel = clip.root_pos[-1, :2] - clip.root_pos[0, :2]
+    assert abs(travel[0] * heading[1] - travel[1] * heading[0]) < 0.3  # metres sideways over 53 s
+    assert travel @ heading > 30.0

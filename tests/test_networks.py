@@ -73,7 +73,21 @@ def test_dead_code_restarted_from_encoder_outputs():
     assert vq.metrics(torch.zeros(1, dtype=torch.long))["dead_codes"] == 0
     vq(z)  # count 0.25 < 0.5: restarted at one of the batch vectors
     assert (vq.codebook[1] - z).norm(dim=-1).min() < 1e-6
-    assert vq.ema_count[1] == 1.0
+    assert vq.ema_count[1] == 1.0 and int(vq.restarts) == 1
+
+
+def test_dead_rule_is_relative_to_the_uniform_share():
+    """dead_fraction: dead below that fraction of (EMA rows per update) / codes, whatever the
+    batch size: the same usage pattern at 10x the rows marks the same codes; the absolute
+    dead_threshold of older checkpoints marks them by count alone."""
+    share = torch.tensor([0.55, 0.4, 0.04, 0.01])  # fractions of the rows each code gets
+    for rows in (8.0, 80.0):
+        vq = VectorQuantizer(4, 1, dead_fraction=0.1)  # uniform share 1/4: dead below 0.025 of the rows
+        vq.ema_count.copy_(share * rows)
+        assert vq.dead().tolist() == [False, False, False, True], rows
+        legacy = VectorQuantizer(4, 1, dead_threshold=0.5)
+        legacy.ema_count.copy_(share * rows)
+        assert legacy.dead().tolist() == ([False, False, True, True] if rows == 8 else [False] * 4)
 
 
 @pytest.mark.parametrize("how", ["freeze", "update_false", "eval"])
@@ -111,7 +125,7 @@ def test_kmeans_init_happens_once(monkeypatch):
 
 
 def test_perplexity_and_dead_count():
-    vq = VectorQuantizer(4, 2)
+    vq = VectorQuantizer(4, 2, dead_fraction=0.5)  # dead below 0.5 * 2.3 / 4 = 0.29
     vq.ema_count.copy_(torch.tensor([1.0, 0.1, 0.2, 1.0]))
     assert vq.metrics(torch.tensor([0, 0, 1, 1]))["perplexity"] == pytest.approx(2.0)
     assert vq.metrics(torch.tensor([3, 3, 3]))["perplexity"] == pytest.approx(1.0)

@@ -31,19 +31,46 @@ def _yaw_times(a: float, q: np.ndarray) -> np.ndarray:
     return np.stack([c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w], axis=-1)
 
 
+def straighten_cycle(clip: MotionClip, start: int, stop: int) -> MotionClip:
+    """`clip` with frames [start, stop] changed so that the cycle ends with the heading it starts
+    with and goes straight ahead: frame i's root is turned about frame start's root by
+    -f d_yaw and moved back by f times the sideways part of the cycle's displacement,
+    f = (i - start) / (stop - start), where d_yaw is the cycle's heading change and "sideways"
+    is across frame start's heading. Joint angles and root heights are untouched; the other
+    frames are copied unchanged."""
+    pos, quat = clip.root_pos.copy(), clip.root_quat.copy()
+    yaw = _yaw(quat)
+    d_yaw = yaw[stop] - yaw[start]
+    d_yaw = (d_yaw + np.pi) % (2 * np.pi) - np.pi
+    idx = np.arange(start, stop + 1)
+    f = (idx - start) / (stop - start)
+    origin = pos[start, :2].copy()
+    for i, fi in zip(idx, f):
+        pos[i, :2] = _rot2(-fi * d_yaw) @ (pos[i, :2] - origin) + origin
+        quat[i] = _yaw_times(-fi * d_yaw, quat[i:i + 1])[0]
+    heading = np.array([np.cos(yaw[start]), np.sin(yaw[start])])
+    shift = pos[stop, :2] - origin
+    sideways = shift - (shift @ heading) * heading
+    pos[idx, :2] -= f[:, None] * sideways
+    return MotionClip(clip.name, clip.fps, pos, quat, clip.joint_pos.copy())
+
+
 def loop_gait_cycle(clip: MotionClip, start: int, stop: int, repeats: int,
-                    name: str | None = None) -> MotionClip:
+                    name: str | None = None, straight: bool = False) -> MotionClip:
     """Repeat frames [start, stop) of `clip` `repeats` times, each moved to continue the last.
 
     Frame `stop` must exist: the cycle's displacement is the planar transform taking frame
     `start`'s root (xy, heading) to frame `stop`'s. The result has ``repeats * (stop - start)``
-    frames; the name defaults to ``clip[start:stop]xrepeats``.
+    frames; the name defaults to ``clip[start:stop]xrepeats``. `straight`: the cycle is first
+    `straighten_cycle`d, so the loop neither turns nor drifts sideways.
     """
     if not 0 <= start < stop < clip.num_frames:
         raise ValueError(f"{clip.name}: cycle [{start}:{stop}] needs 0 <= start < stop < "
                          f"{clip.num_frames} (frame stop closes the cycle)")
     if repeats < 1:
         raise ValueError(f"repeats must be at least 1, got {repeats}")
+    if straight:
+        clip = straighten_cycle(clip, start, stop)
     yaw = _yaw(clip.root_quat)
     d_yaw = yaw[stop] - yaw[start]
     # One cycle C(p) = R(d_yaw) p + c maps frame start's root xy onto frame stop's.
