@@ -258,7 +258,11 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         """One control step for all envs on tensors: (obs dict, reward, terminated, truncated, info)."""
         if actions.shape != (self.num_envs, self.num_actions):
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
-        actions = torch.nan_to_num(actions, nan=0.0).clamp(-self.cfg.action_clip, self.cfg.action_clip)
+        # a non-finite action is never sent to the simulator: that env holds its default pose
+        # this step, and it is reported per env (info["nonfinite_action"], Episode/nonfinite_actions)
+        nonfinite = ~torch.isfinite(actions).all(-1)
+        actions = torch.where(nonfinite[:, None], torch.zeros_like(actions), actions)
+        actions = actions.clamp(-self.cfg.action_clip, self.cfg.action_clip)
         targets = self.default_joint_pos + self.action_scale * actions
         ctrl = np.zeros((self.num_envs, self.sim.nu))
         ctrl[:, self.robot.actuator_ids] = targets.cpu().numpy()
@@ -291,10 +295,10 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._accumulate({"reward": reward, "mjre": err["joint_rot"], "mve": err["root_vel"],
                           **{f"reward/{k}": v for k, v in terms.items()}}, blown)
         info = {"mjre": err["joint_rot"], "mve": err["root_vel"], "errors": err, "sim_reset": blown,
-                "time_outs": truncated}
+                "time_outs": truncated, "nonfinite_action": nonfinite}
         causes = {"fell": fell & ~blown, "deviation": deviated & ~blown, "sim_reset": blown,
                   "time_out": truncated & ~blown}
-        info["log"] = self._episode_log(done, terminated, deviated, causes)
+        info["log"] = self._episode_log(done, terminated, deviated, {**causes, "nonfinite_action": nonfinite})
 
         # segments that ran out continue with a new one where the robot stands (paper Alg. 1)
         if self.cfg.segment_length is not None:
@@ -458,8 +462,9 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         reward, MJRE and MVE, and of each reward term (``Episode_Reward/<term>``)."""
         blown = causes["sim_reset"]
         self.sim_resets_total += int(blown.sum())
-        log = {"Episode/sim_resets": float(blown.sum()), "Episode/sim_resets_total": float(self.sim_resets_total)}
-        log.update({f"Episode_Termination/{k}": float(v.sum()) for k, v in causes.items()})
+        log = {"Episode/sim_resets": float(blown.sum()), "Episode/sim_resets_total": float(self.sim_resets_total),
+               "Episode/nonfinite_actions": float(causes["nonfinite_action"].sum())}
+        log.update({f"Episode_Termination/{k}": float(v.sum()) for k, v in causes.items() if k != "nonfinite_action"})
         if self.sampler is not None:
             log["Episode/sampling_entropy"] = self.sampler.entropy()
         if done.any():

@@ -331,6 +331,7 @@ class ClipResult:
     joint_mae: list[float] = field(default_factory=list)  # (23,) over successful envs' steps
     code_counts: list[int] | None = None  # (K,) codes chosen by envs still standing (VQ only)
     alive_fraction: float = math.nan  # mean fraction of the clip's steps the envs stayed up
+    nonfinite_envs: int = 0  # envs failed because the policy gave a non-finite action
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -408,6 +409,7 @@ def _rollout(env, policy: LoadedPolicy, names: list[str], frames: list[int], num
     joint_err = torch.zeros(n, nj, dtype=torch.float64)
     codes = torch.zeros(len(names), k, dtype=torch.long) if k else None
     alive_steps = torch.zeros(n, dtype=torch.float64)
+    nonfinite = torch.zeros(n, dtype=torch.bool)  # envs failed by a non-finite action of the policy
     env_steps = steps[clip_of]
     label = names[0] if len(names) == 1 else f"{names[0]} +{len(names) - 1} clips"
     for t in range(int(steps.max())):
@@ -417,7 +419,8 @@ def _rollout(env, policy: LoadedPolicy, names: list[str], frames: list[int], num
             up = alive & running
             codes.index_put_((clip_of[up], idx[up]), torch.ones(int(up.sum()), dtype=torch.long), accumulate=True)
         _, _, terminated, _, info = env.step_tensors(action)
-        alive &= ~((terminated | info["sim_reset"]) & running)
+        nonfinite |= info["nonfinite_action"] & running & alive
+        alive &= ~((terminated | info["sim_reset"] | info["nonfinite_action"]) & running)
         w = running.double()
         alive_steps += (alive & running).double()
         mjre += info["mjre"].double() * w
@@ -440,7 +443,7 @@ def _rollout(env, policy: LoadedPolicy, names: list[str], frames: list[int], num
         jm = (joint_err[e][ok] / total).mean(0) if ok.any() else torch.full((nj,), math.nan)
         out.append(ClipResult(name, frames[c], s["SR"], s["MJRE"], s["MVE"], num_envs, s["num_success"], jm.tolist(),
                               codes[c].tolist() if codes is not None else None,
-                              float(alive_steps[e].mean()) / total))
+                              float(alive_steps[e].mean()) / total, int(nonfinite[e].sum())))
     return out
 
 
@@ -448,7 +451,8 @@ def set_report(results: list[ClipResult], source: str) -> dict:
     """The JSON object of one set: aggregate numbers and its clips."""
     clips = [r.to_dict() for r in results]
     alive = sum(c["alive_fraction"] * c["num_envs"] for c in clips) / sum(c["num_envs"] for c in clips)
-    return {**aggregate(clips), "alive_fraction": alive, "source": source, "clips": clips}
+    return {**aggregate(clips), "alive_fraction": alive, "nonfinite_envs": sum(c["nonfinite_envs"] for c in clips),
+            "source": source, "clips": clips}
 
 
 def evaluate(policy: LoadedPolicy, sets: dict[str, tuple], num_envs: int = DEFAULT_NUM_ENVS, seed: int = 0,

@@ -19,7 +19,6 @@ import copy
 import math
 import os
 import random
-import tempfile
 import time
 from typing import Callable
 
@@ -27,6 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from mugen_gym.files import atomic_path
 from mugen_gym.kinematics import BodyState
 from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
 from mugen_gym.robot import JOINT_NAMES
@@ -316,21 +316,9 @@ class MuGenRunner:
             "joint_names": list(JOINT_NAMES),
             "history": {k: list(v) for k, v in self.history.items()},
         }
-        folder = os.path.dirname(os.path.abspath(path))
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp_", suffix=".pt")
-        try:
-            _chmod_default(tmp)
-            with os.fdopen(fd, "wb") as f:
-                torch.save(ckpt, f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        self.plot_curves(os.path.join(folder, "curves.png"))
+        with atomic_path(path) as tmp:
+            torch.save(ckpt, tmp)
+        self.plot_curves(os.path.join(os.path.dirname(os.path.abspath(path)), "curves.png"))
 
     def load(self, path: str, load_optimizer: bool = True) -> dict:
         """Restore a checkpoint (networks, codebook, normalization, optimizers, iteration,
@@ -433,24 +421,11 @@ def plot_history(history: dict[str, list[float]], path: str, panels=None) -> Non
             ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp_", suffix=".png")
-    os.close(fd)
     try:
-        _chmod_default(tmp)
-        fig.savefig(tmp, dpi=80)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=80, format="png")
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def _chmod_default(path: str) -> None:
-    """mkstemp makes 0600 files; give the final file the usual 0666 & ~umask mode."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
 
 
 def _rng_state() -> dict:

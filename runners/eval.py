@@ -119,6 +119,10 @@ def run(args: argparse.Namespace) -> int:
         report = evaluate(policy, sets, args.num_envs, args.seed, args.max_frames, not args.no_randomization,
                           on_step, args.max_batch_envs)
     console.print(rich_table(report))
+    for key in sets:
+        if report[key]["nonfinite_envs"]:
+            print(f"{PROG}: warning: the policy gave non-finite (NaN / inf) actions in {report[key]['nonfinite_envs']} "
+                  f"envs of the {key} set; they count as failed", file=sys.stderr)
     if args.json:
         write_json(report, args.json)
         print(f"{PROG}: wrote {args.json}")

@@ -39,13 +39,13 @@ import json
 import logging
 import os
 import sys
-import tempfile
 import warnings
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
+from mugen_gym.files import atomic_path
 from runners.common import UserError, run_cli
 
 PROG = "mugen-export"
@@ -192,6 +192,10 @@ def export_onnx(checkpoint: str, out: str, opset: int = 18) -> dict:
     loaded = load_policy(checkpoint, "student")
     meta = policy_metadata(loaded)
     module = export_module(loaded)
+    bad = [name for name, t in module.state_dict().items() if t.is_floating_point() and not torch.isfinite(t).all()]
+    if bad:
+        raise UserError(f"{checkpoint}: the policy has non-finite weights ({', '.join(bad[:3])}"
+                        f"{', ...' if len(bad) > 3 else ''}); refusing to export it")
     hs = loaded.student_history
     b = 2
     args = (torch.zeros(b, 52), torch.zeros(b, 55), torch.zeros(b, hs, 52))
@@ -210,15 +214,13 @@ def export_onnx(checkpoint: str, out: str, opset: int = 18) -> dict:
         entry = model.metadata_props.add()
         entry.key, entry.value = key, json.dumps(value)
     model.producer_name = "mugen-export"
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp_", suffix=".onnx")
-    os.close(fd)
-    try:
+    produced = next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), None)
+    if produced != opset:
+        raise UserError(f"--opset {opset}: torch's ONNX exporter produced opset {produced}; "
+                        f"choose an opset it converts to (18 works)")
+    with atomic_path(out) as tmp:
         onnx.save(model, tmp)
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    with open(sidecar_path(out), "w") as f:
+    with atomic_path(sidecar_path(out)) as tmp, open(tmp, "w") as f:
         json.dump(meta, f, indent=2)
     return meta
 

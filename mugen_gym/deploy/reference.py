@@ -10,10 +10,11 @@ the student's goal (`mugen_gym.observations.student_goal`) from it in numpy.
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 
 import numpy as np
+
+from mugen_gym.files import atomic_path
 
 REFERENCE_FORMAT = "mugen-reference-1"
 _ARRAYS = ("joint_pos", "joint_vel", "root_pos", "root_quat", "root_lin_vel", "root_ang_vel")
@@ -95,14 +96,9 @@ class Reference:
 
     def save(self, path: str | os.PathLike) -> None:
         """Write atomically (temp file + rename)."""
-        path = os.fspath(path)
-        folder = os.path.dirname(os.path.abspath(path))
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".npz.tmp")
-        with os.fdopen(fd, "wb") as f:
+        with atomic_path(os.fspath(path)) as tmp, open(tmp, "wb") as f:
             np.savez(f, format=np.array(REFERENCE_FORMAT), name=np.array(self.name), fps=np.array(self.fps),
                      joint_names=np.array(self.joint_names), **{k: getattr(self, k) for k in _ARRAYS})
-        os.replace(tmp, path)
 
 
 def is_reference_file(path: str | os.PathLike) -> bool:

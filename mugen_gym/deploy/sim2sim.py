@@ -337,8 +337,11 @@ class Sim2Sim:
                 action, history, code = p(frame, ref.goal(k + 1, p.default_joint_pos), history)
                 if code is not None:
                     codes.append(code)
+                if not np.isfinite(action).all():
+                    raise DeployError(f"the policy gave a non-finite action at control tick {tick} "
+                                      f"(tracking step {k}): {self.model_path} was not stepped with it")
                 clip = float(p.meta["action_clip"])
-                q_target = p.default_joint_pos + p.action_scale * np.clip(np.nan_to_num(action), -clip, clip)
+                q_target = p.default_joint_pos + p.action_scale * np.clip(action, -clip, clip)
                 band = None
             for _ in range(cfg.decimation):
                 self._pd_step(q_target, band)

@@ -47,12 +47,12 @@ import dataclasses
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
+from mugen_gym.files import atomic_path
 from mugen_gym.motion.library import default_cache_dir
 from mugen_gym.motion.clip import MotionClip
 from mugen_gym.robot import FOOT_BODIES, JOINT_NAMES, Robot
@@ -735,16 +735,8 @@ def builtin_clips(robot: Robot | None = None, cache_dir: str | os.PathLike | Non
         arrays[f"{i}_root_pos"] = c.root_pos
         arrays[f"{i}_root_quat"] = c.root_quat
         arrays[f"{i}_joint_pos"] = c.joint_pos
-    os.makedirs(cache_dir, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=cache_dir, prefix=".builtin_", suffix=".npz.tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)
     # built from the stored arrays exactly as a cache hit builds them, so both are equal
     return [MotionClip(c.name, FPS, arrays[f"{i}_root_pos"], arrays[f"{i}_root_quat"], arrays[f"{i}_joint_pos"])
             for i, c in enumerate(clips)]

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +24,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from mugen_gym.files import atomic_path
 from mugen_gym.kinematics import BodyState, ForwardKinematics
 from mugen_gym.motion.clip import MotionClip, MotionFormatError
 from mugen_gym.robot import JOINT_NAMES, Robot
@@ -119,15 +119,11 @@ class MotionLibrary:
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the library as ``.npz`` atomically (temp file + rename)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         payload = {k: getattr(self, k).cpu().numpy() for k in _ARRAYS}
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-        with os.fdopen(fd, "wb") as f:
+        with atomic_path(os.fspath(path)) as tmp, open(tmp, "wb") as f:
             np.savez(f, format=np.array(_FORMAT_VERSION), names=np.array(self.names),
                      clip_length=self.clip_length.cpu().numpy(), fps=np.array(self.fps),
                      joint_names=np.array(JOINT_NAMES), **payload)
-        os.replace(tmp, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike, device="cpu") -> "MotionLibrary":
