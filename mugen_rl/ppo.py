@@ -1,7 +1,7 @@
 """The model-free baseline (``algo: ppo``): rsl-rl-lib's own `OnPolicyRunner` and `PPO`.
 
-Nothing of rsl-rl is forked or overridden: `make_runner` builds an
-``rsl_rl.runners.OnPolicyRunner`` on the same env as MuGen (`mugen_gym.rsl_rl_env.RslRlVecEnv`,
+Nothing of rsl-rl is forked; one method is overridden: `make_runner` builds an
+``rsl_rl.runners.OnPolicyRunner`` whose ``save`` writes atomically, on the same env as MuGen (`mugen_gym.rsl_rl_env.RslRlVecEnv`,
 its reward is the env's tracking reward) from the config's ``ppo`` section
 (`mugen_rl.config.rsl_rl_runner_config`): the actor reads the ``student`` observation (what a
 robot has), the critic the privileged ``teacher`` one.
@@ -27,6 +27,7 @@ import os
 
 import torch
 
+from mugen_gym.files import atomic_path
 from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
 from mugen_gym.robot import JOINT_NAMES
 from mugen_rl.config import deep_merge, default_config, rsl_rl_runner_config, validate_config
@@ -46,12 +47,29 @@ PANELS = [("mean episode reward (tracking reward)", ["reward"], False),
 
 
 def make_runner(env, cfg: dict, log_dir: str | None = None, device: str = "cpu"):
-    """rsl-rl's `OnPolicyRunner` on `env` for a resolved ``algo: ppo`` config."""
-    from rsl_rl.runners import OnPolicyRunner
-
-    runner = OnPolicyRunner(env, rsl_rl_runner_config(cfg), log_dir=log_dir, device=device)
+    """rsl-rl's `OnPolicyRunner` on `env` for a resolved ``algo: ppo`` config, whose checkpoints
+    are written atomically (`atomic_runner_class`)."""
+    runner = atomic_runner_class()(env, rsl_rl_runner_config(cfg), log_dir=log_dir, device=device)
     runner.add_git_repo_to_log(project_repository())  # rsl-rl writes git/<repo>.diff for each
     return runner
+
+
+def atomic_runner_class():
+    """rsl-rl's `OnPolicyRunner` with one change: ``save`` writes a temporary file and renames it
+    (`mugen_gym.files.atomic_path`), so a crash mid-save leaves the previous checkpoint, not a
+    truncated one; the dict saved and the upload to W&B are rsl-rl's."""
+    from rsl_rl.runners import OnPolicyRunner
+
+    class AtomicOnPolicyRunner(OnPolicyRunner):
+        def save(self, path: str, infos: dict | None = None) -> None:
+            saved = self.alg.save()
+            saved["iter"] = self.current_learning_iteration
+            saved["infos"] = infos
+            with atomic_path(path) as tmp:
+                torch.save(saved, tmp)
+            self.logger.save_model(path, self.current_learning_iteration)
+
+    return AtomicOnPolicyRunner
 
 
 def completed_iterations(ckpt: dict) -> int:

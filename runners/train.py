@@ -32,6 +32,7 @@ import json
 import os
 import random
 import re
+import signal
 import sys
 
 import numpy as np
@@ -74,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     from mugen_rl.config import ConfigError
     from mugen_rl.runner import CheckpointError
 
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # a scheduler's kill saves the last iteration, as Ctrl-C
     try:
         return run(args)
     except (UserError, ConfigError, CheckpointError, UnknownTaskError, MotionFormatError, FileNotFoundError) as e:
@@ -83,13 +85,24 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("mugen-train: interrupted (the last completed iteration was checkpointed)", file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def run(args: argparse.Namespace) -> int:
+    from mugen_gym.files import clean_stale_temps
     from mugen_gym.tasks import get_task
     from mugen_rl.config import deep_merge, default_config, resolve_config, validate_config
 
     get_task(args.task)  # unknown task: a clear error before anything else
+    if args.run_name is not None and (not args.run_name or any(c in args.run_name for c in "/\\")
+                                      or args.run_name.startswith(".")):
+        raise UserError(f"--run-name must be a plain folder-name suffix (no '/', '\\', leading '.'), "
+                        f"got {args.run_name!r}")
     for flag, n in (("--teacher-history", args.teacher_history), ("--student-history", args.student_history)):
         if n is not None and n < 0:
             raise UserError(f"{flag} must be >= 0, got {n}")
@@ -132,6 +145,8 @@ def run(args: argparse.Namespace) -> int:
     env = make_env(cfg)  # before the run dir: a missing motion set leaves nothing behind
     try:
         run_dir = run_dir or make_run_dir(args.log_dir, args.task, cfg["run_name"])
+        for stale in clean_stale_temps(run_dir):  # a killed run's half-written files
+            print(f"mugen-train: removed {stale} (left by an interrupted write)", flush=True)
         with open(os.path.join(run_dir, "config.json"), "w") as f:
             json.dump(cfg, f, indent=2)
         print(f"mugen-train: task {args.task}, algo {cfg['algo']}, run dir {run_dir}", flush=True)
@@ -203,8 +218,12 @@ def train_ppo(env, cfg: dict, run_dir: str, resume_path: str | None) -> int:
         with wandb_dir(run_dir):  # rsl-rl starts its W&B run inside learn()
             runner.learn(remaining)
     except KeyboardInterrupt:
-        print("mugen-train: interrupted; rsl-rl's last periodic checkpoint (every save_interval iterations) is "
-              "the newest", file=sys.stderr)
+        last = runner.current_learning_iteration
+        if last is not None and last >= done:  # it finished iterations in this session: keep them
+            runner.save(os.path.join(run_dir, f"model_{last}.pt"))
+            print(f"mugen-train: interrupted; saved model_{last}.pt ({last + 1} iterations)", file=sys.stderr)
+        else:
+            print("mugen-train: interrupted before an iteration finished; nothing new to save", file=sys.stderr)
         return 130
     finally:
         ppo.close_writer(runner)
@@ -251,11 +270,17 @@ def find_latest_checkpoint(log_root: str, task: str) -> str:
     """The newest checkpoint (highest iteration) of the newest run (by name: timestamps) with one."""
     task_dir = os.path.join(log_root, task)
     runs = sorted(d for d in glob.glob(os.path.join(task_dir, "*")) if os.path.isdir(d))
+    from mugen_rl.runner import CheckpointError, read_checkpoint_file
+
     for run in reversed(runs):
         ckpts = [c for c in glob.glob(os.path.join(run, "model_*.pt")) if _checkpoint_iteration(c) >= 0]
-        if ckpts:
-            return max(ckpts, key=_checkpoint_iteration)
-    raise UserError(f"--resume latest: no checkpoint of task {task!r} under {task_dir}")
+        for ckpt in sorted(ckpts, key=_checkpoint_iteration, reverse=True):
+            try:
+                read_checkpoint_file(ckpt)
+                return ckpt
+            except CheckpointError as e:  # truncated by a crash before atomic saves, or corrupted
+                print(f"mugen-train: warning: skipping unreadable {e}", file=sys.stderr)
+    raise UserError(f"--resume latest: no readable checkpoint of task {task!r} under {task_dir}")
 
 
 def seed_everything(seed: int) -> None:

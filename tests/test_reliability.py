@@ -109,3 +109,105 @@ def test_atomic_path_leaves_the_old_file_or_none(tmp_path):
     stale.write_bytes(b"x")
     os.utime(stale, (0, 0))
     assert clean_stale_temps(str(tmp_path)) == [str(stale)] and not stale.exists()
+
+
+# ---------------------------------------------------------------------- interrupted and crashed runs
+@pytest.fixture
+def tiny_cli(tmp_path, tiny_library):
+    from conftest import tiny_train_config
+    from test_baselines import TINY_PPO
+
+    lib = tmp_path / "tiny_lib.npz"
+    tiny_library.save(lib)
+    cfg = tmp_path / "tiny.json"
+    cfg.write_text(json.dumps({**tiny_train_config(), "ppo": TINY_PPO}))
+    logs = tmp_path / "runs"
+    return ["--task", "g1_walk", "--motion-lib", str(lib), "--config", str(cfg), "--num-envs", "4",
+            "--log-dir", str(logs)], logs
+
+
+def _interrupt_after(monkeypatch, algo, iterations):
+    """Raise KeyboardInterrupt (as a SIGTERM does, through train's handler) once `iterations`
+    iterations finished: between iterations, like a kill at a random moment of a long run."""
+    import signal
+
+    if algo == "ppo":
+        from mugen_rl import ppo
+
+        original = ppo.make_runner
+
+        def make(*a, **k):
+            runner = original(*a, **k)
+            runner.iteration_callbacks.append(
+                lambda r, it, *_: os.kill(os.getpid(), signal.SIGTERM) if it + 1 >= iterations else None)
+            return runner
+
+        monkeypatch.setattr(ppo, "make_runner", make)
+    else:
+        from mugen_rl.runner import MuGenRunner
+
+        original = MuGenRunner.learn
+
+        def learn(self, n):
+            self.on_iteration = lambda s: os.kill(os.getpid(), signal.SIGTERM) if s["it"] + 1 >= iterations else None
+            return original(self, n)
+
+        monkeypatch.setattr(MuGenRunner, "learn", learn)
+
+
+@pytest.mark.parametrize("algo", ["mugen", "ppo"])
+def test_killed_run_resumes_at_the_next_iteration(tiny_cli, algo, monkeypatch, capsys):
+    from runners.train import main
+
+    args, logs = tiny_cli
+    with monkeypatch.context() as m:
+        _interrupt_after(m, algo, 2)
+        assert main([*args, "--algo", algo, "--max-iterations", "5"]) == 130
+    (run,) = logs.glob("g1_walk/*")
+    saved = "model_2.pt" if algo == "mugen" else "model_1.pt"  # rsl-rl names by the last index
+    assert (run / saved).is_file(), os.listdir(run)
+    assert main([*args, "--algo", algo, "--max-iterations", "3", "--resume", "latest"]) == 0
+    out = capsys.readouterr().out
+    assert ("at iteration 2" in out) if algo == "mugen" else ("after 2 iterations" in out)
+    last = torch.load(run / ("model_3.pt" if algo == "mugen" else "model_2.pt"), weights_only=True)
+    assert last["iter"] == (3 if algo == "mugen" else 2)
+
+
+@pytest.mark.parametrize("algo", ["mugen", "ppo"])
+def test_crash_inside_a_checkpoint_write_keeps_a_resumable_run(tiny_cli, algo, monkeypatch, capsys):
+    """A crash while a checkpoint is written leaves no partial file: the previous checkpoints
+    stay readable and --resume latest continues from the newest of them. A truncated file (an
+    older writer's) is skipped with a warning."""
+    from runners.train import main
+
+    args, logs = tiny_cli
+    assert main([*args, "--algo", algo, "--max-iterations", "2"]) == 0
+    (run,) = logs.glob("g1_walk/*")
+    before = sorted(p.name for p in run.glob("model_*.pt"))
+    real_save = torch.save
+
+    def crashing_save(obj, f, *a, **k):
+        with open(f, "wb") as out:
+            out.write(b"half a checkpoint")
+        raise OSError("No space left on device")
+
+    with monkeypatch.context() as m:
+        m.setattr(torch, "save", crashing_save)
+        with pytest.raises(OSError):
+            main([*args, "--algo", algo, "--max-iterations", "3", "--resume", "latest"])
+    assert sorted(p.name for p in run.glob("model_*.pt")) == before  # nothing half-written
+    assert not list(run.glob(".tmp_*"))
+    (run / "model_9.pt").write_bytes(b"truncated by an old crash")
+    assert real_save is torch.save
+    capsys.readouterr()
+    assert main([*args, "--algo", algo, "--max-iterations", "3", "--resume", "latest"]) == 0
+    captured = capsys.readouterr()
+    assert "skipping unreadable" in captured.err and "model_9.pt" in captured.err
+
+
+def test_run_name_cannot_leave_the_log_dir(tiny_cli, capsys):
+    from runners.train import main
+
+    args, logs = tiny_cli
+    assert main([*args, "--run-name", "../outside", "--max-iterations", "1"]) == 2
+    assert "--run-name" in capsys.readouterr().err and not logs.exists()
