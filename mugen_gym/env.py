@@ -108,10 +108,34 @@ class EnvConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "EnvConfig":
-        """Build from a plain (e.g. JSON) dict of overrides; an unknown key is an error naming it."""
+        """Build from a plain (e.g. JSON) dict of overrides; an unknown key or a value out of range
+        is an error naming it."""
         cfg = cls()
         _apply_overrides(cfg, d or {}, "EnvConfig")
+        cfg.validate()
         return cfg
+
+    def validate(self) -> None:
+        """`ValueError` naming the first field whose value cannot work."""
+        def need(ok: bool, field: str, what: str):
+            if not ok:
+                raise ValueError(f"EnvConfig.{field} must be {what}, got {getattr(self, field)!r}")
+
+        def is_int(v) -> bool:
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        need(is_int(self.substeps) and self.substeps >= 1, "substeps", "an integer >= 1")
+        need(is_int(self.max_episode_length) and self.max_episode_length >= 1, "max_episode_length", "an integer >= 1")
+        need(self.segment_length is None or (is_int(self.segment_length) and self.segment_length >= 2),
+             "segment_length", "None or an integer >= 2")
+        need(is_int(self.teacher_history) and self.teacher_history >= 0, "teacher_history", "an integer >= 0")
+        need(is_int(self.student_history) and self.student_history >= 0, "student_history", "an integer >= 0")
+        for field in ("control_dt", "action_clip"):
+            need(isinstance(getattr(self, field), (int, float)) and getattr(self, field) > 0, field, "a number > 0")
+        for field in ("termination_height", "termination_margin"):
+            v = getattr(self, field)
+            need(isinstance(v, (int, float)) and v == v, field, "a number")
+        need(self.nthread is None or (is_int(self.nthread) and self.nthread >= 1), "nthread", "None or an integer >= 1")
 
 
 def _apply_overrides(obj, overrides: dict, path: str) -> None:
@@ -139,6 +163,9 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         from mugen_gym.tasks import get_task
 
         self.cfg = cfg if isinstance(cfg, EnvConfig) else EnvConfig.from_dict(cfg)
+        self.cfg.validate()
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         self.num_envs = num_envs
         self.device = torch.device(device)
         self.render_mode = render_mode

@@ -235,8 +235,25 @@ def deep_merge(base: dict, override: dict | None, path: str = "") -> dict:
                 raise ConfigError(f"config key {where!r} must be a dict, got {type(v).__name__}")
             out[k] = deep_merge(base[k], v, where + ".")
         else:
+            _check_type(where, base[k], v)
             out[k] = copy.deepcopy(v)
     return out
+
+
+def _check_type(where: str, default, value) -> None:
+    """A value of the default's type (an int where a float is expected too); None only where the
+    default is None or in the env section, whose optional fields `EnvConfig.validate` checks."""
+    if default is None or (value is None and where.startswith("env.")):
+        return
+    if isinstance(default, bool) or isinstance(value, bool):
+        ok = isinstance(default, bool) and isinstance(value, bool)
+    elif isinstance(default, float):
+        ok = isinstance(value, (int, float))
+    else:
+        ok = isinstance(value, type(default))
+    if not ok:
+        raise ConfigError(f"config key {where!r} must be a {type(default).__name__} like its default "
+                          f"{default!r}, got {value!r}")
 
 
 def resolve_config(task: str | None = None, *overrides: dict | None) -> dict:
@@ -255,7 +272,17 @@ def resolve_config(task: str | None = None, *overrides: dict | None) -> dict:
 
 
 def validate_config(cfg: dict) -> dict:
-    """Checks values and fills derived ones (the bottleneck from ``algo``); returns cfg."""
+    """Checks values and fills derived ones (the bottleneck from ``algo``); returns cfg. Any
+    value that does not fit is a `ConfigError`, never another exception."""
+    try:
+        return _validate(cfg)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError, KeyError, IndexError, AttributeError) as e:
+        raise ConfigError(f"invalid config ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
+
+
+def _validate(cfg: dict) -> dict:
     if cfg["algo"] not in KNOWN_ALGOS:
         raise ConfigError(f"unknown algo {cfg['algo']!r}; known: {', '.join(KNOWN_ALGOS)}")
     if cfg["algo"] in ALGO_BOTTLENECK:
@@ -299,6 +326,12 @@ def validate_config(cfg: dict) -> dict:
         EnvConfig.from_dict(cfg["env"])
     except KeyError as e:
         raise ConfigError(f"env: {e.args[0]}") from None
+    except ValueError as e:
+        raise ConfigError(f"env: {e}") from None
+    if not isinstance(cfg["seed"], int) or not 0 <= cfg["seed"] < 2 ** 32:
+        raise ConfigError(f"seed must be an integer in [0, 2^32) (numpy's seeds), got {cfg['seed']!r}")
+    if not isinstance(cfg["max_iterations"], int) or cfg["max_iterations"] < 1:
+        raise ConfigError(f"max_iterations must be a positive integer, got {cfg['max_iterations']!r}")
     return cfg
 
 

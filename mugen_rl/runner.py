@@ -364,7 +364,8 @@ def read_checkpoint_file(path: str):
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any unreadable file
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from None
+        first = (str(e).strip().splitlines() or [""])[0]
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {first})") from None
 
 
 def is_rsl_rl_checkpoint(ckpt) -> bool:
@@ -384,6 +385,14 @@ def check_checkpoint(ckpt, path: str) -> dict:
             raise CheckpointError(f"{path}: an rsl-rl (algo 'ppo') checkpoint, not a MuGen one")
         got = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
         raise CheckpointError(f"{path}: not a MuGen checkpoint of format {CHECKPOINT_FORMAT!r} (got {got!r})")
+    missing = [k for k in ("iter", "algorithm", "config", "obs_dims", "joint_names", "rng") if k not in ckpt]
+    if missing:
+        raise CheckpointError(f"{path}: a MuGen checkpoint without {', '.join(missing)}")
+    it = ckpt["iter"]
+    if not isinstance(it, int) or isinstance(it, bool) or it < 0:
+        raise CheckpointError(f"{path}: 'iter' must be a non-negative integer, got {it!r}")
+    if not isinstance(ckpt["config"], dict) or not isinstance(ckpt["algorithm"], dict):
+        raise CheckpointError(f"{path}: 'config' and 'algorithm' must be dicts")
     return ckpt
 
 

@@ -33,8 +33,10 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
 
 
 def first_line(err: BaseException) -> str:
-    if isinstance(err, FileNotFoundError) and err.filename and err.strerror:
+    if isinstance(err, OSError) and err.filename and err.strerror:
         return f"{err.filename}: {err.strerror}"
+    if isinstance(err, OSError) and err.strerror:
+        return f"{err.strerror} ({type(err).__name__})"
     text = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
     lines = text.strip().splitlines()
     return lines[0] if lines else type(err).__name__
@@ -48,10 +50,34 @@ def run_cli(prog: str, fn: Callable[[], int]) -> int:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
     except Exception as e:  # noqa: BLE001 - re-raised unless it is a user error
-        if isinstance(e, _user_error_types()):
+        if isinstance(e, _user_error_types()) or is_disk_error(e):
             print(f"{prog}: error: {first_line(e)}", file=sys.stderr)
             return EXIT_USAGE
         raise
+
+
+def is_disk_error(err: BaseException) -> bool:
+    """A full disk, a read-only or forbidden place to write: the user's to fix, not a bug."""
+    import errno
+
+    return isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EDQUOT)
+
+
+def check_writable(path: str, what: str) -> None:
+    """`UserError` unless files can be created at `path` (a folder, or a file's folder; it need
+    not exist yet): checked before a long run rather than at its end."""
+    import os
+
+    folder = os.path.abspath(path)
+    while not os.path.exists(folder):
+        parent = os.path.dirname(folder)
+        if parent == folder:
+            break
+        folder = parent
+    if os.path.exists(folder) and not os.path.isdir(folder):
+        raise UserError(f"{what} {path}: {folder} is a file, not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UserError(f"{what} {path}: cannot write in {folder} (read-only or no permission)")
 
 
 def code_walk(codes: list[int], limit: int = 40) -> str:

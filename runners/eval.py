@@ -22,7 +22,7 @@ import argparse
 import os
 import sys
 
-from runners.common import UserError, run_cli
+from runners.common import UserError, check_writable, run_cli
 
 PROG = "mugen-eval"
 
@@ -97,6 +97,9 @@ def motion_sets(args, policy) -> dict[str, tuple]:
 def run(args: argparse.Namespace) -> int:
     if args.num_envs < 1:
         raise UserError(f"--num-envs must be positive, got {args.num_envs}")
+    for flag, path in (("--json", args.json), ("--markdown", args.markdown), ("--plot", args.plot)):
+        if path:
+            check_writable(path if flag == "--plot" else os.path.dirname(os.path.abspath(path)), flag)
     if args.max_batch_envs < 1:
         raise UserError(f"--max-batch-envs must be positive, got {args.max_batch_envs}")
     if args.max_frames is not None and args.max_frames < 2:

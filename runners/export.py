@@ -46,7 +46,7 @@ import torch
 from torch import Tensor, nn
 
 from mugen_gym.files import atomic_path
-from runners.common import UserError, run_cli
+from runners.common import UserError, check_writable, run_cli
 
 PROG = "mugen-export"
 FORMAT = "mugen-onnx-policy-1"
@@ -258,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     def run() -> int:
         if not args.out.endswith(".onnx"):
             raise UserError(f"--out must name a .onnx file, got {args.out}")
+        check_writable(os.path.dirname(os.path.abspath(args.out)), "--out")
         meta = export_onnx(args.checkpoint, args.out, args.opset)
         print(f"{PROG}: wrote {args.out} (history {meta['history_length']} frames, "
               f"{meta['control_rate_hz']:g} Hz) and {sidecar_path(args.out)}")

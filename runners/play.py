@@ -22,7 +22,7 @@ import os
 import sys
 import time
 
-from runners.common import UserError, code_walk, run_cli, task_clip
+from runners.common import UserError, check_writable, code_walk, run_cli, task_clip
 
 PROG = "mugen-play"
 
@@ -94,6 +94,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--frames must be positive, got {args.frames}")
     if args.viewer and args.video:
         raise UserError("--viewer and --video: choose one")
+    if not args.viewer:
+        check_writable(os.path.dirname(os.path.abspath(args.video or "play.mp4")), "--video")
     if args.viewer and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
                                                                   or os.environ.get("WAYLAND_DISPLAY")):
         raise UserError("--viewer needs a display (DISPLAY is not set); use --video out.mp4 to record offscreen")

@@ -38,11 +38,7 @@ import sys
 import numpy as np
 import torch
 
-EXIT_USAGE = 2
-
-
-class UserError(Exception):
-    """A problem with the command line, files or data that the user can fix."""
+from runners.common import EXIT_USAGE, UserError, check_writable, first_line, is_disk_error
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -78,9 +74,15 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _interrupt)  # a scheduler's kill saves the last iteration, as Ctrl-C
     try:
         return run(args)
-    except (UserError, ConfigError, CheckpointError, UnknownTaskError, MotionFormatError, FileNotFoundError) as e:
+    except (UserError, ConfigError, CheckpointError, UnknownTaskError, MotionFormatError,
+            FileNotFoundError) as e:
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         print(f"mugen-train: error: {msg}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as e:
+        if not is_disk_error(e):
+            raise
+        print(f"mugen-train: error: {first_line(e)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("mugen-train: interrupted (the last completed iteration was checkpointed)", file=sys.stderr)
@@ -140,6 +142,7 @@ def run(args: argparse.Namespace) -> int:
         run_dir = None
     if cfg["device"].startswith("cuda") and not torch.cuda.is_available():
         raise UserError("--device cuda: no CUDA device is available")
+    check_writable(run_dir or args.log_dir, "--log-dir")  # before the motions are built and the run starts
 
     seed_everything(cfg["seed"])
     env = make_env(cfg)  # before the run dir: a missing motion set leaves nothing behind

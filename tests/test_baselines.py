@@ -128,7 +128,9 @@ def test_ppo_is_rsl_rl_own_runner(make_env):
     cfg = resolve_config("g1_walk", {"algo": "ppo", "num_steps_per_env": 4, "ppo": TINY_PPO})
     env = make_env(4)
     runner = ppo.make_runner(env, cfg)
-    assert type(runner) is OnPolicyRunner and type(runner.alg) is PPO and type(runner.alg.actor) is MLPModel
+    # rsl-rl's own runner, its save made atomic (the only override)
+    assert type(runner).__mro__[1] is OnPolicyRunner and type(runner.alg) is PPO and type(runner.alg.actor) is MLPModel
+    assert [k for k, v in vars(type(runner)).items() if callable(v)] == ["save"]
     assert runner.alg.actor.obs_groups == ["student"] and runner.alg.critic.obs_groups == ["teacher"]
     assert runner.alg.actor.obs_dim == env.unwrapped.student_dim
     assert runner.alg.critic.obs_dim == env.unwrapped.teacher_dim
@@ -146,7 +148,7 @@ def test_train_uses_make_runner_and_rejects_changes_on_resume(files, trained, mo
     original = ppo.make_runner
     monkeypatch.setattr(ppo, "make_runner", lambda *a, **k: made.append(original(*a, **k)) or made[-1])
     _train(files, "ppo", "--max-iterations", "1", run_name="spy")
-    assert len(made) == 1 and type(made[0]) is OnPolicyRunner
+    assert len(made) == 1 and type(made[0]).__mro__[1] is OnPolicyRunner
     root, lib, cfg = files
     base = ["--task", "g1_walk", "--motion-lib", str(lib), "--config", str(cfg), "--num-envs", "4"]
     ckpt = str(trained["ppo"] / "model_2.pt")

@@ -211,3 +211,180 @@ def test_run_name_cannot_leave_the_log_dir(tiny_cli, capsys):
     args, logs = tiny_cli
     assert main([*args, "--run-name", "../outside", "--max-iterations", "1"]) == 2
     assert "--run-name" in capsys.readouterr().err and not logs.exists()
+
+
+# ---------------------------------------------------------------------- the bad-input corpus and fuzzing
+import badinputs  # noqa: E402
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from mugen_gym.motion.clip import MotionFormatError  # noqa: E402
+from mugen_gym.motion.csv_io import load_lafan1_csv  # noqa: E402
+from mugen_gym.motion.library import MotionLibrary  # noqa: E402
+from mugen_rl.config import ConfigError, resolve_config  # noqa: E402
+from mugen_rl.runner import CheckpointError, load_checkpoint  # noqa: E402
+
+
+def _one_line(err: BaseException, fragment: str, path=None):
+    text = str(err)
+    assert "\n" not in text.strip() and fragment in text, text
+    if path is not None:
+        assert str(path) in text, text
+
+
+@pytest.mark.parametrize("case", badinputs.CSV_CASES, ids=[c[0] for c in badinputs.CSV_CASES])
+def test_bad_csv_gives_a_one_line_error_naming_the_file(case, tmp_path):
+    name, content, fragment = case
+    path = tmp_path / f"{name}.csv"
+    path.write_bytes(content.encode("latin-1") if name == "binary" else content.encode())
+    with pytest.raises(MotionFormatError) as e:
+        load_lafan1_csv(path)
+    _one_line(e.value, fragment, path)
+
+
+@pytest.mark.parametrize("case", badinputs.npz_cases(), ids=[c[0] for c in badinputs.npz_cases()])
+def test_bad_motion_library_gives_a_one_line_error(case, tmp_path):
+    name, content, fragment = case
+    path = tmp_path / f"{name}.npz"
+    path.write_bytes(content)
+    with pytest.raises(MotionFormatError) as e:
+        MotionLibrary.load(path)
+    _one_line(e.value, fragment, path)
+
+
+def test_implausible_references_are_refused(robot):
+    from conftest import synthetic_clip
+
+    from mugen_gym.deploy.reference import Reference, ReferenceFormatError
+
+    clip = synthetic_clip(robot, "spin", 0.0, 20)
+    clip.joint_pos[7, 3] = 50.0  # a knee at 50 rad
+    with pytest.raises(MotionFormatError, match="spin: frame 7, joint .* at 50 rad"):
+        MotionLibrary.from_clips([clip], robot)
+    clip = synthetic_clip(robot, "teleport", 0.0, 20)
+    clip.root_pos[12:, 0] += 1000.0  # a 1000 m root jump
+    with pytest.raises(MotionFormatError, match="teleport: the root moves 1e\\+03 m between frames 11 and 12"):
+        MotionLibrary.from_clips([clip], robot)
+    lib = MotionLibrary.from_clips([synthetic_clip(robot, "ok", 0.3, 20)], robot)
+    from mugen_gym.deploy.reference import reference_from_library
+
+    ref = reference_from_library(lib, "ok")
+    with pytest.raises(ReferenceFormatError, match="joint left_hip_pitch_joint at 49.9 rad"):
+        Reference(ref.name, ref.fps, ref.joint_names, ref.joint_pos + 50.0, ref.joint_vel, ref.root_pos,
+                  ref.root_quat, ref.root_lin_vel, ref.root_ang_vel)
+
+
+def test_corrupt_motion_cache_is_rebuilt_with_a_warning(robot, tmp_path):
+    from conftest import synthetic_clip
+
+    clips = [synthetic_clip(robot, "glide", 0.3, 20)]
+    first = MotionLibrary.from_clips(clips, robot, cache_dir=tmp_path)
+    (cache,) = tmp_path.glob("motionlib-*.npz")
+    cache.write_bytes(cache.read_bytes()[:100])  # a crash mid-write of an older version
+    with pytest.warns(UserWarning, match="rebuilding the motion cache"):
+        again = MotionLibrary.from_clips(clips, robot, cache_dir=tmp_path)
+    assert torch.equal(first.body_pos, again.body_pos)
+    MotionLibrary.load(cache)  # rewritten whole
+
+
+@pytest.fixture(scope="module")
+def valid_checkpoint_bytes(root):
+    return tiny_checkpoint(root).read_bytes()
+
+
+def test_bad_checkpoints_give_one_line_errors(valid_checkpoint_bytes, tmp_path, capsys):
+    for name, content, fragment in badinputs.checkpoint_cases(valid_checkpoint_bytes):
+        path = tmp_path / f"{name}.pt"
+        path.write_bytes(content)
+        with pytest.raises(CheckpointError) as e:
+            load_checkpoint(str(path))
+        _one_line(e.value, fragment, path)
+    assert "this ran" not in capsys.readouterr().out  # weights_only: the pickle's code never ran
+
+
+@pytest.mark.parametrize("case", badinputs.CONFIG_CASES, ids=[c[0] for c in badinputs.CONFIG_CASES])
+def test_bad_config_values_are_rejected_before_a_run(case, tmp_path, tiny_library, capsys):
+    name, override, fragment = case
+    with pytest.raises(ConfigError) as e:
+        resolve_config("g1_walk", override)
+    _one_line(e.value, fragment)
+    from runners.train import main
+
+    cfg = tmp_path / "bad.json"
+    cfg.write_text(json.dumps(override))
+    logs = tmp_path / "runs"
+    assert main(["--task", "g1_walk", "--config", str(cfg), "--log-dir", str(logs)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mugen-train: error: ") and err.count("\n") == 1 and not logs.exists()
+
+
+def test_unwritable_outputs_fail_before_the_work(root, tmp_path, capsys):
+    from runners.eval import main as eval_main
+    from runners.train import main as train_main
+
+    blocker = tmp_path / "file"
+    blocker.write_text("a file, not a folder")
+    assert train_main(["--task", "g1_walk", "--log-dir", str(blocker / "runs"), "--max-iterations", "1"]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+    assert eval_main(["--checkpoint", str(tiny_checkpoint(root)), "--json", str(blocker / "r.json")]) == 2
+    assert "--json" in capsys.readouterr().err
+
+
+_SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+@_SETTINGS
+@given(row=st.integers(0, 4), col=st.integers(0, 35),
+       value=st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.text(max_size=6),
+                       st.sampled_from(["1e39", "-1e300", "", " ", "0x10", "1,2"])))
+def test_fuzzed_csv_loads_or_gives_the_projects_error(tmp_path, row, col, value):
+    rows = [badinputs.GOOD_ROW.split(",") for _ in range(5)]
+    rows[row][col] = value
+    path = tmp_path / "fuzz.csv"
+    path.write_text("\n".join(",".join(r) for r in rows) + "\n", errors="surrogatepass")
+    try:
+        clip = load_lafan1_csv(path)
+    except MotionFormatError as e:
+        assert "\n" not in str(e).strip() and str(path) in str(e)
+        return
+    assert np.isfinite(clip.joint_pos.astype(np.float32)).all()  # loaded: then it is usable
+
+
+@_SETTINGS
+@given(key=st.sampled_from(list(badinputs.library_arrays())),
+       value=st.one_of(st.just(np.array([np.nan], np.float32)), st.just(np.zeros((2, 2))),
+                       st.just(np.array(["x"])), st.just(np.array(7)), st.just(np.full((4, 23), 1e39)),
+                       st.just(np.zeros((4, 24, 3), np.float16))))
+def test_fuzzed_motion_library_loads_or_gives_the_projects_error(tmp_path, key, value):
+    arrays = {**badinputs.library_arrays(), key: value}
+    path = tmp_path / "fuzz.npz"
+    path.write_bytes(badinputs._npz_bytes(**arrays))
+    try:
+        lib = MotionLibrary.load(path)
+    except MotionFormatError as e:
+        assert "\n" not in str(e).strip()
+        return
+    assert all(torch.isfinite(getattr(lib, k)).all() for k in ("joint_pos", "body_pos"))
+
+
+@_SETTINGS
+@given(content=st.binary(max_size=200))
+def test_fuzzed_checkpoint_bytes_give_the_projects_error(tmp_path, content):
+    path = tmp_path / "fuzz.pt"
+    path.write_bytes(content)
+    with pytest.raises(CheckpointError):
+        load_checkpoint(str(path))
+
+
+@_SETTINGS
+@given(section=st.sampled_from([None, "env", "algorithm", "schedule", "policy"]),
+       key=st.sampled_from(["num_envs", "seed", "substeps", "teacher_history", "segment_length", "milestones",
+                            "learning_rate", "max_iterations", "bogus"]),
+       value=st.one_of(st.integers(-5, 5), st.floats(allow_nan=True), st.text(max_size=3), st.none(),
+                       st.lists(st.integers(-2, 9), max_size=4)))
+def test_fuzzed_config_overrides_resolve_or_give_the_projects_error(section, key, value):
+    override = {key: value} if section is None else {section: {key: value}}
+    try:
+        resolve_config("g1_walk", override)
+    except ConfigError as e:
+        assert "\n" not in str(e).strip()

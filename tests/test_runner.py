@@ -98,7 +98,8 @@ def test_atomic_save_leaves_no_temp_files(make_env, tmp_path, monkeypatch):
     assert sorted(os.listdir(tmp_path)) == ["curves.png", "model_1.pt"]
 
     def broken_save(obj, f):
-        f.write(b"partial")
+        with open(f, "wb") as out:
+            out.write(b"partial")
         raise OSError("disk full")
 
     monkeypatch.setattr(torch, "save", broken_save)

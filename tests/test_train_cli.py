@@ -55,7 +55,7 @@ def test_train_then_resume(tiny_args, capsys):
 @pytest.mark.parametrize("extra, message", [
     (["--task", "g1_fly"], "unknown task 'g1_fly'"),
     (["--task", "g1_walk", "--resume", "missing.pt"], "checkpoint not found: missing.pt"),
-    (["--task", "g1_walk", "--resume", "latest"], "no checkpoint of task 'g1_walk'"),
+    (["--task", "g1_walk", "--resume", "latest"], "no readable checkpoint of task 'g1_walk'"),
     (["--task", "g1_lafan1_ablation", "--motion-dir", "/nonexistent"], "needs the LAFAN1 G1 motions"),
     (["--task", "g1_walk", "--config", "missing.json"], "config file not found"),
 ])

@@ -81,6 +81,18 @@ class Reference:
         if t < 2:
             raise ReferenceFormatError(f"reference {self.name}: {t} frame(s), need at least 2")
         self.joint_names = tuple(self.joint_names)
+        # plausibility, as the motion library checks its clips (no G1 joint turns past 2 pi; a
+        # walking or running root moves at most 12 m/s)
+        big = np.abs(self.joint_pos) > 2 * np.pi
+        if big.any():
+            f, j = np.argwhere(big)[0]
+            raise ReferenceFormatError(f"reference {self.name}: frame {f}, joint {self.joint_names[j]} at "
+                                       f"{self.joint_pos[f, j]:.3g} rad: not a joint angle of a G1")
+        step = np.linalg.norm(np.diff(self.root_pos, axis=0), axis=1) * self.fps if self.fps > 0 else np.zeros(1)
+        if step.max() > 12.0:
+            f = int(np.argmax(step))
+            raise ReferenceFormatError(f"reference {self.name}: the root moves {step[f] / self.fps:.3g} m between "
+                                       f"frames {f} and {f + 1} ({step[f]:.3g} m/s; at most 12 m/s is plausible)")
 
     @property
     def num_frames(self) -> int:

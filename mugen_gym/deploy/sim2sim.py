@@ -154,7 +154,8 @@ class Sim2Sim:
         try:
             self.model = mujoco.MjModel.from_xml_path(model_path)
         except ValueError as e:
-            raise DeployError(f"{model_path}: MuJoCo cannot load it: {str(e).strip().splitlines()[0]}") from None
+            message = "; ".join(line.strip() for line in str(e).strip().splitlines() if line.strip())
+            raise DeployError(f"{model_path}: MuJoCo cannot load it: {message}") from None  # MuJoCo's whole message
         self.model_path = model_path
         self.data = mujoco.MjData(self.model)
         self._setup_model()

@@ -47,6 +47,8 @@ import dataclasses
 import hashlib
 import json
 import os
+import warnings
+import zipfile
 from dataclasses import dataclass, field
 
 import mujoco
@@ -727,8 +729,9 @@ def builtin_clips(robot: Robot | None = None, cache_dir: str | os.PathLike | Non
                 if tuple(names) == BUILTIN_CLIP_NAMES:
                     return [MotionClip(nm, float(z["fps"]), z[f"{i}_root_pos"], z[f"{i}_root_quat"],
                                        z[f"{i}_joint_pos"]) for i, nm in enumerate(names)]
-        except (OSError, KeyError, ValueError):
-            pass  # unreadable cache: regenerate
+        except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile) as e:
+            warnings.warn(f"{path}: unreadable built-in motion cache ({type(e).__name__}), regenerating it",
+                          stacklevel=2)
     clips = [_generate_spec(s, robot, DEFAULT_PARAMS) for s in BUILTIN_SPECS]
     arrays = {"names": np.array(BUILTIN_CLIP_NAMES), "fps": np.array(FPS)}
     for i, c in enumerate(clips):

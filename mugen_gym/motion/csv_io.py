@@ -88,6 +88,10 @@ def _read_rows(path) -> np.ndarray:
     if len(bad):
         r, c = bad[0]
         raise MotionFormatError(f"{path}: {_where(r, c)} is {data[r, c]}")
+    big = np.argwhere(np.abs(data) > np.finfo(np.float32).max)  # stored as float32: it would be inf
+    if len(big):
+        r, c = big[0]
+        raise MotionFormatError(f"{path}: {_where(r, c)} is {data[r, c]:g}, beyond float32's range")
     return data
 
 

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import hashlib
 import os
+import warnings
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -77,7 +79,9 @@ class MotionLibrary:
         body_quat: (F, 24, 4). F is the total number of frames.
     """
 
-    def __init__(self, names, clip_length, fps, arrays: dict[str, np.ndarray], device="cpu"):
+    def __init__(self, names, clip_length, fps, arrays: dict[str, np.ndarray], device="cpu",
+                 source: str = "motion library"):
+        _check_arrays(names, clip_length, fps, arrays, source)
         self.names = list(names)
         self.fps = float(fps)
         self.dt = 1.0 / self.fps
@@ -100,11 +104,16 @@ class MotionLibrary:
         for c in clips:
             if c.num_frames < 2:
                 raise MotionFormatError(f"{c.name}: {c.num_frames} frame(s), a clip needs at least 2")
+        for c in clips:
+            check_plausible(c, robot)
         cache = None
         if cache_dir is not None:
             cache = Path(cache_dir) / f"motionlib-{_content_hash(clips, robot, fps)}.npz"
             if cache.is_file():
-                return cls.load(cache, device=device)
+                try:
+                    return cls.load(cache, device=device)
+                except MotionFormatError as e:  # a crash or a full disk wrote it badly: rebuild it
+                    warnings.warn(f"rebuilding the motion cache: {e}", stacklevel=2)
         clips = [resample(c, fps) for c in clips]
         arrays = {k: [] for k in _ARRAYS}
         fk = ForwardKinematics(robot, dtype=torch.float64)
@@ -130,13 +139,23 @@ class MotionLibrary:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"{path}: motion library file not found")
-        with np.load(path, allow_pickle=False) as z:
-            if "format" not in z or str(z["format"]) != _FORMAT_VERSION:
-                raise MotionFormatError(f"{path}: not a MuGen motion library ({_FORMAT_VERSION})")
-            if tuple(z["joint_names"]) != JOINT_NAMES:
-                raise MotionFormatError(f"{path}: joint order differs from the G1 23-DoF order")
-            return cls(z["names"].tolist(), z["clip_length"], float(z["fps"]), {k: z[k] for k in _ARRAYS},
-                       device=device)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "format" not in z or str(z["format"]) != _FORMAT_VERSION:
+                    raise MotionFormatError(f"{path}: not a MuGen motion library ({_FORMAT_VERSION})")
+                missing = [k for k in ("names", "clip_length", "fps", "joint_names", *_ARRAYS) if k not in z]
+                if missing:
+                    raise MotionFormatError(f"{path}: motion library without {', '.join(missing)}")
+                if tuple(str(n) for n in z["joint_names"]) != JOINT_NAMES:
+                    raise MotionFormatError(f"{path}: joint order differs from the G1 23-DoF order")
+                return cls([str(n) for n in z["names"]], z["clip_length"], float(z["fps"]),
+                           {k: z[k] for k in _ARRAYS}, device=device, source=str(path))
+        except MotionFormatError:
+            raise
+        except (OSError, EOFError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as e:
+            # truncated, random or pickled (object array) files
+            raise MotionFormatError(f"{path}: not a readable motion library ({type(e).__name__}: "
+                                    f"{str(e).splitlines()[0] if str(e) else ''})") from None
 
     # ----------------------------------------------------------------- access
     @property
@@ -224,3 +243,62 @@ def align_to(body: BodyState, yaw_q: Tensor, offset: Tensor) -> BodyState:
     q = yaw_q.unsqueeze(-2).expand(*body.pos.shape[:-1], 4)
     return BodyState(quat_rotate(q, body.pos) + offset.unsqueeze(-2), quat_mul(q, body.quat),
                       quat_rotate(q, body.lin_vel), quat_rotate(q, body.ang_vel))
+
+
+#: plausibility bounds of a reference (`check_plausible`): joint angles within the model's
+#: range widened by this (rad; retargeted human motion slightly exceeds it); the root's speed
+#: and height (m/s, m)
+JOINT_RANGE_MARGIN = 0.5
+MAX_ROOT_SPEED = 12.0
+ROOT_HEIGHT_RANGE = (-0.5, 3.0)
+
+
+def check_plausible(clip: MotionClip, robot: Robot) -> None:
+    """A `MotionFormatError` naming the clip, frame and joint for a reference no G1 can follow:
+    joint angles far outside the joints' range, the root moving faster than `MAX_ROOT_SPEED`
+    (a jump between frames), or the root height outside `ROOT_HEIGHT_RANGE`."""
+    lo, hi = robot.joint_lower - JOINT_RANGE_MARGIN, robot.joint_upper + JOINT_RANGE_MARGIN
+    bad = (clip.joint_pos < lo) | (clip.joint_pos > hi)
+    if bad.any():
+        f, j = np.argwhere(bad)[0]
+        raise MotionFormatError(f"{clip.name}: frame {f}, joint {JOINT_NAMES[j]} at {clip.joint_pos[f, j]:.3g} rad, "
+                                f"outside its range [{robot.joint_lower[j]:.2f}, {robot.joint_upper[j]:.2f}] "
+                                f"+- {JOINT_RANGE_MARGIN}")
+    speed = np.linalg.norm(np.diff(clip.root_pos, axis=0), axis=1) * clip.fps
+    if len(speed) and speed.max() > MAX_ROOT_SPEED:
+        f = int(np.argmax(speed))
+        raise MotionFormatError(f"{clip.name}: the root moves {speed[f] / clip.fps:.3g} m between frames {f} and "
+                                f"{f + 1} ({speed[f]:.3g} m/s, at most {MAX_ROOT_SPEED} m/s is plausible)")
+    z = clip.root_pos[:, 2]
+    out = (z < ROOT_HEIGHT_RANGE[0]) | (z > ROOT_HEIGHT_RANGE[1])
+    if out.any():
+        f = int(np.argmax(out))
+        raise MotionFormatError(f"{clip.name}: frame {f}, root height {z[f]:.3g} m outside {ROOT_HEIGHT_RANGE}")
+
+
+def _check_arrays(names, clip_length, fps, arrays: dict[str, np.ndarray], source: str) -> None:
+    """A `MotionFormatError` for library arrays that do not fit together: a clip_length that does
+    not add up to the frames stored, wrong shapes, values that are not finite in float32."""
+    lengths = np.asarray(clip_length)
+    if lengths.ndim != 1 or len(lengths) != len(names) or not np.issubdtype(lengths.dtype, np.integer) \
+            or (lengths < 2).any():
+        raise MotionFormatError(f"{source}: clip_length {lengths.tolist()!r} does not give one length >= 2 "
+                                f"per clip ({len(names)} clips)")
+    if not float(fps) > 0:
+        raise MotionFormatError(f"{source}: fps must be positive, got {fps}")
+    frames = int(lengths.sum())
+    shapes = {"joint_pos": (frames, len(JOINT_NAMES)), "joint_vel": (frames, len(JOINT_NAMES)),
+              "body_quat": (frames, None, 4)}
+    for k in _ARRAYS:
+        a = np.asarray(arrays[k])
+        want = shapes.get(k, (frames, None, 3))
+        if a.ndim != len(want) or any(w is not None and s != w for s, w in zip(a.shape, want)):
+            raise MotionFormatError(f"{source}: {k} has shape {a.shape}, expected {want} "
+                                    f"(clip_length adds up to {frames} frames)")
+        if not np.issubdtype(a.dtype, np.floating):
+            raise MotionFormatError(f"{source}: {k} has dtype {a.dtype}, expected floats")
+        with np.errstate(over="ignore", invalid="ignore"):
+            finite = np.isfinite(a.astype(np.float32))
+        if not finite.all():
+            frame = int(np.argwhere(~finite)[0][0])
+            raise MotionFormatError(f"{source}: {k} is not finite in float32 at frame {frame}")
