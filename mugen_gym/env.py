@@ -130,11 +130,11 @@ class EnvConfig:
              "segment_length", "None or an integer >= 2")
         need(is_int(self.teacher_history) and self.teacher_history >= 0, "teacher_history", "an integer >= 0")
         need(is_int(self.student_history) and self.student_history >= 0, "student_history", "an integer >= 0")
-        for field in ("control_dt", "action_clip"):
-            need(isinstance(getattr(self, field), (int, float)) and getattr(self, field) > 0, field, "a number > 0")
-        for field in ("termination_height", "termination_margin"):
-            v = getattr(self, field)
-            need(isinstance(v, (int, float)) and v == v, field, "a number")
+        for name in ("control_dt", "action_clip"):
+            need(isinstance(getattr(self, name), (int, float)) and getattr(self, name) > 0, name, "a number > 0")
+        for name in ("termination_height", "termination_margin"):
+            v = getattr(self, name)
+            need(isinstance(v, (int, float)) and v == v, name, "a number")
         need(self.nthread is None or (is_int(self.nthread) and self.nthread >= 1), "nthread", "None or an integer >= 1")
 
 

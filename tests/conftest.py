@@ -73,6 +73,34 @@ def tiny_train_config(**top) -> dict:
     return cfg
 
 
+#: tiny rsl-rl PPO settings for the ppo runs of the tests
+TINY_PPO = {"algorithm": {"num_learning_epochs": 1, "num_mini_batches": 2}, "actor": {"hidden_dims": [32, 32]},
+            "critic": {"hidden_dims": [32, 32]}}
+
+
+def tiny_run_files(folder: Path, library: MotionLibrary, **env) -> tuple[Path, Path]:
+    """(motion library .npz, config .json) in `folder` for tiny mugen-train runs of any algo;
+    `env`: EnvConfig overrides for the config file."""
+    import json
+
+    lib = folder / "tiny_lib.npz"
+    library.save(lib)
+    train = tiny_train_config()
+    train["env"] = {**train["env"], **env}
+    cfg = folder / "tiny.json"
+    cfg.write_text(json.dumps({**train, "ppo": TINY_PPO}))
+    return lib, cfg
+
+
+@pytest.fixture
+def tiny_cli(tmp_path, tiny_library):
+    """(mugen-train arguments for a tiny g1_walk run on the tiny library, its --log-dir)."""
+    lib, cfg = tiny_run_files(tmp_path, tiny_library)
+    logs = tmp_path / "runs"
+    return ["--task", "g1_walk", "--motion-lib", str(lib), "--config", str(cfg), "--num-envs", "4",
+            "--log-dir", str(logs)], logs
+
+
 @pytest.fixture
 def make_env(robot, tiny_library):
     """make_env(num_envs=4, **env_overrides) -> RslRlVecEnv on the tiny library (closed at teardown)."""

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import tiny_train_config
+from conftest import TINY_PPO, tiny_run_files, tiny_train_config
 
 from mugen_gym.kinematics import BodyState
 from mugen_rl.config import (ConfigError, env_steps_of, iterations_for_env_steps, resolve_config,
@@ -22,18 +22,10 @@ from mugen_rl.runner import MuGenRunner
 from runners.train import main as train_main
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY_PPO = {"algorithm": {"num_learning_epochs": 1, "num_mini_batches": 2}, "actor": {"hidden_dims": [32, 32]},
-            "critic": {"hidden_dims": [32, 32]}}
-
-
 @pytest.fixture(scope="module")
 def files(tmp_path_factory, tiny_library):
     root = tmp_path_factory.mktemp("baselines")
-    lib = root / "tiny_lib.npz"
-    tiny_library.save(lib)
-    cfg = root / "tiny.json"
-    cfg.write_text(json.dumps({**tiny_train_config(), "ppo": TINY_PPO}))
-    return root, lib, cfg
+    return (root, *tiny_run_files(root, tiny_library))
 
 
 def _train(files, algo, *extra, run_name=None):

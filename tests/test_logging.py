@@ -9,8 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import tiny_train_config
-from test_baselines import TINY_PPO
+from conftest import tiny_run_files
 from test_env import quiet_cfg
 
 from mugen_gym.env import MuGenG1TrackingVecEnv
@@ -59,13 +58,7 @@ def test_env_logs_reward_terms_and_termination_causes(tiny_library):
 @pytest.fixture(scope="module")
 def tiny_files(tmp_path_factory, tiny_library):
     root = tmp_path_factory.mktemp("logging")
-    lib = root / "tiny_lib.npz"
-    tiny_library.save(lib)
-    cfg = root / "tiny.json"
-    train = tiny_train_config()
-    train["env"] = {**train.get("env", {}), "max_episode_length": 5}  # episodes end inside 2 iterations
-    cfg.write_text(json.dumps({**train, "ppo": TINY_PPO}))
-    return root, lib, cfg
+    return (root, *tiny_run_files(root, tiny_library, max_episode_length=5))  # episodes end inside 2 iterations
 
 
 def _train(tiny_files, algo, *extra):

@@ -112,20 +112,6 @@ def test_atomic_path_leaves_the_old_file_or_none(tmp_path):
 
 
 # ---------------------------------------------------------------------- interrupted and crashed runs
-@pytest.fixture
-def tiny_cli(tmp_path, tiny_library):
-    from conftest import tiny_train_config
-    from test_baselines import TINY_PPO
-
-    lib = tmp_path / "tiny_lib.npz"
-    tiny_library.save(lib)
-    cfg = tmp_path / "tiny.json"
-    cfg.write_text(json.dumps({**tiny_train_config(), "ppo": TINY_PPO}))
-    logs = tmp_path / "runs"
-    return ["--task", "g1_walk", "--motion-lib", str(lib), "--config", str(cfg), "--num-envs", "4",
-            "--log-dir", str(logs)], logs
-
-
 def _interrupt_after(monkeypatch, algo, iterations):
     """Raise KeyboardInterrupt (as a SIGTERM does, through train's handler) once `iterations`
     iterations finished: between iterations, like a kill at a random moment of a long run."""

@@ -6,24 +6,12 @@ import os
 
 import pytest
 import torch
-from conftest import tiny_train_config
 
 from runners.train import main
 
 
-@pytest.fixture
-def tiny_args(tmp_path, tiny_library):
-    lib = tmp_path / "tiny_lib.npz"
-    tiny_library.save(lib)
-    cfg = tmp_path / "tiny.json"
-    cfg.write_text(json.dumps(tiny_train_config()))
-    logs = tmp_path / "runs"
-    return ["--task", "g1_walk", "--motion-lib", str(lib), "--config", str(cfg), "--num-envs", "4",
-            "--log-dir", str(logs)], logs
-
-
-def test_train_then_resume(tiny_args, capsys):
-    args, logs = tiny_args
+def test_train_then_resume(tiny_cli, capsys):
+    args, logs = tiny_cli
     assert main([*args, "--max-iterations", "2", "--run-name", "smoke", "--seed", "3"]) == 0
     (run,) = glob.glob(str(logs / "g1_walk" / "*_smoke"))
     files = os.listdir(run)
@@ -67,8 +55,8 @@ def test_user_errors_are_one_line(extra, message, tmp_path, capsys, monkeypatch)
     assert not (tmp_path / "runs").exists()  # nothing left behind
 
 
-def test_unknown_config_key_is_a_user_error(tiny_args, tmp_path, capsys):
-    args, logs = tiny_args
+def test_unknown_config_key_is_a_user_error(tiny_cli, tmp_path, capsys):
+    args, logs = tiny_cli
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"algorithm": {"learning_rat": 1e-3}}))
     assert main([*args, "--config", str(bad)]) == 2
