@@ -113,8 +113,9 @@ def _make_tasks() -> dict[str, Task]:
     return {t.name: t for t in (
         Task("g1_walk", "built-in gaits: walk at 0.3-1.2 m/s, backward, sideways, turning, crouching, standing",
              "builtin", _builtin_train(), _BUILTIN_TEST, env=_G1_WALK_ENV, runner=_G1_WALK_RUNNER),
+        # not trained yet: g1_walk's recipe as the starting point for the paper's Tab. baseline
         Task("g1_lafan1_ablation", "paper Tab. dataset2 (about 200 s of walking; 90 s test)", "lafan1",
-             _ABLATION_TRAIN, _ABLATION_TEST),
+             _ABLATION_TRAIN, _ABLATION_TEST, env=_G1_WALK_ENV, runner=_G1_WALK_RUNNER),
         Task("g1_lafan1_locomotion", "paper Tab. dataset (14 LAFAN1 walk and run clips, one hour)", "lafan1",
              _LOCOMOTION, _ABLATION_TEST[:3]),
     )}

@@ -158,6 +158,9 @@ class MuGenRunner:
                 summary = {"it": it, "total": total, "stage": stage, "teacher_prob": p,
                            "collect_time": collect_time, "learn_time": learn_time, "scalars": scalars}
                 (self.on_iteration or (lambda s: print(format_summary(s), flush=True)))(summary)
+                if it == start and (self.cfg["algorithm"]["compile"] or self.cfg["env"]["compile"]):
+                    print(f"mugen: the first iteration took {collect_time + learn_time:.0f} s, torch.compile's one-off "
+                          f"compilation included (PyTorch caches it on disk: seconds in later runs)", flush=True)
                 if self.log_dir is not None and (it + 1) % self.cfg["save_interval"] == 0:
                     self.save(os.path.join(self.log_dir, f"model_{it + 1}.pt"))
                     last_saved = it + 1
