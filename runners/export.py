@@ -6,19 +6,9 @@ outputs and metadata.
 
     mugen-export --checkpoint PATH --out policy.onnx [--opset N]
 
-The graph (dynamic batch dimension B; #HS = the checkpoint's student history):
-
-| input | shape | content |
-|---|---|---|
-| ``frame`` | (B, 52) | the current proprioception (layout below) |
-| ``goal`` | (B, 55) | the next reference frame (layout below) |
-| ``history`` | (B, #HS, 52) | the previous frames, oldest first |
-
-| output | shape | content |
-|---|---|---|
-| ``action`` | (B, 23) | the deterministic action (the policy mean) |
-| ``next_history`` | (B, #HS, 52) | ``history[:, 1:] + frame``: feed it back next step |
-| ``code`` | (B,) int64 | the codebook index chosen (VQ checkpoints only) |
+The graph's inputs and outputs, the observation layout and the metadata keys are the ONNX
+policy format of `mugen_gym.deploy.policy_format` (torch-free: the robot side reads the same
+module).
 
 PD targets are ``default_joint_pos + action_scale * action``. At start, fill the history
 with the first frame (the env does so at reset). The graph takes raw observations (MuGen's
@@ -45,36 +35,11 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from mugen_gym.deploy import policy_format as fmt
 from mugen_gym.files import atomic_path
 from runners.common import UserError, check_writable, run_cli
 
 PROG = "mugen-export"
-FORMAT = "mugen-onnx-policy-1"
-
-#: The student's observation layout (`mugen_gym.observations`), name -> size, in order.
-FRAME_LAYOUT = (("projected_gravity", 3), ("base_ang_vel", 3), ("joint_pos_rel", 23), ("joint_vel", 23))
-GOAL_LAYOUT = (("ref_joint_pos_rel", 23), ("ref_joint_vel", 23), ("ref_root_lin_vel_local", 3),
-               ("ref_root_ang_vel_local", 3), ("ref_projected_gravity", 3))
-OBS_MEANING = {
-    "projected_gravity": "unit gravity vector (0, 0, -1) in the pelvis frame, from the IMU (pelvis) quaternion",
-    "base_ang_vel": "pelvis angular velocity in the pelvis frame (rad/s), the gyro",
-    "joint_pos_rel": "joint positions minus default_joint_pos (rad), joint_names order",
-    "joint_vel": "joint velocities (rad/s)",
-    "ref_joint_pos_rel": "the next reference frame's joint positions minus default_joint_pos",
-    "ref_joint_vel": "the next reference frame's joint velocities (backward differences at control_dt)",
-    "ref_root_lin_vel_local": "reference pelvis linear velocity in the reference's own pelvis frame (m/s)",
-    "ref_root_ang_vel_local": "reference pelvis angular velocity in the reference's own pelvis frame (rad/s)",
-    "ref_projected_gravity": "unit gravity in the reference's pelvis frame",
-}
-
-
-def _slices(layout) -> dict[str, list[int]]:
-    out, i = {}, 0
-    for name, n in layout:
-        out[name] = [i, i + n]
-        i += n
-    return out
-
 
 class OnnxStudent(nn.Module):
     """(frame, goal, history) -> (action, next_history[, code]) of a student `LatentPolicy`.
@@ -142,11 +107,11 @@ def policy_metadata(loaded, robot=None) -> dict:
 
     robot = robot or Robot.default()
     env = loaded.config["env"]
-    assert sum(n for _, n in FRAME_LAYOUT) == STUDENT_FRAME_DIM and sum(n for _, n in GOAL_LAYOUT) == STUDENT_GOAL_DIM
+    assert (fmt.FRAME_DIM, fmt.GOAL_DIM) == (STUDENT_FRAME_DIM, STUDENT_GOAL_DIM)
     vq = loaded.codebook is not None
     lst = lambda a: [float(x) for x in np.asarray(a)]  # noqa: E731
-    return {
-        "format": FORMAT,
+    meta = {
+        "format": fmt.FORMAT,
         "joint_names": list(robot.joint_names),
         "default_joint_pos": lst(robot.default_joint_pos),
         "default_root_height": DEFAULT_ROOT_HEIGHT,
@@ -165,7 +130,8 @@ def policy_metadata(loaded, robot=None) -> dict:
         "history_length": int(loaded.student_history),
         "history_order": "oldest first; next_history = history[1:] + [frame]; at start fill it with the first frame",
         "observation": {"frame_dim": STUDENT_FRAME_DIM, "goal_dim": STUDENT_GOAL_DIM,
-                        "frame": _slices(FRAME_LAYOUT), "goal": _slices(GOAL_LAYOUT), "meaning": OBS_MEANING,
+                        "frame": fmt.slices(fmt.FRAME_LAYOUT), "goal": fmt.slices(fmt.GOAL_LAYOUT),
+                        "meaning": fmt.OBS_MEANING,
                         "gravity_frame": "pelvis (IMU) frame", "ang_vel_frame": "pelvis (IMU) frame",
                         "goal_frame": "the reference frame after the current one (t + 1)",
                         "normalization": _normalization(loaded)},
@@ -175,12 +141,15 @@ def policy_metadata(loaded, robot=None) -> dict:
                     "next_history": ["B", int(loaded.student_history), STUDENT_FRAME_DIM],
                     **({"code": ["B"]} if vq else {})},
         "termination": {"height": float(env["termination_height"]),
+                        "margin": float(env.get("termination_margin", 0.1)),
                         "bodies": [b for b in robot.body_names if b not in FOOT_LIKE_BODIES],
-                        "rule": "fallen when any of these bodies is below height (m)"},
+                        "rule": "fallen when any of these bodies is below min(height, its reference height - margin) "
+                                "(m); without body references (mugen-deploy), below height"},
         "source": {"checkpoint": os.path.abspath(loaded.path), "iteration": loaded.iteration,
                    "algo": loaded.config.get("algo"), "bottleneck": loaded.bottleneck, "num_codes": loaded.num_codes,
                    "task": loaded.config.get("task")},
     }
+    return {**meta, **{k: v for k, v in fmt.mjlab_keys(meta).items() if k not in meta}}
 
 
 def export_onnx(checkpoint: str, out: str, opset: int = 18) -> dict:
@@ -199,14 +168,14 @@ def export_onnx(checkpoint: str, out: str, opset: int = 18) -> dict:
     hs = loaded.student_history
     b = 2
     args = (torch.zeros(b, 52), torch.zeros(b, 55), torch.zeros(b, hs, 52))
-    outputs = ["action", "next_history"] + (["code"] if loaded.codebook is not None else [])
+    outputs = list(fmt.OUTPUTS) + ([fmt.CODE_OUTPUT] if loaded.codebook is not None else [])
     batch = torch.export.Dim("batch", min=1)
     folder = os.path.dirname(os.path.abspath(out))
     os.makedirs(folder, exist_ok=True)
     quiet = io.StringIO()
     with torch.no_grad(), warnings.catch_warnings(), contextlib.redirect_stdout(quiet), _quiet_loggers():
         warnings.simplefilter("ignore")
-        program = torch.onnx.export(module, args, None, input_names=["frame", "goal", "history"],
+        program = torch.onnx.export(module, args, None, input_names=list(fmt.INPUTS),
                                     output_names=outputs, dynamo=True, opset_version=opset, external_data=False,
                                     dynamic_shapes={"frame": {0: batch}, "goal": {0: batch}, "history": {0: batch}})
     model = program.model_proto

@@ -70,6 +70,32 @@ def test_metadata_embedded_and_sidecar(onnx_file):
     assert obs["frame"]["projected_gravity"] == [0, 3] and obs["frame"]["joint_vel"] == [29, 52]
     assert obs["goal"]["ref_projected_gravity"] == [52, 55]
     assert obs["gravity_frame"].startswith("pelvis") and "code" in meta["outputs"]
+    # the keys mjlab / BeyondMimic exports carry, with our values
+    assert meta["joint_stiffness"] == meta["kp"] and meta["joint_damping"] == meta["kd"]
+    assert meta["observation_names"][:4] == ["projected_gravity", "base_ang_vel", "joint_pos_rel", "joint_vel"]
+    assert meta["observation_names"][-1] == "history" and len(meta["observation_names"]) == 10
+
+
+def test_one_policy_format_for_exporter_deploy_and_env(onnx_file, tmp_path):
+    """The format module's layout is the env's observation layout, the exporter writes every
+    key it names, and the deploy side refuses a file that lacks one."""
+    import onnx
+
+    from mugen_gym.deploy import policy_format as fmt
+    from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM
+
+    assert (fmt.FRAME_DIM, fmt.GOAL_DIM) == (STUDENT_FRAME_DIM, STUDENT_GOAL_DIM)
+    model = onnx.load(str(onnx_file))
+    assert [i.name for i in model.graph.input] == list(fmt.INPUTS)
+    assert [o.name for o in model.graph.output] == [*fmt.OUTPUTS, fmt.CODE_OUTPUT]
+    keys = [p.key for p in model.metadata_props]
+    assert set(fmt.METADATA_KEYS) <= set(keys)
+    kept = [p for p in model.metadata_props if p.key != "kd"]
+    del model.metadata_props[:]
+    model.metadata_props.extend(kept)
+    onnx.save(model, str(tmp_path / "no_kd.onnx"))
+    with pytest.raises(DeployError, match="policy metadata without kd"):
+        OnnxPolicy(str(tmp_path / "no_kd.onnx"))
 
 
 def test_export_cli_errors(tmp_path, capsys):

@@ -46,9 +46,9 @@ from typing import Callable
 import mujoco
 import numpy as np
 
+from mugen_gym.deploy import policy_format
 from mugen_gym.deploy.reference import GRAVITY, Reference, quat_conj, quat_mul, quat_rotate, quat_rotate_inv, yaw_quat
 
-POLICY_FORMAT = "mugen-onnx-policy-1"
 
 
 class DeployError(ValueError):
@@ -70,9 +70,12 @@ class OnnxPolicy:
             first = (str(e).strip().splitlines() or [type(e).__name__])[0]
             raise DeployError(f"{path}: not a readable ONNX model ({first})") from None
         raw = self.session.get_modelmeta().custom_metadata_map
-        if raw.get("format") is None or json.loads(raw["format"]) != POLICY_FORMAT:
-            raise DeployError(f"{path}: not a mugen-export policy (metadata format {POLICY_FORMAT!r} missing)")
+        if raw.get("format") is None or json.loads(raw["format"]) != policy_format.FORMAT:
+            raise DeployError(f"{path}: not a mugen-export policy (metadata format {policy_format.FORMAT!r} missing)")
         self.meta = {k: json.loads(v) for k, v in raw.items()}
+        missing = [k for k in policy_format.METADATA_KEYS if k not in self.meta]
+        if missing:
+            raise DeployError(f"{path}: policy metadata without {', '.join(missing)}")
         self.path = path
         self.outputs = [o.name for o in self.session.get_outputs()]
         m = self.meta
