@@ -23,7 +23,7 @@ import math
 import os
 import sys
 
-from runners.common import UserError, code_walk, run_cli, task_clip
+from runners.common import UserError, check_writable, code_walk, run_cli, task_clip
 
 PROG = "mugen-deploy"
 
@@ -89,8 +89,13 @@ def load_motion(args):
 def run(args: argparse.Namespace) -> int:
     from mugen_gym.deploy.sim2sim import DeployConfig, OnnxPolicy, Sim2Sim, run_viewer_loop
 
-    if args.seconds is not None and args.seconds <= 0:
-        raise UserError(f"--seconds must be positive, got {args.seconds}")
+    if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds > 0):
+        raise UserError(f"--seconds must be a positive number, got {args.seconds}")
+    if not (math.isfinite(args.interp_seconds) and args.interp_seconds >= 0):
+        raise UserError(f"--interp-seconds must be a number >= 0, got {args.interp_seconds}")
+    for flag, path in (("--json", args.json), ("--save-reference", args.save_reference)):
+        if path:
+            check_writable(os.path.dirname(os.path.abspath(path)), flag)
     if args.viewer and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
                                                                   or os.environ.get("WAYLAND_DISPLAY")):
         raise UserError("--viewer needs a display (DISPLAY is not set); run without it for the numbers")

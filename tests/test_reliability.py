@@ -374,3 +374,13 @@ def test_fuzzed_config_overrides_resolve_or_give_the_projects_error(section, key
         resolve_config("g1_walk", override)
     except ConfigError as e:
         assert "\n" not in str(e).strip()
+
+
+def test_deploy_rejects_nan_durations(root, tmp_path, capsys):
+    from runners.deploy import main as deploy_main
+
+    onnx_path = str(tiny_onnx(root))
+    for flag in ("--seconds", "--interp-seconds"):
+        assert deploy_main(["--onnx", onnx_path, "--task", "g1_walk", "--clip", "stand", flag, "nan"]) == 2
+        err = capsys.readouterr().err
+        assert flag in err and err.count("\n") == 1
