@@ -3,7 +3,7 @@
 | task | motions | source |
 |---|---|---|
 | ``g1_walk`` | the built-in gait library (`motion/builtin.py`), 2 clips held out as unseen | generated, no download |
-| ``g1_lafan1_ablation`` | paper Tab. dataset2: 5 training segments, 3 test segments + the looped ``walk_straight`` | LAFAN1 |
+| ``g1_lafan1_ablation`` | paper Tab. dataset2: 5 training segments, 3 test segments + the looped ``walk_straight``; a disjoint test set of 3 subjects never trained on | LAFAN1 |
 | ``g1_lafan1_locomotion`` | paper Tab. dataset: the 14 walk/run clips | LAFAN1 |
 
 LAFAN1 tasks read Unitree's retargeted CSVs (the ``g1/`` folder of Unitree's
@@ -35,11 +35,20 @@ class Task:
     source: str  # "builtin" or "lafan1"
     train_motions: tuple[str, ...]
     test_motions: tuple[str, ...] = ()
+    #: a second test set sharing no frame and no subject with the training motions
+    disjoint_motions: tuple[str, ...] = ()
     env: dict = field(default_factory=dict)  # EnvConfig overrides
     runner: dict = field(default_factory=dict)  # runner config overrides
 
+    def motions(self, split: str) -> tuple[str, ...]:
+        """The motion specs of a split: "train", "test" or "disjoint"."""
+        splits = {"train": self.train_motions, "test": self.test_motions, "disjoint": self.disjoint_motions}
+        if split not in splits:
+            raise ValueError(f"unknown split {split!r}; expected one of {', '.join(splits)}")
+        return splits[split]
+
     def clips(self, split: str = "train", motion_dir: str | None = None) -> list[MotionClip]:
-        names = {"train": self.train_motions, "test": self.test_motions}[split]
+        names = self.motions(split)
         if self.source == "builtin":
             from mugen_gym.motion.builtin import builtin_clip
 
@@ -83,6 +92,11 @@ _ABLATION_TRAIN = ("walk1_subject1_100_1170", "walk1_subject5_5740_6830", "walk1
                    "walk1_subject1_2460_3680", "walk3_subject5_320_1410")
 _ABLATION_TEST = ("walk1_subject1_2480_2591", "walk1_subject1_2657_3117", "walk1_subject1_5344_5772",
                   "walk_straight")
+# The paper's test segments lie inside its training segments (2480_2591 and 2657_3117 inside
+# 2460_3680, walk_straight's cycle inside 100_1170), so a second test set: 30 s (frames 900-1800,
+# past each take's start) of the first take of each LAFAN1 subject the training never saw
+# (subjects 2, 3, 4), chosen by that rule and not by how well any policy tracks it.
+_ABLATION_DISJOINT = ("walk1_subject2_900_1800", "walk2_subject3_900_1800", "walk2_subject4_900_1800")
 _LOCOMOTION = ("walk2_subject4", "walk2_subject3", "walk3_subject2", "walk1_subject5", "walk2_subject1",
                "walk1_subject1", "walk3_subject5", "walk4_subject1", "walk1_subject2", "walk3_subject3",
                "run2_subject4", "run1_subject5", "run2_subject1", "run1_subject2")
@@ -115,7 +129,7 @@ def _make_tasks() -> dict[str, Task]:
              "builtin", _builtin_train(), _BUILTIN_TEST, env=_G1_WALK_ENV, runner=_G1_WALK_RUNNER),
         # not trained yet: g1_walk's recipe as the starting point for the paper's Tab. baseline
         Task("g1_lafan1_ablation", "paper Tab. dataset2 (about 200 s of walking; 90 s test)", "lafan1",
-             _ABLATION_TRAIN, _ABLATION_TEST, env=_G1_WALK_ENV, runner=_G1_WALK_RUNNER),
+             _ABLATION_TRAIN, _ABLATION_TEST, _ABLATION_DISJOINT, env=_G1_WALK_ENV, runner=_G1_WALK_RUNNER),
         Task("g1_lafan1_locomotion", "paper Tab. dataset (14 LAFAN1 walk and run clips, one hour)", "lafan1",
              _LOCOMOTION, _ABLATION_TEST[:3]),
     )}

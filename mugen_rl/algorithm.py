@@ -145,7 +145,8 @@ class MuGen:
             self.optimizers = {k: torch.optim.Adam(m.parameters(), lr=lr, fused=True) for k, m in self.modules.items()}
         else:
             self.optimizers = {k: torch.optim.RAdam(m.parameters(), lr=lr) for k, m in self.modules.items()}
-        self.initialized = False  # world-model normalization and codebook init done
+        # world-model and teacher normalization, codebook init done; and the student's and prior's too
+        self.teacher_initialized = self.initialized = False
         # skipped (non-finite) updates, total and in a row, as device tensors (no host reads per update)
         self._skips = {k: torch.zeros((), dtype=torch.long, device=self.device) for k in self.modules}
         self._consecutive = {k: torch.zeros((), dtype=torch.long, device=self.device) for k in self.modules}
@@ -217,7 +218,20 @@ class MuGen:
     def initialize(self, transitions: dict[str, Tensor]) -> None:
         """Once, from the first buffer data (clips of 2 records, (B, 2, ...)): fix the world
         model's and the policies' input normalization (facts.md) and k-means-initialize the
-        codebook from the teacher's encoder outputs on recorded teacher obs."""
+        codebook from the teacher's encoder outputs on recorded teacher obs. After
+        `load_teacher_state_dict` only the new student's and prior's part is done."""
+        if not self.teacher_initialized:
+            self._initialize_teacher(transitions)
+        if self.cfg["policy"]["obs_normalization"]:
+            floor = self.cfg["policy"]["obs_std_floor"]
+            student_state, student_goal = self.split_student(transitions["obs.student"][:, 0])
+            self.student.fit_normalization(student_state, student_goal, floor)
+            if self.prior is not None:
+                self.prior.state_norm.fit(student_state, floor)
+        self.student_average.load_state_dict(self.student.state_dict())
+        self.teacher_initialized = self.initialized = True
+
+    def _initialize_teacher(self, transitions: dict[str, Tensor]) -> None:
         states = BodyState.from_dict(transitions, "state")
         wm = self.world_model
         wm.set_normalization(states[:, 0], transitions["action"][:, 0], states[:, 1])
@@ -228,17 +242,11 @@ class MuGen:
         wm.in_mean[-n:] = 0.0
         wm.in_std[-n:] = wm.in_std[-n:].clamp_min(self.a["wm_action_std_floor"])
         if self.cfg["policy"]["obs_normalization"]:
-            floor = self.cfg["policy"]["obs_std_floor"]
-            student_state, student_goal = self.split_student(transitions["obs.student"][:, 0])
-            self.teacher.fit_normalization(*self.split_teacher(transitions["obs.teacher"][:, 0]), floor)
-            self.student.fit_normalization(student_state, student_goal, floor)
-            if self.prior is not None:
-                self.prior.state_norm.fit(student_state, floor)
+            self.teacher.fit_normalization(*self.split_teacher(transitions["obs.teacher"][:, 0]),
+                                           self.cfg["policy"]["obs_std_floor"])
         if self.codebook is not None and not bool(self.codebook.initialized):
             self.teacher.train()
             self.teacher(*self.split_teacher(transitions["obs.teacher"][:, 0]))  # k-means on first training batch
-        self.student_average.load_state_dict(self.student.state_dict())
-        self.initialized = True
 
     # ------------------------------------------------------------------ updates
     def update_world_model(self, batch: dict[str, Tensor]) -> dict[str, float]:
@@ -429,6 +437,30 @@ class MuGen:
                 "student_average": self.student_average.state_dict(), "average_updates": self.average_updates,
                 "initialized": self.initialized, "nonfinite_skips": self.nonfinite_skips}
 
+    #: the modules a branched run (`load_teacher_state_dict`) takes from its checkpoint
+    TEACHER_MODULES = ("world_model", "teacher")
+
+    def load_teacher_state_dict(self, state: dict) -> None:
+        """Take a checkpoint's world model, teacher and codebook (and their optimizers), and keep
+        this algorithm's new student and prior: Tab. ablation's students with another #HS,
+        distilled from one pretrained teacher. The student's normalization is fitted at the next
+        `initialize`."""
+        for k in self.TEACHER_MODULES:
+            self.modules[k].load_state_dict(state["models"][k])
+            self._load_optimizer(k, state["optimizers"][k])
+        self.teacher_initialized, self.initialized = bool(state["initialized"]), False
+        for k, n in state.get("nonfinite_skips", {}).items():
+            if k in self.TEACHER_MODULES:
+                self._skips[k].fill_(int(n))
+
+    def _load_optimizer(self, name: str, state: dict) -> None:
+        o = self.optimizers[name]
+        o.load_state_dict(state)
+        for group in o.param_groups:  # the config's rate, not the saved one: a resume may change it
+            group["lr"] = self.a["learning_rate"]
+            if self._fused:  # checkpoints of the unfused optimizer
+                group["fused"], group["foreach"] = True, None
+
     def load_state_dict(self, state: dict, load_optimizers: bool = True) -> None:
         missing = set(self.modules) ^ set(state["models"])
         if missing:
@@ -440,16 +472,12 @@ class MuGen:
             if bad:
                 raise ValueError(f"checkpoint module {k!r} does not match: {', '.join(bad[:5])}")
         if load_optimizers:
-            for k, o in self.optimizers.items():
-                o.load_state_dict(state["optimizers"][k])
-                for group in o.param_groups:  # the config's rate, not the saved one: a resume may change it
-                    group["lr"] = self.a["learning_rate"]
-                    if self._fused:  # checkpoints of the unfused optimizer
-                        group["fused"], group["foreach"] = True, None
+            for k in self.optimizers:
+                self._load_optimizer(k, state["optimizers"][k])
         # checkpoints from before the averaged student: it starts as the loaded student
         self.student_average.load_state_dict(state.get("student_average", self.student.state_dict()))
         self.average_updates = int(state.get("average_updates", 0))
-        self.initialized = bool(state["initialized"])
+        self.teacher_initialized = self.initialized = bool(state["initialized"])
         for k, n in state.get("nonfinite_skips", {}).items():
             if k in self._skips:
                 self._skips[k].fill_(int(n))

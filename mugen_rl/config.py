@@ -53,6 +53,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "run_name": "",
     "motion_dir": None,  # LAFAN1 tasks: folder of Unitree's retargeted CSVs
     "motion_lib": None,  # a saved MotionLibrary .npz to train on instead of the task's motions
+    "teacher_from": None,  # mugen-train --teacher-from: the checkpoint whose teacher this run started from
     # 64 envs x 24 steps = 1536 transitions per iteration: the "1-2 k newly collected
     # transitions" per round of updates of facts.md; 64 MuJoCo envs step at ~3000 steps/s on
     # 2 cores, so collection is ~0.5 s of an iteration (the updates are the cost).

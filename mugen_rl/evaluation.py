@@ -19,8 +19,9 @@ A set's numbers (`aggregate`) pool all its envs: SR weights each clip by its env
 MJRE and MVE by its number of successful envs (all clips have the same env count, so SR
 is the plain mean over clips). Clips of different lengths weigh the same per env.
 
-Sets: ``seen`` (the motions the checkpoint was trained on) and ``unseen`` (the task's
-test motions or any files given). Deterministic for a given seed.
+Sets (`SET_SPLITS`): ``seen`` (the motions the checkpoint was trained on), ``unseen`` (the
+task's test motions or any files given) and ``unseen_disjoint`` (a task's second test set,
+sharing no frame with the training motions). Deterministic for a given seed.
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ if TYPE_CHECKING:
 ROLES = ("student", "teacher")
 DEFAULT_NUM_ENVS = 64  # the paper uses 1024 envs per clip; 64 suits a 2-core CPU
 PAPER_NUM_ENVS = 1024
+#: evaluation set -> the task split it comes from (`mugen_gym.tasks.Task.motions`), in report order
+SET_SPLITS = {"seen": "train", "unseen": "test", "unseen_disjoint": "disjoint"}
 
 
 # ---------------------------------------------------------------------- metrics
@@ -457,7 +460,7 @@ def set_report(results: list[ClipResult], source: str) -> dict:
 
 def evaluate(policy: LoadedPolicy, sets: dict[str, tuple], num_envs: int = DEFAULT_NUM_ENVS, seed: int = 0,
              max_frames: int | None = None, randomize: bool = True, on_step=None, max_batch_envs: int = 1024) -> dict:
-    """The whole report: ``sets`` maps "seen" / "unseen" to (MotionLibrary, source text)."""
+    """The whole report: ``sets`` maps names of `SET_SPLITS` to (MotionLibrary, source text)."""
     report = {"model": policy.describe(),
               "protocol": {"num_envs_per_clip": num_envs, "paper_num_envs_per_clip": PAPER_NUM_ENVS, "seed": seed,
                            "randomization": "paper Tab. domain" if randomize else "off", "reset_noise": 0.0,
@@ -493,23 +496,32 @@ def _fmt(v, digits: int = 4) -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{digits}f}"
 
 
-MARKDOWN_HEADER = ("| Model | SR$_{seen}$ | MJRE$_{seen}$ (rad) | MVE$_{seen}$ (m/s) | SR$_{unseen}$ | "
-                   "MJRE$_{unseen}$ (rad) | MVE$_{unseen}$ (m/s) |")
+def report_sets(report: dict) -> list[str]:
+    """The evaluation sets a report holds, in `SET_SPLITS` order."""
+    return [key for key in SET_SPLITS if report.get(key)]
+
+
+def markdown_header(sets: list[str]) -> list[str]:
+    """The paper's Tab. baseline header (seen, unseen), and a column group per further set."""
+    cols = [f"{metric}$_{{{key.replace('_', ' ')}}}${unit}" for key in sets
+            for metric, unit in (("SR", ""), ("MJRE", " (rad)"), ("MVE", " (m/s)"))]
+    return ["| Model | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+
+
+def markdown_cells(report: dict, sets: list[str]) -> list[str]:
+    return [_fmt((report.get(key) or {}).get(metric)) for key in sets for metric in ("SR", "MJRE", "MVE")]
 
 
 def markdown_table(report: dict, name: str) -> str:
     """The paper's Tab. baseline layout, one row; then the protocol in a note."""
-    cells = []
-    for key in ("seen", "unseen"):
-        s = report.get(key) or {}
-        cells += [_fmt(s.get("SR")), _fmt(s.get("MJRE")), _fmt(s.get("MVE"))]
+    sets = ["seen", "unseen"] + [k for k in report_sets(report) if k not in ("seen", "unseen")]
     p = report["protocol"]
     note = (f"Protocol: each clip tracked from frame 0 to its end by {p['num_envs_per_clip']} envs (paper: "
             f"{p['paper_num_envs_per_clip']}), randomization {p['randomization']}, no reset noise, seed {p['seed']}"
             + (f", clips cut at {p['max_frames']} frames" if p["max_frames"] else "")
             + ". SR: envs that finish without falling; MJRE, MVE: over successful rollouts; a set pools its "
               "clips (SR weighted by env count, MJRE/MVE by successful env count).")
-    lines = [MARKDOWN_HEADER, "|---|---|---|---|---|---|---|", f"| {name} | " + " | ".join(cells) + " |", "", note]
+    lines = [*markdown_header(sets), f"| {name} | " + " | ".join(markdown_cells(report, sets)) + " |", "", note]
     return "\n".join(lines) + "\n"
 
 
@@ -522,10 +534,8 @@ def rich_table(report: dict):
     for col, just in (("set", "left"), ("clip", "left"), ("frames", "right"), ("envs", "right"), ("SR", "right"),
                       ("MJRE (rad)", "right"), ("MVE (m/s)", "right"), ("time up", "right")):
         t.add_column(col, justify=just, overflow="fold")
-    for key in ("seen", "unseen"):
-        s = report.get(key)
-        if not s:
-            continue
+    for key in report_sets(report):
+        s = report[key]
         for c in s["clips"]:
             t.add_row(key, c["name"], str(c["frames"]), str(c["num_envs"]), _fmt(c["SR"], 3), _fmt(c["MJRE"]),
                       _fmt(c["MVE"]), _fmt(c["alive_fraction"], 3))
@@ -543,9 +553,10 @@ def plot_report(report: dict, out_dir: str) -> list[str]:
     import matplotlib.pyplot as plt
 
     os.makedirs(out_dir, exist_ok=True)
-    rows = [(key, c) for key in ("seen", "unseen") if report.get(key) for c in report[key]["clips"]]
+    rows = [(key, c) for key in report_sets(report) for c in report[key]["clips"]]
     labels = [f"{c['name']} ({key})" for key, c in rows]
-    colors = ["tab:blue" if key == "seen" else "tab:orange" for key, _ in rows]
+    palette = dict(zip(SET_SPLITS, ("tab:blue", "tab:orange", "tab:green")))
+    colors = [palette[key] for key, _ in rows]
     paths = []
 
     def nan(v):

@@ -326,25 +326,53 @@ class MuGenRunner:
     def load(self, path: str, load_optimizer: bool = True) -> dict:
         """Restore a checkpoint (networks, codebook, normalization, optimizers, iteration,
         RNG states, curves); the env is reset. Returns the checkpoint dict."""
-        ckpt = load_checkpoint(path)
-        if ckpt["obs_dims"] != self.obs_dims:
-            raise CheckpointError(f"{path}: checkpoint made for obs dims {ckpt['obs_dims']}, env has {self.obs_dims}")
-        if list(ckpt["joint_names"]) != list(JOINT_NAMES):
-            raise CheckpointError(f"{path}: checkpoint made for joints {ckpt['joint_names']}, "
-                                  f"env has {list(JOINT_NAMES)}")
+        ckpt = self._read_compatible(path, groups=tuple(self.obs_dims))
         try:
             self.alg.load_state_dict(ckpt["algorithm"], load_optimizers=load_optimizer)
         except (RuntimeError, ValueError, KeyError) as e:
             first = str(e).strip().splitlines()[0]
             raise CheckpointError(f"{path}: networks do not match this config (policy / world_model / prior "
                                   f"sizes differ?): {first}") from None
+        self._restore_progress(ckpt)
+        return ckpt
+
+    def load_teacher(self, path: str) -> dict:
+        """Start from a checkpoint's world model, teacher and codebook with this runner's new
+        student and prior (`MuGenAlgorithm.load_teacher_state_dict`), at its iteration. Tab.
+        ablation varies #HS with #HT fixed: such students can share one pretrained teacher. Only a
+        checkpoint of the pretraining stage is taken, since its student has never been trained
+        (Sec. "Training Stages": the student is optimized from the warm-up on)."""
+        ckpt = self._read_compatible(path, groups=("teacher", "actions", "teacher_history"))
+        it, ms1 = int(ckpt["iter"]), int(ckpt["config"]["schedule"]["milestones"][0])
+        if it > min(ms1, self.cfg["schedule"]["milestones"][0]):
+            raise CheckpointError(f"{path}: iteration {it} is past the pretraining stage (milestone {ms1}, this "
+                                  f"run's {self.cfg['schedule']['milestones'][0]}): its student has been trained")
+        try:
+            self.alg.load_teacher_state_dict(ckpt["algorithm"])
+        except (RuntimeError, ValueError, KeyError) as e:
+            first = str(e).strip().splitlines()[0]
+            raise CheckpointError(f"{path}: the world model or teacher does not match this config: {first}") from None
+        self._restore_progress(ckpt)
+        return ckpt
+
+    def _read_compatible(self, path: str, groups: tuple[str, ...]) -> dict:
+        ckpt = load_checkpoint(path)
+        dims = {g: ckpt["obs_dims"].get(g) for g in groups}
+        if dims != {g: self.obs_dims[g] for g in groups}:
+            raise CheckpointError(f"{path}: checkpoint made for obs dims {ckpt['obs_dims']}, env has {self.obs_dims}")
+        if list(ckpt["joint_names"]) != list(JOINT_NAMES):
+            raise CheckpointError(f"{path}: checkpoint made for joints {ckpt['joint_names']}, "
+                                  f"env has {list(JOINT_NAMES)}")
+        return ckpt
+
+    def _restore_progress(self, ckpt: dict) -> None:
+        """Iteration, env-step count, curves and RNG states of a loaded checkpoint; the env is reset."""
         self.current_learning_iteration = int(ckpt["iter"])
         # checkpoints written before the count was kept: the steps of a fresh run to this iteration
         self.total_env_steps = int(ckpt.get("env_steps", env_steps_of(self.cfg, self.current_learning_iteration)))
         self.history = {k: list(v) for k, v in ckpt.get("history", {}).items()} or self.history
         _set_rng_state(ckpt["rng"])
         self._reset_env(self.cfg["seed"] + self.current_learning_iteration)
-        return ckpt
 
     def plot_curves(self, path: str) -> None:
         """Training curves (losses, SR, MJRE, world-model error, teacher probability) as a PNG."""

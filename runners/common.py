@@ -100,12 +100,13 @@ def task_clip(task_name: str, clip: str, motion_dir: str | None = None):
     from mugen_gym.tasks import get_task
 
     task = get_task(task_name)
-    for split, specs in (("train", task.train_motions), ("test", task.test_motions)):
+    splits = [(split, task.motions(split)) for split in ("train", "test", "disjoint")]
+    for split, specs in splits:
         if clip in specs:
             return task.clips(split, motion_dir)[specs.index(clip)], split
-    for split, specs in (("train", task.train_motions), ("test", task.test_motions)):
+    for split, specs in splits:
         for c in task.clips(split, motion_dir) if specs else []:
             if c.name == clip:
                 return c, split
     raise UserError(f"task {task_name!r} has no clip {clip!r}; its clips: "
-                    f"{', '.join(task.train_motions + task.test_motions)}")
+                    f"{', '.join(spec for _, specs in splits for spec in specs)}")

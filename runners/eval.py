@@ -2,7 +2,7 @@
 
     mugen-eval --checkpoint PATH [--task T] [--role student|teacher] [--motions FILE ...]
                [--num-envs N] [--seed S] [--json OUT.json] [--markdown OUT.md] [--plot DIR]
-               [--motion-dir DIR] [--sets seen unseen] [--max-frames N] [--name NAME]
+               [--motion-dir DIR] [--sets seen unseen unseen_disjoint] [--max-frames N] [--name NAME]
                [--no-randomization] [--max-batch-envs N]
 
 Each clip is tracked by N envs (default 64; the paper uses 1024), each with its own
@@ -12,7 +12,8 @@ domain-randomization draw, from frame 0 to the clip's end, no reset noise, no re
 bar on a terminal, a line every 30 s otherwise. Sets: ``seen`` are the motions the checkpoint was trained on
 (``--task``'s train motions, else the checkpoint's ``motion_lib``, else its task's);
 ``unseen`` are ``--motions`` (LAFAN1 G1 CSVs or MuGen motion libraries, ``.npz``), else
-the task's test motions. Prints a table; ``--json``, ``--markdown`` (the paper's Tab.
+the task's test motions; ``unseen_disjoint`` is a task's second test set, sharing no frame
+with its training motions (``g1_lafan1_ablation``). By default every set the task has. Prints a table; ``--json``, ``--markdown`` (the paper's Tab.
 baseline layout) and ``--plot`` (PNG charts) write files. User errors: one line, exit 2.
 """
 
@@ -28,7 +29,7 @@ PROG = "mugen-eval"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from mugen_rl.evaluation import DEFAULT_NUM_ENVS, PAPER_NUM_ENVS
+    from mugen_rl.evaluation import DEFAULT_NUM_ENVS, PAPER_NUM_ENVS, SET_SPLITS
 
     p = argparse.ArgumentParser(prog=PROG, description="Evaluate a MuGen checkpoint (SR, MJRE, MVE).")
     p.add_argument("--checkpoint", required=True, help="a model_<iter>.pt of mugen-train")
@@ -45,8 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--markdown", metavar="OUT.md", help="write the paper's Tab. baseline row as Markdown")
     p.add_argument("--plot", metavar="DIR", help="write per-clip charts, a joint-error heat map, code usage (PNG)")
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
-    p.add_argument("--sets", nargs="+", choices=["seen", "unseen"], default=["seen", "unseen"],
-                   help="which motion sets to evaluate (default both)")
+    p.add_argument("--sets", nargs="+", choices=list(SET_SPLITS),
+                   help="which motion sets to evaluate (default: every set the task has)")
     p.add_argument("--max-frames", type=int, help="cut clips to N frames (a quick check, not the paper's protocol)")
     p.add_argument("--name", help="model name in the Markdown row (default: algo, role, iteration)")
     p.add_argument("--no-randomization", action="store_true", help="no domain randomization (diagnostics)")
@@ -59,19 +60,20 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def motion_sets(args, policy) -> dict[str, tuple]:
-    """{"seen": (MotionLibrary, source), "unseen": ...} as the module docstring says."""
+    """{"seen": (MotionLibrary, source), "unseen": ..., "unseen_disjoint": ...} as the module docstring says."""
     from mugen_gym.motion.library import MotionLibrary
     from mugen_gym.robot import Robot
     from mugen_gym.tasks import get_task
-    from mugen_rl.evaluation import load_motion_files
+    from mugen_rl.evaluation import SET_SPLITS, load_motion_files
 
     robot = Robot.default()
     cfg = policy.config
     task_name = args.task or cfg.get("task")
     task = get_task(task_name) if task_name else None
     motion_dir = args.motion_dir or cfg.get("motion_dir")
+    wanted = args.sets or list(SET_SPLITS)
     sets = {}
-    if "seen" in args.sets:
+    if "seen" in wanted:
         if args.task or not cfg.get("motion_lib"):
             if task is None:
                 raise UserError(f"{args.checkpoint} names no task: pass --task T")
@@ -83,7 +85,7 @@ def motion_sets(args, policy) -> dict[str, tuple]:
                 raise UserError(f"the checkpoint was trained on the motion library {path}, which is not there; "
                                 f"pass --task T to evaluate on a task's train motions")
             sets["seen"] = (MotionLibrary.load(path), f"training motion library {path}")
-    if "unseen" in args.sets:
+    if "unseen" in wanted:
         if args.motions:
             sets["unseen"] = (load_motion_files(args.motions, robot), "files " + ", ".join(args.motions))
         elif task is not None and task.test_motions:
@@ -91,6 +93,12 @@ def motion_sets(args, policy) -> dict[str, tuple]:
                               f"task {task.name} test motions")
         elif args.sets == ["unseen"]:
             raise UserError(f"no unseen motions: task {task_name!r} has no test motions; pass --motions FILE ...")
+    if "unseen_disjoint" in wanted:
+        if task is not None and task.disjoint_motions:
+            sets["unseen_disjoint"] = (task.build_library(robot, motion_dir=motion_dir, split="disjoint"),
+                                       f"task {task.name} disjoint test motions")
+        elif args.sets and "unseen_disjoint" in args.sets:
+            raise UserError(f"task {task_name!r} has no disjoint test set (unseen_disjoint)")
     return sets
 
 

@@ -1,7 +1,7 @@
 """``mugen-train``: train MuGen (paper Alg. 1) or a baseline on a task and write a run directory.
 
     mugen-train --task g1_walk [--algo mugen|mlp|vae|ppo] [--num-envs N] [--max-iterations N]
-                [--seed S] [--device cpu|cuda] [--run-name X] [--resume PATH|latest]
+                [--seed S] [--device cpu|cuda] [--run-name X] [--resume PATH|latest] [--teacher-from PATH]
                 [--teacher-history N] [--student-history N]
                 [--log-dir DIR] [--motion-dir DIR] [--motion-lib FILE] [--config FILE.json]
                 [--logger tensorboard|wandb] [--wandb-project NAME]
@@ -18,7 +18,9 @@ commit and uncommitted diff of the code), checkpoints ``model_<iter>.pt`` and ``
 are named by the index of their last finished iteration (``model_1.pt`` after 2).
 ``--max-iterations`` is the total the run should reach: ``--resume`` continues a run in
 its own directory (``latest``: the newest checkpoint of the newest run of the task) up to
-that total, with the checkpoint's algorithm and histories. ``--config`` merges a JSON file
+that total, with the checkpoint's algorithm and histories. ``--teacher-from`` starts a new
+run from a pretraining-stage checkpoint's world model, teacher and codebook with a fresh
+student (Tab. ablation: ``--student-history`` 0 and 5 distilled from one teacher). ``--config`` merges a JSON file
 shaped like ``config.json`` (any subset of its keys, ``env`` included) over the task's
 defaults. Errors a user can fix print one line and exit with status 2.
 """
@@ -54,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", choices=["cpu", "cuda"], help="torch device of the networks")
     p.add_argument("--run-name", help="suffix of the run directory name")
     p.add_argument("--resume", metavar="PATH|latest", help="continue from a checkpoint, or the newest one")
+    p.add_argument("--teacher-from", metavar="PATH",
+                   help="new run from a pretraining-stage checkpoint's world model, teacher and codebook, "
+                        "with a fresh student (e.g. another --student-history)")
     p.add_argument("--log-dir", default="runs", help="root of run directories (default: runs/)")
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
     p.add_argument("--motion-lib", help="a saved MotionLibrary .npz to train on instead of the task's motions")
@@ -118,25 +123,34 @@ def run(args: argparse.Namespace) -> int:
     if histories:
         cli["env"] = histories
     resume_path = None
-    if args.resume:
-        resume_path = find_latest_checkpoint(args.log_dir, args.task) if args.resume == "latest" else args.resume
-        ckpt_cfg = checkpoint_config(resume_path)
+    if args.resume and args.teacher_from:
+        raise UserError("--resume continues a run; --teacher-from starts a new one: pass one of them")
+    if args.resume or args.teacher_from:
+        if args.resume:
+            resume_path = find_latest_checkpoint(args.log_dir, args.task) if args.resume == "latest" else args.resume
+        flag, source = ("--resume", resume_path) if args.resume else ("--teacher-from", args.teacher_from)
+        ckpt_cfg = checkpoint_config(source)
         if ckpt_cfg.get("task") != args.task:
-            raise UserError(f"{resume_path} is a checkpoint of task {ckpt_cfg.get('task')!r}, not {args.task!r}")
-        # a resumed run keeps what its networks were built for
+            raise UserError(f"{source} is a checkpoint of task {ckpt_cfg.get('task')!r}, not {args.task!r}")
+        # a resumed run keeps what its networks were built for; a branched one its teacher's
         if args.algo is not None and args.algo != ckpt_cfg.get("algo", "mugen"):
-            raise UserError(f"{resume_path} is a checkpoint of algo {ckpt_cfg.get('algo')!r}; "
-                            f"--resume continues it, --algo {args.algo} would need a new run")
-        for k, v in histories.items():
+            raise UserError(f"{source} is a checkpoint of algo {ckpt_cfg.get('algo')!r}; "
+                            f"{flag} keeps it, --algo {args.algo} would need a new run")
+        kept = histories if args.resume else {k: v for k, v in histories.items() if k == "teacher_history"}
+        for k, v in kept.items():
             if ckpt_cfg.get("env", {}).get(k, v) != v:
-                raise UserError(f"{resume_path} was trained with {k} {ckpt_cfg['env'][k]}; a resumed run keeps it")
+                raise UserError(f"{source} was trained with {k} {ckpt_cfg['env'][k]}; {flag} keeps it")
+        if args.teacher_from:
+            if ckpt_cfg.get("algo", "mugen") == "ppo":
+                raise UserError(f"--teacher-from {source}: a ppo checkpoint has no MuGen teacher")
+            cli["teacher_from"] = os.path.abspath(source)
         # defaults first: keys added since the checkpoint was written get their default values
         cfg = validate_config(deep_merge(deep_merge(deep_merge(default_config(), ckpt_cfg), file_overrides), cli))
         # a run under --log-dir goes on in its own folder; a checkpoint from elsewhere (models/,
-        # a download) starts a new run folder and is left untouched
-        ckpt_dir = os.path.dirname(os.path.abspath(resume_path))
+        # a download) starts a new run folder and is left untouched; a branched run always does
+        ckpt_dir = os.path.dirname(os.path.abspath(source))
         inside = os.path.commonpath([ckpt_dir, os.path.abspath(args.log_dir)]) == os.path.abspath(args.log_dir)
-        run_dir = ckpt_dir if inside else None
+        run_dir = ckpt_dir if inside and args.resume else None
     else:
         cfg = resolve_config(args.task, file_overrides, cli)
         run_dir = None
@@ -155,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"mugen-train: task {args.task}, algo {cfg['algo']}, run dir {run_dir}", flush=True)
         if cfg["algo"] == "ppo":
             return train_ppo(env, cfg, run_dir, resume_path)
-        return train_mugen(env, cfg, run_dir, resume_path)
+        return train_mugen(env, cfg, run_dir, resume_path, args.teacher_from)
     finally:
         env.close()
 
@@ -175,7 +189,7 @@ def checkpoint_config(path: str) -> dict:
     return check_checkpoint(ckpt, path)["config"]
 
 
-def train_mugen(env, cfg: dict, run_dir: str, resume_path: str | None) -> int:
+def train_mugen(env, cfg: dict, run_dir: str, resume_path: str | None, teacher_from: str | None = None) -> int:
     """algos mugen / mlp / vae: `MuGenRunner` up to ``max_iterations`` completed iterations."""
     from mugen_rl.runner import MuGenRunner
 
@@ -183,6 +197,10 @@ def train_mugen(env, cfg: dict, run_dir: str, resume_path: str | None) -> int:
     if resume_path:
         runner.load(resume_path)
         print(f"mugen-train: resumed {resume_path} at iteration {runner.current_learning_iteration}", flush=True)
+    elif teacher_from:
+        runner.load_teacher(teacher_from)
+        print(f"mugen-train: world model, teacher and codebook of {teacher_from} (iteration "
+              f"{runner.current_learning_iteration}), a new student", flush=True)
     remaining = cfg["max_iterations"] - runner.current_learning_iteration
     if remaining <= 0:
         print(f"mugen-train: already at iteration {runner.current_learning_iteration} "

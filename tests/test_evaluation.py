@@ -137,12 +137,28 @@ def test_markdown_dash_for_missing_numbers():
     assert "| m | 0.0000 | - | - | - | - | - |" in markdown_table(report, "m")
 
 
+def test_markdown_adds_the_disjoint_set_after_the_papers_columns():
+    report = {"unseen_disjoint": {"SR": 0.5, "MJRE": 0.1, "MVE": 0.2}, "seen": {"SR": 1.0, "MJRE": 0.05, "MVE": 0.3},
+              "protocol": {"num_envs_per_clip": 2, "paper_num_envs_per_clip": 1024, "randomization": "x", "seed": 0,
+                           "max_frames": None}}
+    header, rule, row = markdown_table(report, "m").splitlines()[:3]
+    assert header.endswith("MVE$_{unseen}$ (m/s) | SR$_{unseen disjoint}$ | MJRE$_{unseen disjoint}$ (rad) | "
+                           "MVE$_{unseen disjoint}$ (m/s) |")
+    assert rule.count("---") == 10
+    assert row == "| m | 1.0000 | 0.0500 | 0.3000 | - | - | - | 0.5000 | 0.1000 | 0.2000 |"
+
+
 # ---------------------------------------------------------------------- bad input
 def _user_error(capsys, argv, match):
     assert eval_main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("mugen-eval: error: "), err
     assert match in err[0], err[0]
+
+
+def test_a_task_without_a_disjoint_set(ckpt, capsys):
+    _user_error(capsys, ["--checkpoint", str(ckpt), "--task", "g1_walk", "--sets", "unseen_disjoint"],
+                "task 'g1_walk' has no disjoint test set")
 
 
 def test_bad_checkpoints(ckpt, tmp_path, capsys):

@@ -34,6 +34,19 @@ def test_ablation_sets_match_paper_table(shared_dir):
     assert train[0].name == "walk1_subject1[100:1170]"
 
 
+def test_ablation_disjoint_set_shares_no_subject_with_training(shared_dir):
+    """The second unseen set: 30 s from each of three subjects that no training segment comes from."""
+    task = get_task("g1_lafan1_ablation")
+    clips = task.clips("disjoint", str(shared_dir / "motions/lafan1_g1"))
+    assert [c.num_frames for c in clips] == [900, 900, 900]
+    subjects = lambda specs: {spec.split("_")[1] for spec in specs if spec != "walk_straight"}  # noqa: E731
+    assert subjects(task.train_motions) == {"subject1", "subject5"}
+    assert subjects(task.disjoint_motions) == {"subject2", "subject3", "subject4"}
+    with pytest.raises(ValueError, match="unknown split 'val'; expected one of train, test, disjoint"):
+        task.motions("val")
+    assert get_task("g1_walk").motions("disjoint") == ()
+
+
 def test_locomotion_task_lists_the_14_clips(shared_dir, monkeypatch):
     task = get_task("g1_lafan1_locomotion")
     assert len(task.train_motions) == 14

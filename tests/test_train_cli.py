@@ -61,3 +61,43 @@ def test_unknown_config_key_is_a_user_error(tiny_cli, tmp_path, capsys):
     bad.write_text(json.dumps({"algorithm": {"learning_rat": 1e-3}}))
     assert main([*args, "--config", str(bad)]) == 2
     assert "unknown config key 'algorithm.learning_rat'" in capsys.readouterr().err
+
+
+def test_teacher_from_branches_a_new_student_off_a_pretrained_teacher(tiny_cli, capsys):
+    """Tab. ablation's #HS rows from one teacher: the world model, teacher and codebook of a
+    pretraining checkpoint, a new student of another history, the iteration carried on."""
+    from mugen_rl.runner import CheckpointError, MuGenRunner
+    from runners.train import make_env
+
+    args, logs = tiny_cli
+    assert main([*args, "--max-iterations", "1", "--run-name", "pre"]) == 0  # milestones [1, 2, 4]: pretraining
+    (pre,) = glob.glob(str(logs / "g1_walk" / "*_pre"))
+    ckpt_path = os.path.join(pre, "model_1.pt")
+    assert main([*args, "--max-iterations", "2", "--teacher-from", ckpt_path, "--student-history", "0",
+                 "--run-name", "hs0"]) == 0
+    (branch,) = glob.glob(str(logs / "g1_walk" / "*_hs0"))
+    cfg = json.load(open(os.path.join(branch, "config.json")))
+    assert cfg["teacher_from"] == ckpt_path and cfg["env"]["student_history"] == 0
+    assert "a new student" in capsys.readouterr().out
+    out = torch.load(os.path.join(branch, "model_2.pt"), weights_only=True)
+    assert out["iter"] == 2 and out["obs_dims"]["student_history"] == 0
+    assert not glob.glob(os.path.join(pre, "model_2.pt"))
+
+    # at load time the teacher is the checkpoint's, bit for bit; the student is a new network
+    ckpt = torch.load(ckpt_path, weights_only=True)
+    env = make_env(cfg)
+    try:
+        runner = MuGenRunner(env, cfg)
+        runner.load_teacher(ckpt_path)
+        for k, v in runner.alg.teacher.state_dict().items():
+            assert torch.equal(v, ckpt["algorithm"]["models"]["teacher"][k]), k
+        assert runner.current_learning_iteration == 1 and not runner.alg.initialized
+        assert runner.alg.teacher_initialized
+        with pytest.raises(CheckpointError, match="past the pretraining stage"):
+            runner.load_teacher(os.path.join(branch, "model_2.pt"))
+    finally:
+        env.close()
+    assert main([*args, "--teacher-from", ckpt_path, "--resume", ckpt_path]) == 2
+    assert "pass one of them" in capsys.readouterr().err
+    assert main([*args, "--teacher-from", ckpt_path, "--teacher-history", "2"]) == 2
+    assert "was trained with teacher_history 0" in capsys.readouterr().err
