@@ -266,3 +266,51 @@ def test_plain_progress_lines_when_not_a_terminal():
     assert out.getvalue() == "compare: 0/4 jobs (0%) training ppo, 31 s, eta ?\n"
     with progress("x", 3, stream=io.StringIO()) as advance:
         assert isinstance(advance, PlainProgress)
+
+
+# ---------------------------------------------------------------------- benchmarks/paper_table.py
+def _paper_table():
+    from pathlib import Path
+
+    bench = str(Path(__file__).resolve().parents[1] / "benchmarks")
+    sys.path.insert(0, bench)
+    try:
+        import paper_table
+    finally:
+        sys.path.remove(bench)
+    return paper_table
+
+
+def test_paper_table_cells_are_seed_means_with_their_range():
+    pt = _paper_table()
+    assert pt.cell([0.5, 1.0], 3) == "0.750 (0.500-1.000)"
+    assert pt.cell([0.25], 4) == "0.2500"
+    assert pt.cell([None, math.nan], 3) == "-"
+    assert pt.cell([None, 0.1], 4) == "0.1000"  # a seed without successful rollouts has no MJRE
+
+
+def test_paper_table_beside_the_papers_rows(ckpt, shared_dir, tmp_path, capsys):
+    pt = _paper_table()
+    out = tmp_path / "table"
+    rc = pt.main(["--motion-dir", str(shared_dir / "motions/lafan1_g1"), "--rows", f"MuGen={ckpt}",
+                  f"VQ w/o history={ckpt}:teacher", "--seeds", "0", "1", "--num-envs", "1", "--max-frames", "4",
+                  "--out", str(out)])
+    assert rc == 0
+    text = (out / "paper_table.md").read_text()
+    assert ("| MuGen | paper (Isaac Gym, 1024 envs) | 0.8820 | 0.0791 | 0.3404 | 0.9535 | 0.0927 | 0.3652 "
+            "| - | - | - |") in text
+    data = json.loads((out / "paper_table.json").read_text())
+    mugen, vq = data["rows"]
+    assert (mugen["role"], vq["role"]) == ("student", "teacher") and vq["paper"][0] == 0.8072
+    assert len(mugen["reports"]) == 2 and [r["protocol"]["seed"] for r in mugen["reports"]] == [0, 1]
+    assert [len(mugen["reports"][0][s]["clips"]) for s in pt.SETS] == [5, 4, 3]
+    ours = next(line for line in text.splitlines() if line.startswith("| MuGen | ours"))
+    seen_sr = pt.cell([r["seen"]["SR"] for r in mugen["reports"]], 3)
+    assert ours.split(" | ")[2] == seen_sr
+    # the shipped rows: absent files are listed as not trained, with the command that makes them
+    rows = pt.parse_rows(None)
+    assert [r.name for r in rows][:4] == ["MLP w/o history", "VAE w/o history", "VQ w/o history", "MuGen"]
+    missing = pt.markdown(rows[:1], {}, pt.build_parser().parse_args([]))
+    assert "| MLP w/o history | ours: not trained (`mugen-train --task g1_lafan1_ablation" in missing
+    with pytest.raises(SystemExit, match="checkpoint not found"):
+        pt.parse_rows([f"MuGen={tmp_path / 'none.pt'}"])
