@@ -268,7 +268,8 @@ def _f(v, digits=4) -> str:
 
 
 def markdown(rows: list[dict]) -> str:
-    head = ["algo", "seed", "iterations", "env steps", "train time (s)"] + [f"{LABELS.get(m, m)} {s}" for s, m in METRICS]
+    head = ["algo", "seed", "iterations", "env steps", "train time (s)"]
+    head += [f"{LABELS.get(m, m)} {s}" for s, m in METRICS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [r["algo"], str(r["seed"]), str(r["iterations"]), f"{r['env_steps']:.0f}", f"{r['train_wall_s']:.1f}"]

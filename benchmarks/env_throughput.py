@@ -72,7 +72,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 256])
     parser.add_argument("--steps", type=int, default=150)
-    parser.add_argument("--compile", action="store_true", help="EnvConfig.compile: torch.compile the step's tensor work")
+    parser.add_argument("--compile", action="store_true",
+                        help="EnvConfig.compile: torch.compile the step's tensor work")
     parser.add_argument("--training", action="store_true",
                         help="mugen-train's env configuration: compiled, no final observations")
     args = parser.parse_args()

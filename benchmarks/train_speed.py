@@ -62,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
 
     runner.on_iteration = record
     print(f"train_speed: task {args.task}, {cfg['num_envs']} envs x {cfg['num_steps_per_env']} steps, "
-          f"device {cfg['device']}, torch threads {torch.get_num_threads()}, compile {cfg['algorithm']['compile']} (env {cfg['env']['compile']})",
+          f"device {cfg['device']}, torch threads {torch.get_num_threads()}, "
+          f"compile {cfg['algorithm']['compile']} (env {cfg['env']['compile']})",
           flush=True)
     start = time.perf_counter()
     runner.learn(3 * k + 1)

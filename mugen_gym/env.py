@@ -14,7 +14,7 @@ Observations (a dict of groups, see `observations.py` for the layouts):
 
 | group | content | size (defaults) |
 |---|---|---|
-| ``teacher`` | #HT + 1 global state frames, then the goal: next reference frame seen from the robot | (0 + 1) * 361 + 361 |
+| ``teacher`` | #HT + 1 global state frames, then the goal: next reference frame, robot-relative | (0 + 1) * 361 + 361 |
 | ``student`` | #HS + 1 local state frames (with sensor noise), then the local goal | (5 + 1) * 52 + 55 |
 
 Step info holds the paper's per-env metrics (``mjre``, ``mve``), the tracking errors, and
@@ -48,7 +48,7 @@ from mugen_gym.tracking import REWARD_TERMS, RewardConfig, reward_terms, trackin
 
 @dataclass
 class ResetNoise:
-    """Uniform noise on the initial reference state (facts.md, BeyondMimic's values)."""
+    """Uniform noise on the initial reference state (BeyondMimic (HybridRobotics/whole_body_tracking)'s values)."""
 
     pos_xy: float = 0.05
     pos_z: float = 0.01
@@ -60,7 +60,8 @@ class ResetNoise:
 
 @dataclass
 class DeviationTermination:
-    """Optional early termination when the robot has left its reference (facts.md, BeyondMimic:
+    """Optional early termination when the robot has left its reference (BeyondMimic,
+    HybridRobotics/whole_body_tracking:
     anchor height error > 0.25 m, projected-gravity z difference > 0.8); None switches a test off.
 
     The paper ends episodes only at h_0; a falling robot then spends its last ~0.5 s in
@@ -107,7 +108,7 @@ class EnvConfig:
     final_obs: bool = True
 
     @classmethod
-    def from_dict(cls, d: dict | None) -> "EnvConfig":
+    def from_dict(cls, d: dict | None) -> EnvConfig:
         """Build from a plain (e.g. JSON) dict of overrides; an unknown key or a value out of range
         is an error naming it."""
         cfg = cls()
@@ -284,7 +285,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
     def step_tensors(self, actions: Tensor):
         """One control step for all envs on tensors: (obs dict, reward, terminated, truncated, info)."""
         if actions.shape != (self.num_envs, self.num_actions):
-            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
+            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), "
+                             f"got {tuple(actions.shape)}")
         # a non-finite action is never sent to the simulator: that env holds its default pose
         # this step, and it is reported per env (info["nonfinite_action"], Episode/nonfinite_actions)
         nonfinite = ~torch.isfinite(actions).all(-1)

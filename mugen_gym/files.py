@@ -14,7 +14,7 @@ import glob
 import os
 import tempfile
 import time
-from typing import Iterator
+from collections.abc import Iterator
 
 TEMP_PREFIX = ".tmp_"
 

@@ -11,8 +11,8 @@ body's angular velocity in the world frame.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import mujoco
 import numpy as np
@@ -50,24 +50,24 @@ class BodyState:
         """(..., 4) yaw-only quaternion of the root."""
         return yaw_quat(self.quat[..., 0, :])
 
-    def in_frame(self, frame_quat: Tensor, origin: Tensor) -> "BodyState":
+    def in_frame(self, frame_quat: Tensor, origin: Tensor) -> BodyState:
         """The same states seen from a frame at `origin` (..., 3) with orientation `frame_quat` (..., 4)."""
         q = frame_quat.unsqueeze(-2).expand_as(self.quat)
         return BodyState(quat_rotate_inv(q, self.pos - origin.unsqueeze(-2)), quat_mul(quat_conj(q), self.quat),
                          quat_rotate_inv(q, self.lin_vel), quat_rotate_inv(q, self.ang_vel))
 
-    def map(self, fn: Callable[[Tensor], Tensor]) -> "BodyState":
+    def map(self, fn: Callable[[Tensor], Tensor]) -> BodyState:
         return BodyState(*(fn(getattr(self, f)) for f in self.FIELDS))
 
-    def detach(self) -> "BodyState":
+    def detach(self) -> BodyState:
         return self.map(Tensor.detach)
 
-    def __getitem__(self, idx) -> "BodyState":
+    def __getitem__(self, idx) -> BodyState:
         """Index the batch dims only (the body and component dims are kept)."""
         return self.map(lambda t: t[idx])
 
     @staticmethod
-    def stack(states: Sequence["BodyState"], dim: int = 0) -> "BodyState":
+    def stack(states: Sequence[BodyState], dim: int = 0) -> BodyState:
         """Stack along a new batch dim ``dim`` (0 <= dim <= len(batch_shape))."""
         return BodyState(*(torch.stack([getattr(s, f) for s in states], dim=dim) for f in BodyState.FIELDS))
 
@@ -76,7 +76,7 @@ class BodyState:
         return {f"{prefix}.{f}": getattr(self, f) for f in self.FIELDS}
 
     @staticmethod
-    def from_dict(d: dict[str, Tensor], prefix: str = "state") -> "BodyState":
+    def from_dict(d: dict[str, Tensor], prefix: str = "state") -> BodyState:
         return BodyState(*(d[f"{prefix}.{f}"] for f in BodyState.FIELDS))
 
 

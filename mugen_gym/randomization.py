@@ -46,7 +46,7 @@ class RandomizationConfig:
     gravity_noise: Range = field(default_factory=lambda: Range(-0.05, 0.05))
 
     @classmethod
-    def off(cls) -> "RandomizationConfig":
+    def off(cls) -> RandomizationConfig:
         cfg = cls()
         for f in fields(cfg):
             getattr(cfg, f.name).enabled = False

@@ -55,7 +55,7 @@ FOOT_LIKE_BODIES: tuple[str, ...] = FOOT_BODIES + ("left_ankle_pitch_link", "rig
 
 @dataclass(frozen=True)
 class Motor:
-    """One G1 actuator type (facts.md, Unitree's motor table)."""
+    """One G1 actuator type (Unitree's motor table; gains from the armature as in mjlab's G1 asset, mujocolab/mjlab)."""
 
     armature: float  # reflected rotor inertia, kg m^2
     kp: float
@@ -84,7 +84,7 @@ def motor_of(joint: str) -> Motor:
     return MOTORS["5020"]
 
 
-#: Standing pose (facts.md: pelvis 0.78 m, hips -0.1, knees 0.3, ankles -0.2, arms bent).
+#: Standing pose (mjlab's / unitree_rl_gym's G1 home pose: pelvis 0.78 m, hips -0.1, knees 0.3, ankles -0.2, arms bent).
 DEFAULT_JOINT_POS = {
     "left_hip_pitch_joint": -0.1, "right_hip_pitch_joint": -0.1,
     "left_knee_joint": 0.3, "right_knee_joint": 0.3,
@@ -150,12 +150,12 @@ class Robot:
 
     # ------------------------------------------------------------------ loading
     @classmethod
-    def default(cls) -> "Robot":
+    def default(cls) -> Robot:
         """MuGen's own G1 model, shipped with the package."""
         return cls.from_file(default_model_path())
 
     @classmethod
-    def from_file(cls, path: str | os.PathLike) -> "Robot":
+    def from_file(cls, path: str | os.PathLike) -> Robot:
         """Load an MJCF (``.xml``) or URDF (``.urdf``) description of the G1 23-DoF.
 
         Missing pieces are added so that the model simulates like ours: a free joint on
@@ -214,7 +214,7 @@ def _check_urdf_joints(path: str) -> None:
             f"{path}: URDF lacks {len(missing)} of the 23 G1 joints: {', '.join(missing)}")
 
 
-def _check_spec_names(spec: "mujoco.MjSpec", path: str) -> None:
+def _check_spec_names(spec: mujoco.MjSpec, path: str) -> None:
     joints = [j.name for j in spec.joints]
     bodies = [b.name for b in spec.bodies]
     missing_j = _missing(JOINT_NAMES, joints)
@@ -233,7 +233,7 @@ def _check_names(model: mujoco.MjModel, source: str) -> None:
         raise RobotDescriptionError(f"{source}: missing joints {', '.join(missing)}")
 
 
-def _make_simulable(spec: "mujoco.MjSpec") -> None:
+def _make_simulable(spec: mujoco.MjSpec) -> None:
     """Floating base and position servos with MuGen's gains, in `JOINT_NAMES` order."""
     root = spec.body(ROOT_BODY)
     if not any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in root.joints):

@@ -3,7 +3,7 @@
 | task | motions | source |
 |---|---|---|
 | ``g1_walk`` | the built-in gait library (`motion/builtin.py`), 2 clips held out as unseen | generated, no download |
-| ``g1_lafan1_ablation`` | paper Tab. dataset2: 5 training segments, 3 test segments + the looped ``walk_straight``; a disjoint test set of 3 subjects never trained on | LAFAN1 |
+| ``g1_lafan1_ablation`` | Tab. dataset2: 5 train, 3 test segments + ``walk_straight``; a disjoint test set | LAFAN1 |
 | ``g1_lafan1_locomotion`` | paper Tab. dataset: the 14 walk/run clips | LAFAN1 |
 
 LAFAN1 tasks read Unitree's retargeted CSVs (the ``g1/`` folder of Unitree's

@@ -6,7 +6,7 @@ difference), and MVE, the norm of the root linear velocity error. SR is decided 
 episode by the env (no fall before the end).
 
 The reward (for PPO-style baselines; the MuGen teacher is trained on the differentiable
-Eq. 3 instead) follows BeyondMimic's terms (facts.md): ``exp(-err^2 / sigma^2)`` for the
+Eq. 3 instead) follows BeyondMimic's terms (HybridRobotics/whole_body_tracking): ``exp(-err^2 / sigma^2)`` for the
 anchor (torso) position and orientation, and for all bodies' positions, orientations,
 linear and angular velocities relative to the root in the heading frame, minus an action
 rate penalty.
@@ -51,7 +51,8 @@ def tracking_errors(body: BodyState, joint_pos: Tensor, ref: BodyState, ref_join
         "anchor_pos": (body.pos[..., anchor_body, :] - ref.pos[..., anchor_body, :]).norm(dim=-1),
         "anchor_ori": quat_angle(body.quat[..., anchor_body, :], ref.quat[..., anchor_body, :]),
         "anchor_height": (body.pos[..., anchor_body, 2] - ref.pos[..., anchor_body, 2]).abs(),
-        "anchor_gravity_z": (_gravity_z(body.quat[..., anchor_body, :]) - _gravity_z(ref.quat[..., anchor_body, :])).abs(),
+        "anchor_gravity_z": (_gravity_z(body.quat[..., anchor_body, :])
+                             - _gravity_z(ref.quat[..., anchor_body, :])).abs(),
         "body_pos_sq": ((lb.pos - lr.pos) ** 2).sum(-1).mean(-1),
         "body_ori_sq": (quat_angle(lb.quat, lr.quat) ** 2).mean(-1),
         "body_lin_vel_sq": ((lb.lin_vel - lr.lin_vel) ** 2).sum(-1).mean(-1),

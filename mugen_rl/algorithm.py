@@ -16,15 +16,21 @@ baselines), everything else is shared.
 from __future__ import annotations
 
 import contextlib
-from typing import Iterator
+from collections.abc import Iterator
 
 import torch
 from torch import Tensor, nn
 
 from mugen_gym.env import EnvConfig
 from mugen_gym.kinematics import BodyState
-from mugen_gym.observations import (NUM_JOINTS, STUDENT_FRAME_DIM, TEACHER_FRAME_DIM, student_frame_noise,
-                                    teacher_goal, teacher_state)
+from mugen_gym.observations import (
+    NUM_JOINTS,
+    STUDENT_FRAME_DIM,
+    TEACHER_FRAME_DIM,
+    student_frame_noise,
+    teacher_goal,
+    teacher_state,
+)
 from mugen_gym.randomization import observation_noise
 from mugen_rl.networks import LatentPolicy, PriorEncoder, VectorQuantizer
 from mugen_rl.state import state_l1
@@ -217,7 +223,7 @@ class MuGen:
     @torch.no_grad()
     def initialize(self, transitions: dict[str, Tensor]) -> None:
         """Once, from the first buffer data (clips of 2 records, (B, 2, ...)): fix the world
-        model's and the policies' input normalization (facts.md) and k-means-initialize the
+        model's and the policies' input normalization (ControlVAE / MoConVQ) and k-means-initialize the
         codebook from the teacher's encoder outputs on recorded teacher obs. After
         `load_teacher_state_dict` only the new student's and prior's part is done."""
         if not self.teacher_initialized:

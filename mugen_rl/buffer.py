@@ -7,7 +7,7 @@ stored side by side and sampled together or separately via ``keys``.
 
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 import torch
 from torch import Tensor

@@ -55,7 +55,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "motion_lib": None,  # a saved MotionLibrary .npz to train on instead of the task's motions
     "teacher_from": None,  # mugen-train --teacher-from: the checkpoint whose teacher this run started from
     # 64 envs x 24 steps = 1536 transitions per iteration: the "1-2 k newly collected
-    # transitions" per round of updates of facts.md; 64 MuJoCo envs step at ~3000 steps/s on
+    # transitions" per round of updates of MoConVQ-style training; 64 MuJoCo envs step at ~3000 steps/s on
     # 2 cores, so collection is ~0.5 s of an iteration (the updates are the cost).
     "num_envs": 64,
     "num_steps_per_env": 24,
@@ -89,7 +89,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "code_dim": 32,
         "num_codes": 256,  # perplexity ~200 of 256 after 80 iterations on LAFAN1 walking
         "activation": "elu",
-        "ema_decay": 0.99,  # facts.md VQ practice
+        "ema_decay": 0.99,  # VQ-VAE App. A.1 (van den Oord et al. 2017), MoConVQ
         # a code is dead (restarted at an encoder output) below this fraction of the uniform
         # usage share; dead_threshold: the older absolute EMA count (0.5 with 128 rows per
         # update and 256 codes is the uniform share itself: 235 of 256 codes of models/g1_walk
@@ -98,12 +98,12 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "dead_threshold": None,
         "vae_beta": 0.05,  # KL weight of the "vae" baseline (not given by the paper)
         # inputs of teacher, student and prior normalized by statistics fixed from the first data
-        # (as the world model's, facts.md); the raw features mix metres, rad/s and 6-D rotations
+        # (as the world model's, ControlVAE / MoConVQ); the raw features mix metres, rad/s and 6-D rotations
         "obs_normalization": True,
         "obs_std_floor": 0.1,
     },
     "world_model": {
-        "hidden": [256, 256, 256],  # facts.md uses 4 x 512; 3 x 256 for the CPU
+        "hidden": [256, 256, 256],  # ControlVAE / MoConVQ use 4 x 512; 3 x 256 for the CPU
         "activation": "elu",
         "in_std_floor": 0.1,
     },
@@ -113,9 +113,9 @@ DEFAULT_CONFIG: dict[str, Any] = {
         # world-model / teacher updates 3.1x / 2.7x faster on the 2-core CPU, after a one-off
         # compile of ~2 min (cached on disk by PyTorch: seconds in later runs)
         "compile": True,
-        "optimizer": "adam",  # "adam" or "radam" (facts.md)
+        "optimizer": "adam",  # "adam" or "radam" (ControlVAE / MoConVQ)
         "learning_rate": 2e-4,  # Tab. hyper
-        "max_grad_norm": 1.0,  # facts.md
+        "max_grad_norm": 1.0,  # ControlVAE / MoConVQ
         "max_nonfinite_skips": 20,  # raise after this many consecutive non-finite gradients
         "gamma": 1.0,  # Tab. hyper
         # Eq. 2: l_W = 24, W_W = [2, 1, 10, 5]. Batch sizes: Tab. hyper's 512 / 1024 / 1024
@@ -140,7 +140,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "beta_commit": 0.05,  # beta_1
         "beta_smooth": 0.01,  # beta_2 of Tab. hyper (smoothness ||a_t - a_{t-1}||)
         "beta_l2": 0.001,  # beta_3 of Tab. hyper (||a_t||)
-        # a = mean + N(0, 0.05) in world-model rollouts and in the env (facts.md); 0 in rollouts
+        # a = mean + N(0, 0.05) in world-model rollouts and in the env (ControlVAE); 0 in rollouts
         # samples from the policy's own std instead (the env then gets the mean)
         "action_noise_std": 0.05,
         # Eq. 4: l_S = 32, beta_4 = 1
@@ -163,8 +163,9 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "init_samples": 4096,  # records for the world-model normalization and the k-means codebook init
     },
     # algo "ppo": rsl-rl-lib's OnPolicyRunner config (5.x layout) less the shared keys above;
-    # `rsl_rl_runner_config` assembles the dict the runner gets. Defaults from facts.md's PPO
-    # trackers (BeyondMimic / mjlab) where they fit a 2-core CPU:
+    # `rsl_rl_runner_config` assembles the dict the runner gets. Defaults from the PPO
+    # trackers of BeyondMimic (HybridRobotics/whole_body_tracking) and mjlab (mujocolab/mjlab)
+    # where they fit a 2-core CPU:
     "ppo": {
         # actor on the deployable student observation, critic on the privileged teacher one
         # (asymmetric actor-critic; the same split as MuGen's teacher / student)
@@ -172,8 +173,8 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "algorithm": {
             "class_name": "PPO",
             # 5 epochs x 4 minibatches, clip 0.2, gamma 0.99, lambda 0.95, lr 1e-3 adaptive on
-            # KL 0.01, entropy 0.005 (facts.md). With the shared 64 envs x 24 steps an iteration
-            # is 1536 transitions, minibatches of 384 (facts.md has 4096 envs on a GPU)
+            # KL 0.01, entropy 0.005 (BeyondMimic / mjlab). With the shared 64 envs x 24 steps an iteration
+            # is 1536 transitions, minibatches of 384 (they use 4096 envs on a GPU)
             "num_learning_epochs": 5,
             "num_mini_batches": 4,
             "clip_param": 0.2,
@@ -189,7 +190,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
             "desired_kl": 0.01,
             "normalize_advantage_per_mini_batch": False,
         },
-        # facts.md: [512, 256, 128] ELU. [256, 128]: a quarter of the FLOPs per sample for the
+        # BeyondMimic / mjlab: [512, 256, 128] ELU. [256, 128]: a quarter of the FLOPs per sample for the
         # 2 CPU cores, and with 1536 samples per iteration (not 4096 x 24) a smaller net has
         # fewer parameters to fit from each batch. Observation normalization as in mjlab's
         # trackers (our observations are raw: joint velocities of O(10) next to unit gravity).

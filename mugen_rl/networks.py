@@ -9,8 +9,8 @@ discount them with gamma^t as in Eq. 3.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -34,7 +34,7 @@ def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str = "elu
 class FixedNormalizer(nn.Module):
     """x -> (x - mean) / std with statistics fixed once from data (buffers; identity until
     `fit`), stds floored at ``std_floor`` so near-constant features are not blown up
-    (facts.md's world-model practice, applied to the policies' observations too)."""
+    (ControlVAE / MoConVQ's world-model practice, applied to the policies' observations too)."""
 
     def __init__(self, dim: int):
         super().__init__()
@@ -235,7 +235,7 @@ class LatentPolicy(nn.Module):
     the state embedding, so goal information reaches the action only through the bottleneck.
 
     Defaults: emb 256 and 2x512 encoder/decoder layers match the 512-wide MLPs used for the
-    world model of the same line of work (facts.md); code_dim 64 with 512 codes is a
+    world model of the same line of work (ControlVAE / MoConVQ); code_dim 64 with 512 codes is a
     VQ-VAE-scale codebook, large enough for hours of locomotion, small enough to stay used.
     The std is ``exp(clamp(log_std, *log_std_range))``, initialized near ``init_std``
     (0.05, the action noise used for rollouts through the world model). State and goal

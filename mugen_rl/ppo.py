@@ -1,8 +1,8 @@
 """The model-free baseline (``algo: ppo``): rsl-rl-lib's own `OnPolicyRunner` and `PPO`.
 
 Nothing of rsl-rl is forked; one method is overridden: `make_runner` builds an
-``rsl_rl.runners.OnPolicyRunner`` whose ``save`` writes atomically, on the same env as MuGen (`mugen_gym.rsl_rl_env.RslRlVecEnv`,
-its reward is the env's tracking reward) from the config's ``ppo`` section
+``rsl_rl.runners.OnPolicyRunner`` whose ``save`` writes atomically, on the same env as MuGen
+(`mugen_gym.rsl_rl_env.RslRlVecEnv`, its reward is the env's tracking reward) from the config's ``ppo`` section
 (`mugen_rl.config.rsl_rl_runner_config`): the actor reads the ``student`` observation (what a
 robot has), the critic the privileged ``teacher`` one.
 

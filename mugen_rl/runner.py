@@ -20,7 +20,7 @@ import math
 import os
 import random
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -41,7 +41,8 @@ CURVES = {
     "loss/world_model": "Loss/world_model", "loss/teacher": "Loss/teacher", "loss/teacher_rec": "Loss/teacher_rec",
     "loss/student": "Loss/student", "loss/student_bc": "Loss/student_bc", "SR": "Episode/survival",
     "MJRE": "Episode/mjre", "MVE": "Episode/mve", "wm_error": "WorldModel/error_horizon",
-    "teacher_prob": "Schedule/teacher_prob", "fps": "Performance/steps_per_second", "episode_length": "Training/mean_episode_length",
+    "teacher_prob": "Schedule/teacher_prob", "fps": "Performance/steps_per_second",
+    "episode_length": "Training/mean_episode_length",
     "perplexity": "Codebook/perplexity", "env_steps": "Performance/total_env_steps",
 }
 

@@ -6,7 +6,7 @@ A full state is ``{x_i, q_i, v_i, w_i}`` for every body i, world frame, body 0 t
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor

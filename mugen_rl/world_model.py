@@ -2,13 +2,13 @@
 
 An MLP on the normalized heading-frame state and the normalized action predicts each
 body's change of linear and angular velocity in the root heading frame; velocities are
-updated and positions / rotations integrated (facts.md, "World-model MBRL practice":
+updated and positions / rotations integrated (ControlVAE, Yao et al. 2022; MoConVQ, Yao et al. 2024:
 predicting velocity deltas and integrating beats predicting positions).
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
@@ -23,7 +23,7 @@ class WorldModel(nn.Module):
     """s_{t+1} = integrate(s_t, MLP(norm(features(s_t)), norm(a_t))).
 
     Normalization statistics are buffers, set once from data by ``set_normalization``;
-    input stds are floored at ``in_std_floor`` (0.1, facts.md) so near-constant features
+    input stds are floored at ``in_std_floor`` (0.1, as ControlVAE / MoConVQ) so near-constant features
     (e.g. the root's zero relative position) are not blown up; output stds only get a
     small ``out_std_floor`` since they merely scale the network's outputs.
     """

@@ -9,7 +9,7 @@ mujoco, so ``mugen-deploy`` can use it on a robot computer.
 from __future__ import annotations
 
 import sys
-from typing import Callable
+from collections.abc import Callable
 
 EXIT_USAGE = 2
 

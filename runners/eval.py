@@ -13,8 +13,9 @@ bar on a terminal, a line every 30 s otherwise. Sets: ``seen`` are the motions t
 (``--task``'s train motions, else the checkpoint's ``motion_lib``, else its task's);
 ``unseen`` are ``--motions`` (LAFAN1 G1 CSVs or MuGen motion libraries, ``.npz``), else
 the task's test motions; ``unseen_disjoint`` is a task's second test set, sharing no frame
-with its training motions (``g1_lafan1_ablation``). By default every set the task has. Prints a table; ``--json``, ``--markdown`` (the paper's Tab.
-baseline layout) and ``--plot`` (PNG charts) write files. User errors: one line, exit 2.
+with its training motions (``g1_lafan1_ablation``). By default every set the task has.
+Prints a table; ``--json``, ``--markdown`` (the paper's Tab. baseline layout) and ``--plot``
+(PNG charts) write files. User errors: one line, exit 2.
 """
 
 from __future__ import annotations

@@ -14,14 +14,15 @@ import contextlib
 import sys
 import threading
 import time
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 
 class PlainProgress:
     """``<prog>: <done>/<total> <unit> (<pct>%) <item>, <elapsed> s, eta <s> s`` every `every_s`."""
 
     def __init__(self, prog: str, total: int, unit: str, every_s: float, stream, clock=time.monotonic):
-        self.prog, self.total, self.unit, self.every_s, self.stream, self.clock = prog, total, unit, every_s, stream, clock
+        self.prog, self.total, self.unit = prog, total, unit
+        self.every_s, self.stream, self.clock = every_s, stream, clock
         self.done, self.start = 0, clock()
         self.last = self.start
 
@@ -80,8 +81,14 @@ def progress(prog: str, total: int, unit: str = "steps", every_s: float = 30.0, 
             thread.join()
         return
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-        TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn(unit),
                    TimeElapsedColumn(), TimeRemainingColumn(), console=Console(file=stream), transient=True)

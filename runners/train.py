@@ -129,17 +129,18 @@ def run(args: argparse.Namespace) -> int:
         if args.resume:
             resume_path = find_latest_checkpoint(args.log_dir, args.task) if args.resume == "latest" else args.resume
         flag, source = ("--resume", resume_path) if args.resume else ("--teacher-from", args.teacher_from)
+        run_kind = "a resumed run" if args.resume else "a run from --teacher-from"
         ckpt_cfg = checkpoint_config(source)
         if ckpt_cfg.get("task") != args.task:
             raise UserError(f"{source} is a checkpoint of task {ckpt_cfg.get('task')!r}, not {args.task!r}")
         # a resumed run keeps what its networks were built for; a branched one its teacher's
         if args.algo is not None and args.algo != ckpt_cfg.get("algo", "mugen"):
             raise UserError(f"{source} is a checkpoint of algo {ckpt_cfg.get('algo')!r}; "
-                            f"{flag} keeps it, --algo {args.algo} would need a new run")
+                            f"{run_kind} keeps it, --algo {args.algo} would need a new run")
         kept = histories if args.resume else {k: v for k, v in histories.items() if k == "teacher_history"}
         for k, v in kept.items():
             if ckpt_cfg.get("env", {}).get(k, v) != v:
-                raise UserError(f"{source} was trained with {k} {ckpt_cfg['env'][k]}; {flag} keeps it")
+                raise UserError(f"{source} was trained with {k} {ckpt_cfg['env'][k]}; {run_kind} keeps it")
         if args.teacher_from:
             if ckpt_cfg.get("algo", "mugen") == "ppo":
                 raise UserError(f"--teacher-from {source}: a ppo checkpoint has no MuGen teacher")
@@ -351,8 +352,14 @@ class RichDisplay:
                ("MJRE", "Episode/mjre", "{:.3f}"), ("codes", "Codebook/perplexity", "{:.0f}")]
 
     def __init__(self, start: int, total: int):
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-            TimeRemainingColumn
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
         self.progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                                  TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn())

@@ -54,7 +54,8 @@ def library_arrays(frames: int = 4) -> dict:
             "fps": np.array(30.0), "joint_names": np.array(JOINT_NAMES),
             "joint_pos": np.zeros((frames, 23), np.float32), "joint_vel": np.zeros((frames, 23), np.float32),
             "body_pos": np.zeros((frames, 24, 3), np.float32), "body_quat": quat,
-            "body_lin_vel": np.zeros((frames, 24, 3), np.float32), "body_ang_vel": np.zeros((frames, 24, 3), np.float32)}
+            "body_lin_vel": np.zeros((frames, 24, 3), np.float32),
+            "body_ang_vel": np.zeros((frames, 24, 3), np.float32)}
 
 
 def npz_cases() -> list[tuple[str, bytes, str]]:

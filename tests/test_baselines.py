@@ -15,8 +15,7 @@ import torch
 from conftest import TINY_PPO, tiny_run_files, tiny_train_config
 
 from mugen_gym.kinematics import BodyState
-from mugen_rl.config import (ConfigError, env_steps_of, iterations_for_env_steps, resolve_config,
-                             rsl_rl_runner_config)
+from mugen_rl.config import ConfigError, env_steps_of, iterations_for_env_steps, resolve_config, rsl_rl_runner_config
 from mugen_rl.evaluation import RslRlLoadedPolicy, load_policy
 from mugen_rl.runner import MuGenRunner
 from runners.train import main as train_main

@@ -65,7 +65,7 @@ def test_fall_terminates_and_resets(tiny_library):
 
 
 def test_deviation_termination_ends_only_lost_envs(tiny_library):
-    """facts.md's BeyondMimic tests: anchor height error > 0.25 m or projected-gravity z
+    """BeyondMimic's termination tests: anchor height error > 0.25 m or projected-gravity z
     difference > 0.8 terminate when switched on; off (the paper's default) they don't."""
     for on in (False, True):
         cfg = quiet_cfg()
@@ -119,7 +119,8 @@ def test_new_segment_starts_where_the_robot_stands(tiny_library):
     ref = env._reference(env.ref_frame)
     root = torch.as_tensor(env.sim.qpos[:, :2], dtype=torch.float32)
     assert torch.allclose(ref.body.pos[:, 0, :2], root, atol=1e-4)
-    assert (env.segment_end - env.ref_frame == 4).all() or (env.segment_end == tiny_library.clip_length[env.ref_clip] - 1).any()
+    clip_end = tiny_library.clip_length[env.ref_clip] - 1
+    assert (env.segment_end - env.ref_frame == 4).all() or (env.segment_end == clip_end).any()
     env.close()
 
 
@@ -184,7 +185,8 @@ def test_rsl_rl_ppo_runs_on_the_adapter(tiny_library, tmp_path):
     cfg = {
         "num_steps_per_env": 8, "save_interval": 50, "obs_groups": {"actor": ["student"], "critic": ["teacher"]},
         "algorithm": {"class_name": "PPO", "num_learning_epochs": 1, "num_mini_batches": 2},
-        "actor": {"class_name": "MLPModel", "hidden_dims": [32, 32], "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0}},
+        "actor": {"class_name": "MLPModel", "hidden_dims": [32, 32],
+                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0}},
         "critic": {"class_name": "MLPModel", "hidden_dims": [32, 32]},
     }
     runner = OnPolicyRunner(env, cfg, log_dir=None, device="cpu")
@@ -243,7 +245,7 @@ def test_compiled_step_matches_eager(tiny_library):
             steps = [env.step_tensors(torch.full((3, 23), 0.1 * k)) for k in range(6)]  # crosses a reset
         outs.append(steps)
         env.close()
-    for (o1, r1, te1, tr1, i1), (o2, r2, te2, tr2, i2) in zip(*outs):
+    for (o1, r1, te1, tr1, _), (o2, r2, te2, tr2, _) in zip(*outs):
         assert torch.allclose(o1["teacher"], o2["teacher"], atol=1e-4)
         assert torch.allclose(o1["student"], o2["student"], atol=1e-4)
         assert torch.allclose(r1, r2, atol=1e-4) and torch.equal(te1, te2) and torch.equal(tr1, tr2)

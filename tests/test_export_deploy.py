@@ -167,7 +167,8 @@ def test_deploy_side_needs_no_torch(onnx_file, reference, tmp_path):
     blocked = ["torch", "tensordict", "rsl_rl", "matplotlib", "tensorboard", "mink", "yourdfpy", "onnx",
                "onnxscript", "imageio", "imageio_ffmpeg", "rich", "git", "wandb"]
     code = (f"import sys; sys.modules.update(dict.fromkeys({blocked!r})); "
-            "import mugen_gym.deploy, runners.deploy as d; rc = d.main(['--onnx', sys.argv[1], '--motion', sys.argv[2], "
+            "import mugen_gym.deploy, runners.deploy as d; "
+            "rc = d.main(['--onnx', sys.argv[1], '--motion', sys.argv[2], "
             "'--seconds', '0.3', '--json', sys.argv[3]]); "
             "assert 'mugen_rl' not in sys.modules, 'the trainer imported'; sys.exit(rc)")
     p = subprocess.run([sys.executable, "-c", code, str(onnx_file), str(ref_file), str(tmp_path / "r.json")],

@@ -13,8 +13,14 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from mugen_gym.motion.clip import MotionClip, MotionFormatError
-from mugen_gym.motion.csv_io import (LAFAN1_G1_JOINTS, NUM_COLUMNS, load_lafan1_csv, load_segment,
-                                     parse_segment, save_lafan1_csv)
+from mugen_gym.motion.csv_io import (
+    LAFAN1_G1_JOINTS,
+    NUM_COLUMNS,
+    load_lafan1_csv,
+    load_segment,
+    parse_segment,
+    save_lafan1_csv,
+)
 from mugen_gym.robot import JOINT_NAMES
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
@@ -95,7 +101,8 @@ def test_round_trip_property(tmp_path, data):
     np.savetxt(path, data, delimiter=",", fmt="%.17g")
     clip = load_lafan1_csv(path)
     np.testing.assert_array_equal(clip.root_pos, data[:, :3])
-    np.testing.assert_array_equal(clip.joint_pos, data[:, 7 + np.array([LAFAN1_G1_JOINTS.index(j) for j in JOINT_NAMES])])
+    columns = 7 + np.array([LAFAN1_G1_JOINTS.index(j) for j in JOINT_NAMES])
+    np.testing.assert_array_equal(clip.joint_pos, data[:, columns])
     q = data[:, [6, 3, 4, 5]]
     np.testing.assert_allclose(clip.root_quat, q / np.linalg.norm(q, axis=1, keepdims=True), atol=1e-12)
     save_lafan1_csv(clip, path)

@@ -3,13 +3,12 @@
 import numpy as np
 import pytest
 import torch
+from conftest import synthetic_clip
 
 from mugen_gym.kinematics import mujoco_body_states
 from mugen_gym.motion.clip import MotionClip, MotionFormatError
 from mugen_gym.motion.library import MotionLibrary, align_to, resample
 from mugen_gym.rotations import axis_angle_to_quat
-
-from conftest import synthetic_clip
 
 
 def test_reference_states_by_fk_and_finite_differences(robot):

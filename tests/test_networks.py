@@ -8,8 +8,16 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mugen_rl.networks import (FixedNormalizer, GaussianBottleneck, IdentityBottleneck, LatentPolicy,
-                               PriorEncoder, VectorQuantizer, make_bottleneck, mlp)
+from mugen_rl.networks import (
+    FixedNormalizer,
+    GaussianBottleneck,
+    IdentityBottleneck,
+    LatentPolicy,
+    PriorEncoder,
+    VectorQuantizer,
+    make_bottleneck,
+    mlp,
+)
 
 
 def _set_codes(vq: VectorQuantizer, codes) -> None:

@@ -68,7 +68,8 @@ def test_export_honours_opset_or_says_it_cannot(root, tmp_path, capsys):
 
     ckpt = str(tiny_checkpoint(root))
     assert export_main(["--checkpoint", ckpt, "--out", str(tmp_path / "p17.onnx"), "--opset", "17"]) == 0
-    assert [o.version for o in onnx.load(str(tmp_path / "p17.onnx")).opset_import if o.domain in ("", "ai.onnx")] == [17]
+    opsets = onnx.load(str(tmp_path / "p17.onnx")).opset_import
+    assert [o.version for o in opsets if o.domain in ("", "ai.onnx")] == [17]
     assert export_main(["--checkpoint", ckpt, "--out", str(tmp_path / "p9.onnx"), "--opset", "9"]) == 2
     assert "--opset 9" in capsys.readouterr().err and not (tmp_path / "p9.onnx").exists()
     mode = os.stat(tmp_path / "p17.onnx").st_mode & 0o777

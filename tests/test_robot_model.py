@@ -19,7 +19,7 @@ def test_our_model_has_the_g1_layout(robot):
     assert m.actuator_gainprm[robot.actuator_ids[knee], 0] == pytest.approx(99.10)
     assert m.actuator_biasprm[robot.actuator_ids[knee], 2] == pytest.approx(-6.309)
     assert m.dof_armature[robot.dof_adr[knee]] == pytest.approx(0.025102)
-    # action scale = 0.25 effort / kp (facts.md)
+    # action scale = 0.25 effort / kp (mjlab's G1 asset)
     assert robot.action_scale[knee] == pytest.approx(0.25 * 139 / 99.10)
     # no meshes: every geom is a primitive
     assert not (m.geom_type == mujoco.mjtGeom.mjGEOM_MESH).any()

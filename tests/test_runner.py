@@ -157,7 +157,8 @@ def test_tensorboard_tags(make_env, tmp_path):
     acc.Reload()
     tags = set(acc.Tags()["scalars"])
     expected = {"Loss/world_model", "Loss/teacher", "Loss/teacher_rec", "Loss/student", "Loss/student_bc",
-                "Loss/student_align", "Loss/prior", "Performance/steps_per_second", "Performance/collection_time", "Performance/learning_time",
+                "Loss/student_align", "Loss/prior", "Performance/steps_per_second", "Performance/collection_time",
+                "Performance/learning_time",
                 "WorldModel/error_h1", "Codebook/perplexity", "Codebook/dead_codes", "Schedule/teacher_prob",
                 "Schedule/stage", "Episode/sim_resets"}
     assert expected <= tags, expected - tags

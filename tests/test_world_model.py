@@ -5,10 +5,10 @@ import math
 import pytest
 import torch
 
-from mugen_gym.rotations import axis_angle_to_quat, integrate_quat, quat_mul, quat_normalize, quat_rotate
-from mugen_rl.networks import LatentPolicy
 from mugen_gym.kinematics import BodyState
 from mugen_gym.observations import teacher_state
+from mugen_gym.rotations import axis_angle_to_quat, integrate_quat, quat_mul, quat_normalize, quat_rotate
+from mugen_rl.networks import LatentPolicy
 from mugen_rl.state import state_errors, state_l1
 from mugen_rl.world_model import WorldModel
 
@@ -177,7 +177,7 @@ def test_fit_synthetic_dynamics():
     first = loss().item()
     for _ in range(100):
         opt.zero_grad()
-        l = loss()
-        l.backward()
+        value = loss()
+        value.backward()
         opt.step()
     assert loss().item() < 0.3 * first

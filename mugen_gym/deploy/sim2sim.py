@@ -40,15 +40,14 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import mujoco
 import numpy as np
 
 from mugen_gym.deploy import policy_format
 from mugen_gym.deploy.reference import GRAVITY, Reference, quat_conj, quat_mul, quat_rotate, quat_rotate_inv, yaw_quat
-
 
 
 class DeployError(ValueError):
@@ -297,7 +296,7 @@ class Sim2Sim:
             d.xfrc_applied[self.root_body, 3:] = kr * axis_angle - dr * omega_world
         mujoco.mj_step(m, d)
 
-    def run(self, on_tick: Callable[["Sim2Sim", int, str], None] | None = None) -> DeployResult:
+    def run(self, on_tick: Callable[[Sim2Sim, int, str], None] | None = None) -> DeployResult:
         """Interpolate, then track; `on_tick(self, tick, phase)` after each 30 Hz step (viewer, progress)."""
         cfg, p, ref, d = self.cfg, self.policy, self.ref, self.data
         fps = p.meta["control_rate_hz"]

@@ -55,8 +55,8 @@ import mujoco
 import numpy as np
 
 from mugen_gym.files import atomic_path
-from mugen_gym.motion.library import default_cache_dir
 from mugen_gym.motion.clip import MotionClip
+from mugen_gym.motion.library import default_cache_dir
 from mugen_gym.robot import FOOT_BODIES, JOINT_NAMES, Robot
 
 #: Bump when the generator changes in a way its parameters do not capture (invalidates caches).
@@ -305,7 +305,7 @@ def plan_gait(speed_x: float = 0.0, speed_y: float = 0.0, yaw_rate: float = 0.0,
         prev = mid0
         count = [0, 0]
         support_pts = []  # ZMP while step k's stance foot supports
-        for k, foot in enumerate(swings):
+        for foot in swings:
             stance = 1 - foot
             xy, yaw = holds[stance][count[stance]]
             support_pts.append(zmp_of(xy, yaw))

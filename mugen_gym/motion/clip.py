@@ -58,7 +58,7 @@ class MotionClip:
     def duration(self) -> float:
         return self.num_frames / self.fps
 
-    def slice(self, start: int, stop: int) -> "MotionClip":
+    def slice(self, start: int, stop: int) -> MotionClip:
         """Frames [start, stop), named ``name[start:stop]`` (paper Tab. dataset2 segments)."""
         if not 0 <= start < stop <= self.num_frames:
             raise MotionFormatError(

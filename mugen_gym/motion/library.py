@@ -97,7 +97,7 @@ class MotionLibrary:
     # ----------------------------------------------------------------- building
     @classmethod
     def from_clips(cls, clips: list[MotionClip], robot: Robot, fps: float = 30.0, device="cpu",
-                   cache_dir: str | os.PathLike | None = None) -> "MotionLibrary":
+                   cache_dir: str | os.PathLike | None = None) -> MotionLibrary:
         """Process clips (resample, FK, finite differences), using the cache when it has them."""
         if not clips:
             raise MotionFormatError("motion library: no clips given")
@@ -135,7 +135,7 @@ class MotionLibrary:
                      joint_names=np.array(JOINT_NAMES), **payload)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, device="cpu") -> "MotionLibrary":
+    def load(cls, path: str | os.PathLike, device="cpu") -> MotionLibrary:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"{path}: motion library file not found")

@@ -1,6 +1,6 @@
 """Adaptive start-state sampling: start more segments where the policy fails.
 
-BeyondMimic's "adaptive sampling" (facts.md), over the bins of every clip of a library
+BeyondMimic's "adaptive sampling" (HybridRobotics/whole_body_tracking), over the bins of every clip of a library
 instead of one long motion. Every clip is cut into bins of ``bin_seconds``. Each control step, the
 falls are counted in the bin of the frame the env was tracking when it fell, and every
 bin's count is smoothed by an exponential moving average, f_b <- alpha * falls_b +
@@ -27,7 +27,7 @@ from torch import Tensor
 
 @dataclass
 class AdaptiveSampling:
-    """`AdaptiveSampler` settings: facts.md's 1 s bins; K = 1, lambda 0.8 and a uniform share
+    """`AdaptiveSampler` settings: BeyondMimic's 1 s bins; K = 1, lambda 0.8 and a uniform share
     of 0.1 as in BeyondMimic's motion command config."""
 
     enabled: bool = False
