@@ -39,6 +39,7 @@ from mugen_gym import observations as obs
 from mugen_gym.kinematics import BodyState, ForwardKinematics
 from mugen_gym.motion.library import MotionLibrary, RefFrames, align_to
 from mugen_gym.motion.sampling import AdaptiveSampler, AdaptiveSampling
+from mugen_gym.observation_layout import STUDENT_FRAME_DIM, TEACHER_FRAME_DIM, ObservationLayout
 from mugen_gym.randomization import DomainRandomizer, RandomizationConfig
 from mugen_gym.robot import Robot
 from mugen_gym.rotations import axis_angle_to_quat, quat_conj, quat_mul, quat_rotate, quat_rotate_inv, yaw_quat
@@ -197,8 +198,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._goals = jit(_goals)
         self._align_all = jit(align_to)  # the per-step placement of all envs' references
 
-        self.teacher_dim = (self.cfg.teacher_history + 1) * obs.TEACHER_FRAME_DIM + obs.TEACHER_FRAME_DIM
-        self.student_dim = (self.cfg.student_history + 1) * obs.STUDENT_FRAME_DIM + obs.STUDENT_GOAL_DIM
+        self.layout = ObservationLayout(self.cfg.teacher_history, self.cfg.student_history)
+        self.teacher_dim, self.student_dim = self.layout.teacher_dim, self.layout.student_dim
         self.num_actions = self.robot.num_joints
         self.single_observation_space = gym.spaces.Dict({
             "teacher": gym.spaces.Box(-np.inf, np.inf, (self.teacher_dim,), np.float32),
@@ -217,8 +218,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.align_quat[:, 0] = 1.0
         self.align_offset = torch.zeros(n, 3, device=dev)
         self.last_action = torch.zeros(n, self.num_actions, device=dev)
-        self._teacher_hist = torch.zeros(n, self.cfg.teacher_history + 1, obs.TEACHER_FRAME_DIM, device=dev)
-        self._student_hist = torch.zeros(n, self.cfg.student_history + 1, obs.STUDENT_FRAME_DIM, device=dev)
+        self._teacher_hist = torch.zeros(n, self.cfg.teacher_history + 1, TEACHER_FRAME_DIM, device=dev)
+        self._student_hist = torch.zeros(n, self.cfg.student_history + 1, STUDENT_FRAME_DIM, device=dev)
         self._student_noise_hist = torch.zeros_like(self._student_hist)  # the sensor noise in it
         self._rng = np.random.default_rng()
         self._gen = torch.Generator(device=dev)

@@ -1,5 +1,8 @@
 """The two observation groups of the paper (App. Observation Space), as pure torch functions.
 
+The layout (segment names, sizes, order) is `mugen_gym.observation_layout`; this module
+computes the features in that order.
+
 Both the env and the trainer's world-model rollouts call these, so the teacher sees the
 same features from simulated and from predicted states (and gradients flow through them).
 
@@ -32,11 +35,6 @@ from torch import Tensor
 from mugen_gym.kinematics import BodyState
 from mugen_gym.rotations import quat_rotate_inv, quat_to_rot6d
 
-NUM_BODIES = 24
-NUM_JOINTS = 23
-TEACHER_FRAME_DIM = NUM_BODIES * 15 + 1
-STUDENT_FRAME_DIM = 6 + 2 * NUM_JOINTS
-STUDENT_GOAL_DIM = 2 * NUM_JOINTS + 9
 _GRAVITY = (0.0, 0.0, -1.0)
 
 

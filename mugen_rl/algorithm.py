@@ -23,14 +23,8 @@ from torch import Tensor, nn
 
 from mugen_gym.env import EnvConfig
 from mugen_gym.kinematics import BodyState
-from mugen_gym.observations import (
-    NUM_JOINTS,
-    STUDENT_FRAME_DIM,
-    TEACHER_FRAME_DIM,
-    student_frame_noise,
-    teacher_goal,
-    teacher_state,
-)
+from mugen_gym.observation_layout import NUM_JOINTS, STUDENT_FRAME_DIM, TEACHER_FRAME_DIM
+from mugen_gym.observations import student_frame_noise, teacher_goal, teacher_state
 from mugen_gym.randomization import observation_noise
 from mugen_rl.networks import LatentPolicy, PriorEncoder, VectorQuantizer
 from mugen_rl.state import state_l1

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
+from mugen_gym.observation_layout import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM, ObservationLayout
 from mugen_gym.robot import JOINT_NAMES
 from mugen_rl.runner import CheckpointError, check_checkpoint, is_rsl_rl_checkpoint, read_checkpoint_file
 
@@ -261,8 +261,8 @@ def load_policy(path: str, role: str = "student") -> LoadedPolicy | RslRlLoadedP
     if joints != list(JOINT_NAMES):
         raise CheckpointError(f"{path}: checkpoint made for other joints ({len(joints)} joints, "
                               f"first {joints[:2]}); this code drives the 23 G1 joints of mugen_gym.robot")
-    want_s = (hs + 1) * STUDENT_FRAME_DIM + STUDENT_GOAL_DIM
-    want_t = (ht + 1) * TEACHER_FRAME_DIM + TEACHER_FRAME_DIM
+    layout = ObservationLayout(ht, hs)
+    want_s, want_t = layout.student_dim, layout.teacher_dim
     if student != want_s or teacher != want_t or na != len(JOINT_NAMES):
         raise CheckpointError(
             f"{path}: checkpoint made for another observation layout (student {student}, teacher {teacher}, "
@@ -272,8 +272,7 @@ def load_policy(path: str, role: str = "student") -> LoadedPolicy | RslRlLoadedP
         from mugen_rl.config import deep_merge, default_config
 
         cfg = deep_merge(default_config(), cfg)  # keys added since the checkpoint get their defaults
-        alg = MuGen(((ht + 1) * TEACHER_FRAME_DIM, TEACHER_FRAME_DIM), ((hs + 1) * STUDENT_FRAME_DIM, STUDENT_GOAL_DIM),
-                    na, cfg)
+        alg = MuGen(layout.teacher_dims, layout.student_dims, na, cfg)
         alg.load_state_dict(ckpt["algorithm"], load_optimizers=False)
     except (RuntimeError, ValueError, KeyError, TypeError) as e:
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]

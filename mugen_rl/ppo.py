@@ -28,8 +28,7 @@ import os
 import torch
 
 from mugen_gym.files import atomic_path
-from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
-from mugen_gym.robot import JOINT_NAMES
+from mugen_gym.observation_layout import ObservationLayout
 from mugen_rl.config import deep_merge, default_config, rsl_rl_runner_config, validate_config
 from mugen_rl.logger import project_repository
 from mugen_rl.runner import CheckpointError, is_rsl_rl_checkpoint, plot_history, read_checkpoint_file
@@ -176,10 +175,7 @@ def load_rsl_rl_checkpoint(path: str) -> tuple[dict, dict]:
 def obs_dims_of(cfg: dict) -> dict:
     """The env's observation sizes for a config (the layout of `mugen_gym.observations`), in the
     shape of a MuGen checkpoint's ``obs_dims``."""
-    ht, hs = int(cfg["env"]["teacher_history"]), int(cfg["env"]["student_history"])
-    return {"teacher": (ht + 1) * TEACHER_FRAME_DIM + TEACHER_FRAME_DIM,
-            "student": (hs + 1) * STUDENT_FRAME_DIM + STUDENT_GOAL_DIM, "actions": len(JOINT_NAMES),
-            "teacher_history": ht, "student_history": hs}
+    return ObservationLayout(int(cfg["env"]["teacher_history"]), int(cfg["env"]["student_history"])).obs_dims()
 
 
 def build_actor(cfg: dict, state_dict: dict | None = None, path: str = "checkpoint"):

@@ -28,7 +28,7 @@ from torch import Tensor
 
 from mugen_gym.files import atomic_path
 from mugen_gym.kinematics import BodyState
-from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
+from mugen_gym.observation_layout import ObservationLayout
 from mugen_gym.robot import JOINT_NAMES
 from mugen_rl.algorithm import STAGES, MuGen, eval_mode
 from mugen_rl.buffer import ReplayBuffer
@@ -106,15 +106,12 @@ class MuGenRunner:
         self.cfg = validate_config(cfg)
         self.log_dir = log_dir
         self.num_envs = env.num_envs
-        self.obs_dims = {"teacher": int(u.teacher_dim), "student": int(u.student_dim),
-                         "actions": int(env.num_actions), "teacher_history": int(u.cfg.teacher_history),
-                         "student_history": int(u.cfg.student_history)}
-        t_state = (u.cfg.teacher_history + 1) * TEACHER_FRAME_DIM
-        s_state = (u.cfg.student_history + 1) * STUDENT_FRAME_DIM
-        if u.teacher_dim != t_state + TEACHER_FRAME_DIM or u.student_dim != s_state + STUDENT_GOAL_DIM:
-            raise ValueError(f"unexpected observation layout {self.obs_dims}")
-        self.alg = MuGen((t_state, TEACHER_FRAME_DIM), (s_state, STUDENT_GOAL_DIM), env.num_actions, self.cfg,
-                         self.device)
+        layout = ObservationLayout(int(u.cfg.teacher_history), int(u.cfg.student_history))
+        self.obs_dims = layout.obs_dims()
+        env_dims = {"teacher": int(u.teacher_dim), "student": int(u.student_dim), "actions": int(env.num_actions)}
+        if env_dims != {k: self.obs_dims[k] for k in env_dims}:
+            raise ValueError(f"the env's observation sizes {env_dims} are not the layout's {self.obs_dims}")
+        self.alg = MuGen(layout.teacher_dims, layout.student_dims, env.num_actions, self.cfg, self.device)
         self.buffer = ReplayBuffer(self.cfg["buffer_steps"], self.num_envs, self.device)
         self.logger = EpisodeLogger(self.num_envs, self.device)
         self.current_learning_iteration = 0

@@ -102,12 +102,11 @@ def _normalization(loaded) -> str:
 
 def policy_metadata(loaded, robot=None) -> dict:
     """Everything a deployment needs, JSON-able (see the module docstring)."""
-    from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM
+    from mugen_gym.observation_layout import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM
     from mugen_gym.robot import DEFAULT_ROOT_HEIGHT, FOOT_LIKE_BODIES, Robot
 
     robot = robot or Robot.default()
     env = loaded.config["env"]
-    assert (fmt.FRAME_DIM, fmt.GOAL_DIM) == (STUDENT_FRAME_DIM, STUDENT_GOAL_DIM)
     vq = loaded.codebook is not None
     lst = lambda a: [float(x) for x in np.asarray(a)]  # noqa: E731
     meta = {
@@ -129,9 +128,7 @@ def policy_metadata(loaded, robot=None) -> dict:
         "control_rate_hz": round(1.0 / float(env["control_dt"]), 6),
         "history_length": int(loaded.student_history),
         "history_order": "oldest first; next_history = history[1:] + [frame]; at start fill it with the first frame",
-        "observation": {"frame_dim": STUDENT_FRAME_DIM, "goal_dim": STUDENT_GOAL_DIM,
-                        "frame": fmt.slices(fmt.FRAME_LAYOUT), "goal": fmt.slices(fmt.GOAL_LAYOUT),
-                        "meaning": fmt.OBS_MEANING,
+        "observation": {**fmt.observation_metadata(),
                         "gravity_frame": "pelvis (IMU) frame", "ang_vel_frame": "pelvis (IMU) frame",
                         "goal_frame": "the reference frame after the current one (t + 1)",
                         "normalization": _normalization(loaded)},

@@ -7,7 +7,8 @@ import torch
 from conftest import tiny_train_config
 
 from mugen_gym.kinematics import BodyState
-from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM, teacher_goal, teacher_state
+from mugen_gym.observation_layout import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
+from mugen_gym.observations import teacher_goal, teacher_state
 from mugen_gym.randomization import RandomizationConfig
 from mugen_rl.algorithm import MuGen, NonFiniteGradientError, stage_of, teacher_probability
 from mugen_rl.config import ConfigError, deep_merge, default_config, resolve_config, validate_config

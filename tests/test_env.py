@@ -10,7 +10,8 @@ from gymnasium.utils.env_checker import check_env
 
 import mugen_gym  # noqa: F401  (registers the env)
 from mugen_gym.env import EnvConfig, MuGenG1TrackingVecEnv
-from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM, student_state
+from mugen_gym.observation_layout import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
+from mugen_gym.observations import student_state
 from mugen_gym.randomization import RandomizationConfig
 
 

@@ -81,11 +81,14 @@ def test_one_policy_format_for_exporter_deploy_and_env(onnx_file, tmp_path):
     key it names, and the deploy side refuses a file that lacks one."""
     import onnx
 
+    from mugen_gym import observation_layout as layout
     from mugen_gym.deploy import policy_format as fmt
-    from mugen_gym.observations import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM
 
-    assert (fmt.FRAME_DIM, fmt.GOAL_DIM) == (STUDENT_FRAME_DIM, STUDENT_GOAL_DIM)
     model = onnx.load(str(onnx_file))
+    meta = {p.key: json.loads(p.value) for p in model.metadata_props}
+    assert meta["observation"]["frame"] == layout.slices(layout.STUDENT_FRAME)  # the contract's layout, written
+    assert meta["observation"]["goal"]["ref_projected_gravity"] == [52, 55]
+    assert meta["observation_names"][:2] == ["projected_gravity", "base_ang_vel"]
     assert [i.name for i in model.graph.input] == list(fmt.INPUTS)
     assert [o.name for o in model.graph.output] == [*fmt.OUTPUTS, fmt.CODE_OUTPUT]
     keys = [p.key for p in model.metadata_props]

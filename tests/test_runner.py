@@ -7,7 +7,7 @@ import pytest
 import torch
 from conftest import tiny_train_config
 
-from mugen_gym.observations import STUDENT_FRAME_DIM
+from mugen_gym.observation_layout import STUDENT_FRAME_DIM
 from mugen_rl.runner import CHECKPOINT_FORMAT, CheckpointError, MuGenRunner
 
 

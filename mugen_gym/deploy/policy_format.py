@@ -6,8 +6,8 @@ The graph (dynamic batch dimension B; #HS = the checkpoint's student history):
 
 | input | shape | content |
 |---|---|---|
-| ``frame`` | (B, 52) | the current proprioception (`FRAME_LAYOUT`) |
-| ``goal`` | (B, 55) | the next reference frame (`GOAL_LAYOUT`) |
+| ``frame`` | (B, 52) | the current proprioception (`observation_layout.STUDENT_FRAME`) |
+| ``goal`` | (B, 55) | the next reference frame (`observation_layout.STUDENT_GOAL`) |
 | ``history`` | (B, #HS, 52) | the previous frames, oldest first |
 
 | output | shape | content |
@@ -24,28 +24,13 @@ of ours unchanged.
 
 from __future__ import annotations
 
+from mugen_gym import observation_layout as layout
+
 FORMAT = "mugen-onnx-policy-1"
 INPUTS = ("frame", "goal", "history")
 OUTPUTS = ("action", "next_history")
 CODE_OUTPUT = "code"
 
-#: The student's observation layout (`mugen_gym.observations`), name -> size, in order.
-FRAME_LAYOUT = (("projected_gravity", 3), ("base_ang_vel", 3), ("joint_pos_rel", 23), ("joint_vel", 23))
-GOAL_LAYOUT = (("ref_joint_pos_rel", 23), ("ref_joint_vel", 23), ("ref_root_lin_vel_local", 3),
-               ("ref_root_ang_vel_local", 3), ("ref_projected_gravity", 3))
-FRAME_DIM = sum(n for _, n in FRAME_LAYOUT)
-GOAL_DIM = sum(n for _, n in GOAL_LAYOUT)
-OBS_MEANING = {
-    "projected_gravity": "unit gravity vector (0, 0, -1) in the pelvis frame, from the IMU (pelvis) quaternion",
-    "base_ang_vel": "pelvis angular velocity in the pelvis frame (rad/s), the gyro",
-    "joint_pos_rel": "joint positions minus default_joint_pos (rad), joint_names order",
-    "joint_vel": "joint velocities (rad/s)",
-    "ref_joint_pos_rel": "the next reference frame's joint positions minus default_joint_pos",
-    "ref_joint_vel": "the next reference frame's joint velocities (backward differences at control_dt)",
-    "ref_root_lin_vel_local": "reference pelvis linear velocity in the reference's own pelvis frame (m/s)",
-    "ref_root_ang_vel_local": "reference pelvis angular velocity in the reference's own pelvis frame (rad/s)",
-    "ref_projected_gravity": "unit gravity in the reference's pelvis frame",
-}
 #: the metadata keys every policy file has (values: see ``mugen-export``'s `policy_metadata`)
 METADATA_KEYS = ("format", "joint_names", "default_joint_pos", "default_root_height", "action_scale", "action_clip",
                  "kp", "kd", "effort_limit", "armature", "joint_lower", "joint_upper", "pd_law", "control_dt",
@@ -53,13 +38,12 @@ METADATA_KEYS = ("format", "joint_names", "default_joint_pos", "default_root_hei
                  "termination", "source")
 
 
-def slices(layout) -> dict[str, list[int]]:
-    """name -> [start, stop) of each segment of a layout."""
-    out, i = {}, 0
-    for name, n in layout:
-        out[name] = [i, i + n]
-        i += n
-    return out
+def observation_metadata() -> dict:
+    """The ``observation`` metadata of the student's layout: sizes, segment slices, meanings."""
+    segments = layout.STUDENT_FRAME + layout.STUDENT_GOAL
+    return {"frame_dim": layout.STUDENT_FRAME_DIM, "goal_dim": layout.STUDENT_GOAL_DIM,
+            "frame": layout.slices(layout.STUDENT_FRAME), "goal": layout.slices(layout.STUDENT_GOAL),
+            "meaning": {s.name: s.meaning for s in segments}}
 
 
 def mjlab_keys(meta: dict) -> dict:
@@ -69,5 +53,5 @@ def mjlab_keys(meta: dict) -> dict:
     return {"joint_names": list(meta["joint_names"]), "joint_stiffness": list(meta["kp"]),
             "joint_damping": list(meta["kd"]), "default_joint_pos": list(meta["default_joint_pos"]),
             "action_scale": list(meta["action_scale"]),
-            "observation_names": [name for name, _ in FRAME_LAYOUT + GOAL_LAYOUT] + ["history"]}
+            "observation_names": [s.name for s in layout.STUDENT_FRAME + layout.STUDENT_GOAL] + ["history"]}
 
