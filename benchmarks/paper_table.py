@@ -89,7 +89,8 @@ def parse_rows(specs: list[str] | None) -> list[Row]:
 
 def evaluate_row(row: Row, args) -> list[dict]:
     """One `mugen_rl.evaluation.evaluate` report per seed, on the task's three sets."""
-    from mugen_rl.evaluation import evaluate, load_policy
+    from mugen_rl.checkpoints import load_policy
+    from mugen_rl.evaluation import evaluate
     from runners.eval import motion_sets
 
     policy = load_policy(row.checkpoint, row.role)
@@ -140,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.num_envs < 1:
         raise SystemExit(f"paper_table.py: error: --num-envs must be positive, got {args.num_envs}")
-    from mugen_rl.evaluation import write_json
+    from mugen_rl.reports import write_json
 
     rows = parse_rows(args.rows)
     out = args.out or os.path.join("runs", "paper_table", datetime.datetime.now().strftime("%Y-%m-%d_%H-%M-%S"))

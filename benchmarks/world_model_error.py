@@ -32,7 +32,7 @@ from mugen_gym.motion.sampling import AdaptiveSampling
 from mugen_gym.observations import teacher_goal, teacher_state
 from mugen_gym.robot import JOINT_NAMES
 from mugen_gym.rotations import integrate_quat
-from mugen_rl.evaluation import load_policy
+from mugen_rl.checkpoints import load_policy
 from mugen_rl.state import state_errors, state_l1
 from runners.progress import progress
 

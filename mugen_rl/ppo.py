@@ -29,9 +29,10 @@ import torch
 
 from mugen_gym.files import atomic_path
 from mugen_gym.observation_layout import ObservationLayout
+from mugen_rl.checkpoints import CheckpointError, is_rsl_rl_checkpoint, read_checkpoint_file
 from mugen_rl.config import deep_merge, default_config, rsl_rl_runner_config, validate_config
 from mugen_rl.logger import project_repository
-from mugen_rl.runner import CheckpointError, is_rsl_rl_checkpoint, plot_history, read_checkpoint_file
+from mugen_rl.plots import plot_history
 
 #: curves.png of a ppo run: history key -> TensorBoard tag (rsl-rl 6's logger and our env's extras)
 CURVES = {"reward": "Training/mean_reward", "episode_length": "Training/mean_episode_length",

@@ -32,10 +32,11 @@ from mugen_gym.observation_layout import ObservationLayout
 from mugen_gym.robot import JOINT_NAMES
 from mugen_rl.algorithm import STAGES, MuGen, eval_mode
 from mugen_rl.buffer import ReplayBuffer
-from mugen_rl.config import FORMAT_VERSION, deep_merge, default_config, env_steps_of, validate_config
+from mugen_rl.checkpoints import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint
+from mugen_rl.config import deep_merge, default_config, env_steps_of, validate_config
 from mugen_rl.logger import EpisodeLogger
+from mugen_rl.plots import plot_history
 
-CHECKPOINT_FORMAT = f"mugen-checkpoint-{FORMAT_VERSION}"
 #: curves kept in memory (and in checkpoints) for curves.png: name -> logged scalar
 CURVES = {
     "loss/world_model": "Loss/world_model", "loss/teacher": "Loss/teacher", "loss/teacher_rec": "Loss/teacher_rec",
@@ -45,10 +46,6 @@ CURVES = {
     "episode_length": "Training/mean_episode_length",
     "perplexity": "Codebook/perplexity", "env_steps": "Performance/total_env_steps",
 }
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that does not exist or does not fit this runner."""
 
 
 class InferencePolicy(torch.nn.Module):
@@ -383,87 +380,6 @@ class MuGenRunner:
         with torch.inference_mode():
             self.env.reset(seed=seed)
         self._episode_start = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
-
-
-def read_checkpoint_file(path: str):
-    """The object in a checkpoint file (``torch.load(weights_only=True)``, on the CPU), with
-    clear errors; any format (MuGen's or rsl-rl's)."""
-    if not os.path.isfile(path):
-        raise CheckpointError(f"checkpoint not found: {path}")
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - any unreadable file
-        first = (str(e).strip().splitlines() or [""])[0]
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {first})") from None
-
-
-def is_rsl_rl_checkpoint(ckpt) -> bool:
-    """A checkpoint written by rsl-rl's OnPolicyRunner (algo "ppo")."""
-    return isinstance(ckpt, dict) and {"actor_state_dict", "critic_state_dict", "iter"} <= set(ckpt)
-
-
-def load_checkpoint(path: str) -> dict:
-    """A MuGen checkpoint dict (``weights_only=True``, on the CPU), with clear errors."""
-    return check_checkpoint(read_checkpoint_file(path), path)
-
-
-def check_checkpoint(ckpt, path: str) -> dict:
-    """`ckpt` (read from `path`) if it is a MuGen checkpoint, else a `CheckpointError`."""
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        if is_rsl_rl_checkpoint(ckpt):
-            raise CheckpointError(f"{path}: an rsl-rl (algo 'ppo') checkpoint, not a MuGen one")
-        got = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
-        raise CheckpointError(f"{path}: not a MuGen checkpoint of format {CHECKPOINT_FORMAT!r} (got {got!r})")
-    missing = [k for k in ("iter", "algorithm", "config", "obs_dims", "joint_names", "rng") if k not in ckpt]
-    if missing:
-        raise CheckpointError(f"{path}: a MuGen checkpoint without {', '.join(missing)}")
-    it = ckpt["iter"]
-    if not isinstance(it, int) or isinstance(it, bool) or it < 0:
-        raise CheckpointError(f"{path}: 'iter' must be a non-negative integer, got {it!r}")
-    if not isinstance(ckpt["config"], dict) or not isinstance(ckpt["algorithm"], dict):
-        raise CheckpointError(f"{path}: 'config' and 'algorithm' must be dicts")
-    return ckpt
-
-
-#: curves.png panels of a MuGen run: (title, history keys, log scale)
-MUGEN_PANELS = [("losses", ["loss/world_model", "loss/teacher", "loss/student"], True),
-                ("teacher / student terms", ["loss/teacher_rec", "loss/student_bc"], True),
-                ("survival rate", ["SR"], False), ("MJRE (rad) / MVE (m/s)", ["MJRE", "MVE"], False),
-                ("world model error at l_W (W_W-weighted)", ["wm_error"], True),
-                ("teacher probability", ["teacher_prob"], False),
-                ("mean episode length (steps)", ["episode_length"], False),
-                ("codebook perplexity", ["perplexity"], False)]
-
-
-def plot_history(history: dict[str, list[float]], path: str, panels=None) -> None:
-    """curves.png from the in-memory history (written atomically): 8 panels (default
-    `MUGEN_PANELS`) of ``history[key]`` against ``history["iteration"]``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    it = history.get("iteration", [])
-    panels = MUGEN_PANELS if panels is None else panels
-    fig, axes = plt.subplots(2, 4, figsize=(18, 7), sharex=True)
-    for ax, (title, keys, log) in zip(axes.flat, panels):
-        for k in keys:
-            y = np.asarray(history.get(k, []), dtype=float)
-            if len(y) == len(it) and np.isfinite(y).any():
-                ax.plot(it, y, label=k, marker=".", markersize=3)
-                if log and (y[np.isfinite(y)] > 0).all():
-                    ax.set_yscale("log")
-        ax.set_title(title)
-        ax.set_xlabel("iteration")
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=80, format="png")
-    finally:
-        plt.close(fig)
 
 
 def _rng_state() -> dict:

@@ -22,7 +22,7 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
     """UserError, FileNotFoundError and the package's own error types that are already
     imported (importing them here would pull torch into ``mugen-deploy``)."""
     types: list[type[BaseException]] = [UserError, FileNotFoundError, IsADirectoryError, PermissionError]
-    for module, names in (("mugen_rl.runner", ["CheckpointError"]), ("mugen_rl.config", ["ConfigError"]),
+    for module, names in (("mugen_rl.checkpoints", ["CheckpointError"]), ("mugen_rl.config", ["ConfigError"]),
                           ("mugen_gym.tasks", ["UnknownTaskError"]), ("mugen_gym.motion.clip", ["MotionFormatError"]),
                           ("mugen_gym.robot", ["RobotDescriptionError"]),
                           ("mugen_gym.deploy.sim2sim", ["DeployError"]),

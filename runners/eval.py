@@ -115,7 +115,10 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--max-frames must be at least 2, got {args.max_frames}")
     from rich.console import Console
 
-    from mugen_rl.evaluation import evaluate, load_policy, markdown_table, plot_report, rich_table, write_json
+    from mugen_rl.checkpoints import load_policy
+    from mugen_rl.evaluation import evaluate
+    from mugen_rl.plots import plot_report
+    from mugen_rl.reports import markdown_table, rich_table, write_json
     from runners.progress import progress
 
     policy = load_policy(args.checkpoint, args.role)

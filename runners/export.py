@@ -84,8 +84,8 @@ class OnnxRslRlStudent(nn.Module):
 
 
 def export_module(loaded) -> nn.Module:
-    """The ONNX-exportable module of a loaded checkpoint (`mugen_rl.evaluation.load_policy`)."""
-    from mugen_rl.evaluation import RslRlLoadedPolicy
+    """The ONNX-exportable module of a loaded checkpoint (`mugen_rl.checkpoints.load_policy`)."""
+    from mugen_rl.checkpoints import RslRlLoadedPolicy
 
     if isinstance(loaded, RslRlLoadedPolicy):
         return OnnxRslRlStudent(loaded.actor).eval()
@@ -93,7 +93,7 @@ def export_module(loaded) -> nn.Module:
 
 
 def _normalization(loaded) -> str:
-    from mugen_rl.evaluation import RslRlLoadedPolicy
+    from mugen_rl.checkpoints import RslRlLoadedPolicy
 
     if isinstance(loaded, RslRlLoadedPolicy) and loaded.config["ppo"]["actor"].get("obs_normalization"):
         return "none outside the graph: raw values (the rsl-rl actor's empirical normalization is inside it)"
@@ -153,7 +153,7 @@ def export_onnx(checkpoint: str, out: str, opset: int = 18) -> dict:
     """Write ``out`` (ONNX, metadata embedded) and ``<out>.json``; returns the metadata."""
     import onnx
 
-    from mugen_rl.evaluation import load_policy
+    from mugen_rl.checkpoints import load_policy
 
     loaded = load_policy(checkpoint, "student")
     meta = policy_metadata(loaded)

@@ -87,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
 
     from mugen_gym.env import MuGenG1TrackingVecEnv
     from mugen_gym.render import render_env
-    from mugen_rl.evaluation import eval_env_config, load_policy
+    from mugen_rl.checkpoints import load_policy
+    from mugen_rl.evaluation import eval_env_config
     from runners.progress import progress
 
     if args.frames is not None and args.frames < 1:

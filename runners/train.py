@@ -73,8 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from mugen_gym.motion.clip import MotionFormatError
     from mugen_gym.tasks import UnknownTaskError
+    from mugen_rl.checkpoints import CheckpointError
     from mugen_rl.config import ConfigError
-    from mugen_rl.runner import CheckpointError
 
     previous = signal.signal(signal.SIGTERM, _interrupt)  # a scheduler's kill saves the last iteration, as Ctrl-C
     try:
@@ -178,8 +178,8 @@ def run(args: argparse.Namespace) -> int:
 def checkpoint_config(path: str) -> dict:
     """The config a checkpoint was trained with: a MuGen checkpoint holds it; an rsl-rl (ppo)
     checkpoint has its run's ``config.json`` beside it."""
+    from mugen_rl.checkpoints import CheckpointError, check_checkpoint, is_rsl_rl_checkpoint, read_checkpoint_file
     from mugen_rl.ppo import config_beside
-    from mugen_rl.runner import CheckpointError, check_checkpoint, is_rsl_rl_checkpoint, read_checkpoint_file
 
     ckpt = read_checkpoint_file(path)
     if is_rsl_rl_checkpoint(ckpt):
@@ -292,7 +292,7 @@ def find_latest_checkpoint(log_root: str, task: str) -> str:
     """The newest checkpoint (highest iteration) of the newest run (by name: timestamps) with one."""
     task_dir = os.path.join(log_root, task)
     runs = sorted(d for d in glob.glob(os.path.join(task_dir, "*")) if os.path.isdir(d))
-    from mugen_rl.runner import CheckpointError, read_checkpoint_file
+    from mugen_rl.checkpoints import CheckpointError, read_checkpoint_file
 
     for run in reversed(runs):
         ckpts = [c for c in glob.glob(os.path.join(run, "model_*.pt")) if _checkpoint_iteration(c) >= 0]

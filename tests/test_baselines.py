@@ -15,8 +15,8 @@ import torch
 from conftest import TINY_PPO, tiny_run_files, tiny_train_config
 
 from mugen_gym.kinematics import BodyState
+from mugen_rl.checkpoints import RslRlLoadedPolicy, load_policy
 from mugen_rl.config import ConfigError, env_steps_of, iterations_for_env_steps, resolve_config, rsl_rl_runner_config
-from mugen_rl.evaluation import RslRlLoadedPolicy, load_policy
 from mugen_rl.runner import MuGenRunner
 from runners.train import main as train_main
 
@@ -256,7 +256,7 @@ def test_eval_and_export_on_baseline_checkpoints(trained, files, algo, tmp_path,
 
 
 def test_ppo_checkpoint_errors(trained, tmp_path, capsys):
-    from mugen_rl.runner import CheckpointError
+    from mugen_rl.checkpoints import CheckpointError
     from runners.play import main as play_main
 
     ckpt = trained["ppo"] / "model_2.pt"

@@ -10,15 +10,9 @@ import pytest
 import torch
 from evalkit import tiny_checkpoint, tiny_library_file
 
-from mugen_rl.evaluation import (
-    aggregate,
-    eval_env_config,
-    evaluate,
-    load_motion_files,
-    load_policy,
-    markdown_table,
-    summarize,
-)
+from mugen_rl.checkpoints import load_policy
+from mugen_rl.evaluation import aggregate, eval_env_config, evaluate, load_motion_files, summarize
+from mugen_rl.reports import markdown_table
 from runners.eval import main as eval_main
 
 

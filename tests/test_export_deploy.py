@@ -13,7 +13,7 @@ from mugen_gym.deploy.reference import Reference, load_reference, reference_from
 from mugen_gym.deploy.sim2sim import DeployConfig, DeployError, OnnxPolicy, Sim2Sim
 from mugen_gym.motion.library import MotionLibrary
 from mugen_gym.robot import JOINT_NAMES
-from mugen_rl.evaluation import load_policy
+from mugen_rl.checkpoints import load_policy
 from runners.deploy import main as deploy_main
 from runners.export import main as export_main
 from runners.export import sidecar_path

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from mugen_gym.env import MuGenG1TrackingVecEnv
-from mugen_rl.evaluation import eval_env_config, load_policy
+from mugen_rl.checkpoints import load_policy
+from mugen_rl.evaluation import eval_env_config
 from runners.train import main
 
 MODEL_DIR = Path(__file__).resolve().parents[1] / "models" / "g1_walk"

@@ -208,8 +208,8 @@ from hypothesis import strategies as st  # noqa: E402
 from mugen_gym.motion.clip import MotionFormatError  # noqa: E402
 from mugen_gym.motion.csv_io import load_lafan1_csv  # noqa: E402
 from mugen_gym.motion.library import MotionLibrary  # noqa: E402
+from mugen_rl.checkpoints import CheckpointError, load_checkpoint  # noqa: E402
 from mugen_rl.config import ConfigError, resolve_config  # noqa: E402
-from mugen_rl.runner import CheckpointError, load_checkpoint  # noqa: E402
 
 
 def _one_line(err: BaseException, fragment: str, path=None):

@@ -8,7 +8,8 @@ import torch
 from conftest import tiny_train_config
 
 from mugen_gym.observation_layout import STUDENT_FRAME_DIM
-from mugen_rl.runner import CHECKPOINT_FORMAT, CheckpointError, MuGenRunner
+from mugen_rl.checkpoints import CHECKPOINT_FORMAT, CheckpointError
+from mugen_rl.runner import MuGenRunner
 
 
 def quiet(runner: MuGenRunner) -> MuGenRunner:

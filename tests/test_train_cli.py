@@ -66,7 +66,8 @@ def test_unknown_config_key_is_a_user_error(tiny_cli, tmp_path, capsys):
 def test_teacher_from_branches_a_new_student_off_a_pretrained_teacher(tiny_cli, capsys):
     """Tab. ablation's #HS rows from one teacher: the world model, teacher and codebook of a
     pretraining checkpoint, a new student of another history, the iteration carried on."""
-    from mugen_rl.runner import CheckpointError, MuGenRunner
+    from mugen_rl.checkpoints import CheckpointError
+    from mugen_rl.runner import MuGenRunner
     from runners.train import make_env
 
     args, logs = tiny_cli

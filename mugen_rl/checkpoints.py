@@ -1,0 +1,262 @@
+"""Checkpoints: read safely, sniffed by kind, and rebuilt as policies for inference.
+
+Every file is read with ``torch.load(weights_only=True)`` on the CPU (`read_checkpoint_file`),
+so a checkpoint from the internet cannot run code. A MuGen checkpoint (``format`` =
+`CHECKPOINT_FORMAT`, written by `mugen_rl.runner.MuGenRunner.save`) restores a
+`mugen_rl.algorithm.MuGen` (`load_policy` -> `LoadedPolicy`); an rsl-rl one (algo ``ppo``)
+restores its actor (`RslRlLoadedPolicy`). Errors are one-line `CheckpointError`s.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from mugen_gym.observation_layout import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM, ObservationLayout
+from mugen_gym.robot import JOINT_NAMES
+from mugen_rl.config import FORMAT_VERSION
+
+CHECKPOINT_FORMAT = f"mugen-checkpoint-{FORMAT_VERSION}"
+ROLES = ("student", "teacher")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that does not exist or does not fit this runner."""
+
+
+
+def read_checkpoint_file(path: str):
+    """The object in a checkpoint file (``torch.load(weights_only=True)``, on the CPU), with
+    clear errors; any format (MuGen's or rsl-rl's)."""
+    if not os.path.isfile(path):
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unreadable file
+        first = (str(e).strip().splitlines() or [""])[0]
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {first})") from None
+
+
+def is_rsl_rl_checkpoint(ckpt) -> bool:
+    """A checkpoint written by rsl-rl's OnPolicyRunner (algo "ppo")."""
+    return isinstance(ckpt, dict) and {"actor_state_dict", "critic_state_dict", "iter"} <= set(ckpt)
+
+
+def load_checkpoint(path: str) -> dict:
+    """A MuGen checkpoint dict (``weights_only=True``, on the CPU), with clear errors."""
+    return check_checkpoint(read_checkpoint_file(path), path)
+
+
+def check_checkpoint(ckpt, path: str) -> dict:
+    """`ckpt` (read from `path`) if it is a MuGen checkpoint, else a `CheckpointError`."""
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        if is_rsl_rl_checkpoint(ckpt):
+            raise CheckpointError(f"{path}: an rsl-rl (algo 'ppo') checkpoint, not a MuGen one")
+        got = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
+        raise CheckpointError(f"{path}: not a MuGen checkpoint of format {CHECKPOINT_FORMAT!r} (got {got!r})")
+    missing = [k for k in ("iter", "algorithm", "config", "obs_dims", "joint_names", "rng") if k not in ckpt]
+    if missing:
+        raise CheckpointError(f"{path}: a MuGen checkpoint without {', '.join(missing)}")
+    it = ckpt["iter"]
+    if not isinstance(it, int) or isinstance(it, bool) or it < 0:
+        raise CheckpointError(f"{path}: 'iter' must be a non-negative integer, got {it!r}")
+    if not isinstance(ckpt["config"], dict) or not isinstance(ckpt["algorithm"], dict):
+        raise CheckpointError(f"{path}: 'config' and 'algorithm' must be dicts")
+    return ckpt
+
+
+#: curves.png panels of a MuGen run: (title, history keys, log scale)
+
+
+# ---------------------------------------------------------------------- policies
+@dataclass
+class LoadedPolicy:
+    """The networks of a checkpoint, ready for inference (no env, no optimizer state).
+
+    ``alg`` is the `mugen_rl.algorithm.MuGen` the checkpoint restores; ``role`` picks
+    the acting policy (for the student its Polyak average, `MuGen.update_student_average`).
+    `act` maps env observations to the deterministic action (the mean) and the code
+    indices (VQ only); `generate` is the reference-free policy
+    (code prior -> codebook -> student decoder, paper Sec. "Generation Ability").
+    """
+
+    path: str
+    role: str
+    alg: object
+    config: dict
+    obs_dims: dict
+    iteration: int
+
+    @property
+    def policy(self):
+        return self.alg.student_average if self.role == "student" else self.alg.teacher
+
+    @property
+    def state_dim(self) -> int:
+        return (self.alg.student_dims if self.role == "student" else self.alg.teacher_dims)[0]
+
+    @property
+    def codebook(self):
+        return self.alg.codebook
+
+    @property
+    def prior(self):
+        return self.alg.prior
+
+    @property
+    def bottleneck(self) -> str:
+        return self.config["policy"]["bottleneck"]
+
+    @property
+    def num_codes(self) -> int | None:
+        return int(self.codebook.num_codes) if self.codebook is not None else None
+
+    @property
+    def student_history(self) -> int:
+        return int(self.obs_dims["student_history"])
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
+        """(actions (N, 23), code indices (N,) or None) from the env's observation dict."""
+        x = obs[self.role]
+        out = self.policy(x[..., :self.state_dim], x[..., self.state_dim:])
+        return out.mean, out.indices
+
+    @torch.no_grad()
+    def generate(self, student_obs: Tensor, deterministic: bool = False) -> tuple[Tensor, Tensor]:
+        """Reference-free actions: k ~ prior(k | proprioception), zq = codebook[k], student
+        decoder; the goal part of the observation is ignored. Returns (actions, k)."""
+        if self.prior is None or self.codebook is None:
+            raise CheckpointError(f"{self.path}: reference-free generation needs a VQ checkpoint with a code "
+                                  f"prior (this one has bottleneck {self.bottleneck!r})")
+        state = student_obs[..., :self.alg.student_dims[0]]
+        k = self.prior.sample(state, deterministic=deterministic)
+        mean, _ = self.alg.student_average.decode(state, self.codebook.lookup(k))
+        return mean, k
+
+    def env_config(self, **overrides):
+        """The checkpoint's `EnvConfig` (histories, control rate, ...), with overrides."""
+        from mugen_gym.env import EnvConfig
+
+        cfg = EnvConfig.from_dict(self.config["env"])
+        for k, v in overrides.items():
+            setattr(cfg, k, v)
+        return cfg
+
+    def describe(self) -> dict:
+        return {"checkpoint": os.path.abspath(self.path), "role": self.role, "algo": self.config.get("algo"),
+                "bottleneck": self.bottleneck, "num_codes": self.num_codes, "iteration": self.iteration,
+                "task": self.config.get("task"), "motion_lib": self.config.get("motion_lib"),
+                "student_history": self.student_history, "teacher_history": int(self.obs_dims["teacher_history"])}
+
+
+@dataclass
+class RslRlLoadedPolicy:
+    """An rsl-rl (``algo: ppo``) checkpoint's actor, with `LoadedPolicy`'s interface.
+
+    ``actor`` is rsl-rl's `MLPModel`, rebuilt from the run's ``config.json``
+    (`mugen_rl.ppo.build_actor`); `act` gives its deterministic output (the Gaussian's mean)
+    on the observation groups of ``ppo.obs_groups.actor`` (``student`` by default, so
+    ``role`` is "student"). No codebook, no prior: `generate` is an error. ``iteration`` is
+    the number of finished iterations (rsl-rl's ``iter`` + 1), as for MuGen checkpoints.
+    """
+
+    path: str
+    role: str
+    actor: torch.nn.Module
+    config: dict
+    obs_dims: dict
+    iteration: int
+    alg: None = None
+    codebook: None = None
+    prior: None = None
+    num_codes: None = None
+    bottleneck: None = None
+
+    @property
+    def groups(self) -> list[str]:
+        return list(self.config["ppo"]["obs_groups"]["actor"])
+
+    @property
+    def policy(self):
+        return self.actor
+
+    @property
+    def student_history(self) -> int:
+        return int(self.obs_dims["student_history"])
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, Tensor]) -> tuple[Tensor, None]:
+        return self.actor({g: obs[g] for g in self.groups}), None
+
+    def generate(self, student_obs: Tensor, deterministic: bool = False):
+        raise CheckpointError(f"{self.path}: reference-free generation needs a VQ checkpoint with a code prior "
+                              f"(algo mugen); this one is algo 'ppo'")
+
+    env_config = LoadedPolicy.env_config
+
+    def describe(self) -> dict:
+        return {"checkpoint": os.path.abspath(self.path), "role": self.role, "algo": "ppo", "bottleneck": None,
+                "num_codes": None, "iteration": self.iteration, "rsl_rl_iter": self.iteration - 1,
+                "task": self.config.get("task"), "motion_lib": self.config.get("motion_lib"),
+                "student_history": self.student_history, "teacher_history": int(self.obs_dims["teacher_history"]),
+                "actor_obs_groups": self.groups}
+
+
+def load_rsl_rl_policy(path: str, role: str = "student") -> RslRlLoadedPolicy:
+    """The actor of an rsl-rl (ppo) checkpoint for inference (see `RslRlLoadedPolicy`)."""
+    from mugen_rl.ppo import build_actor, load_rsl_rl_checkpoint, obs_dims_of
+
+    ckpt, cfg = load_rsl_rl_checkpoint(path)
+    groups = list(cfg["ppo"]["obs_groups"]["actor"])
+    if groups != [role]:
+        raise CheckpointError(f"{path}: a ppo checkpoint has one policy, its actor on the {'+'.join(groups)} "
+                              f"observation; --role {role} is not available (use --role {groups[0]})")
+    actor = build_actor(cfg, ckpt["actor_state_dict"], path)
+    return RslRlLoadedPolicy(path, role, actor, cfg, obs_dims_of(cfg), int(ckpt["iter"]) + 1)
+
+
+def load_policy(path: str, role: str = "student") -> LoadedPolicy | RslRlLoadedPolicy:
+    """Rebuild a checkpoint's networks for inference: `mugen_rl.algorithm.MuGen` from a MuGen
+    checkpoint's config (algos mugen / mlp / vae), or rsl-rl's actor from a ppo checkpoint
+    (`load_rsl_rl_policy`). Raises `CheckpointError` with a one-line message for a missing or
+    unreadable file, another observation layout or joint set, or mismatched networks."""
+    from mugen_rl.algorithm import MuGen
+
+    if role not in ROLES:
+        raise ValueError(f"role must be one of {', '.join(ROLES)}, got {role!r}")
+    raw = read_checkpoint_file(path)
+    if is_rsl_rl_checkpoint(raw):
+        return load_rsl_rl_policy(path, role)
+    ckpt = check_checkpoint(raw, path)
+    try:
+        cfg, dims = ckpt["config"], ckpt["obs_dims"]
+        hs, ht, na = int(dims["student_history"]), int(dims["teacher_history"]), int(dims["actions"])
+        student, teacher = int(dims["student"]), int(dims["teacher"])
+        joints = list(ckpt["joint_names"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: checkpoint lacks its observation layout ({type(e).__name__}: {e})") from None
+    if joints != list(JOINT_NAMES):
+        raise CheckpointError(f"{path}: checkpoint made for other joints ({len(joints)} joints, "
+                              f"first {joints[:2]}); this code drives the 23 G1 joints of mugen_gym.robot")
+    layout = ObservationLayout(ht, hs)
+    want_s, want_t = layout.student_dim, layout.teacher_dim
+    if student != want_s or teacher != want_t or na != len(JOINT_NAMES):
+        raise CheckpointError(
+            f"{path}: checkpoint made for another observation layout (student {student}, teacher {teacher}, "
+            f"actions {na}); this code's layout with #HS={hs}, #HT={ht} gives student {want_s}, teacher {want_t}, "
+            f"actions {len(JOINT_NAMES)} (frames {STUDENT_FRAME_DIM} / {TEACHER_FRAME_DIM}, goal {STUDENT_GOAL_DIM})")
+    try:
+        from mugen_rl.config import deep_merge, default_config
+
+        cfg = deep_merge(default_config(), cfg)  # keys added since the checkpoint get their defaults
+        alg = MuGen(layout.teacher_dims, layout.student_dims, na, cfg)
+        alg.load_state_dict(ckpt["algorithm"], load_optimizers=False)
+    except (RuntimeError, ValueError, KeyError, TypeError) as e:
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise CheckpointError(f"{path}: networks do not match the checkpoint's config: {first}") from None
+    alg.eval_mode()
+    return LoadedPolicy(path, role, alg, cfg, dict(dims), int(ckpt.get("iter", 0)))
