@@ -24,7 +24,7 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
     types: list[type[BaseException]] = [UserError, FileNotFoundError, IsADirectoryError, PermissionError]
     for module, names in (("mugen_rl.checkpoints", ["CheckpointError"]), ("mugen_rl.config", ["ConfigError"]),
                           ("mugen_gym.tasks", ["UnknownTaskError"]), ("mugen_gym.motion.clip", ["MotionFormatError"]),
-                          ("mugen_gym.robot", ["RobotDescriptionError"]),
+                          ("mugen_gym.robot", ["RobotDescriptionError"]), ("mugen_rl.export", ["ExportError"]),
                           ("mugen_gym.deploy.sim2sim", ["DeployError"]),
                           ("mugen_gym.deploy.reference", ["ReferenceFormatError"])):
         mod = sys.modules.get(module)

@@ -57,7 +57,7 @@ def tiny_checkpoint(root: Path, algo: str = "mugen", student_history: int = 5) -
 def tiny_onnx(root: Path, algo: str = "mugen", student_history: int = 5) -> Path:
     key = ("onnx", algo, student_history)
     if key not in _CACHE:
-        from runners.export import export_onnx
+        from mugen_rl.export import export_onnx
 
         ckpt = tiny_checkpoint(root, algo, student_history)
         path = ckpt.parent / "policy.onnx"

@@ -74,7 +74,7 @@ def test_protocol_env_config(ckpt):
 
 
 def test_the_deployed_student_is_the_average(ckpt, tmp_path):
-    from runners.export import export_module
+    from mugen_rl.export import export_module
 
     state = torch.load(str(ckpt), weights_only=True)
     state["algorithm"]["student_average"]["mean_head.bias"] += 1.0  # an average away from the student

@@ -14,9 +14,9 @@ from mugen_gym.deploy.sim2sim import DeployConfig, DeployError, OnnxPolicy, Sim2
 from mugen_gym.motion.library import MotionLibrary
 from mugen_gym.robot import JOINT_NAMES
 from mugen_rl.checkpoints import load_policy
+from mugen_rl.export import sidecar_path
 from runners.deploy import main as deploy_main
 from runners.export import main as export_main
-from runners.export import sidecar_path
 
 ort = pytest.importorskip("onnxruntime")
 

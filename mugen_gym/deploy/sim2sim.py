@@ -8,7 +8,7 @@ motors (our MJCF has position servos; Unitree's has motors already), or to
 the policy every 16 steps, exactly 30 Hz (the paper runs PD at 500 Hz, which 30 Hz does
 not divide).
 
-Everything the robot side needs comes from the ONNX metadata (`runners/export.py`): joint
+Everything the robot side needs comes from the ONNX metadata (`mugen_rl/export.py`): joint
 order, default pose, action scale, gains, effort limits, observation layout, history
 length, fall rule. Observations use what a robot senses, read from `MjData`: the pelvis
 IMU quaternion (a ``framequat`` sensor on the pelvis if the model has one, else the free

@@ -1,0 +1,205 @@
+"""The student policy, with its history handling, as an ONNX file (``mugen-export``'s library).
+
+Any checkpoint of ``mugen-train``: MuGen's student (algos mugen / mlp / vae) or rsl-rl's
+actor of a ppo run (its observation normalization inside the graph), with the same inputs,
+outputs and metadata. The graph's inputs and outputs, the observation layout and the metadata
+keys are the ONNX policy format of `mugen_gym.deploy.policy_format` (torch-free: the robot
+side reads the same module).
+
+PD targets are ``default_joint_pos + action_scale * action``. At start, fill the history
+with the first frame (the env does so at reset). The graph takes raw observations (MuGen's
+policy has no input normalization; a ppo actor's normalizer is part of the graph), so
+nothing else happens outside it. Everything a deployment needs (joint order, default pose,
+action scale, gains, effort limits, control rate, observation layout, history length,
+frames, format version) is embedded in the ONNX ``metadata_props`` (JSON values) and
+written beside it as ``<out>.json``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import logging
+import os
+import warnings
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from mugen_gym.deploy import policy_format as fmt
+from mugen_gym.files import atomic_path
+
+
+class ExportError(ValueError):
+    """A checkpoint that cannot be exported as asked (non-finite weights, an opset the exporter does not produce)."""
+
+
+class OnnxStudent(nn.Module):
+    """(frame, goal, history) -> (action, next_history[, code]) of a student `LatentPolicy`.
+
+    The same computation as `LatentPolicy.forward` in eval mode; the VQ nearest-code
+    search is written as explicit squared distances (``torch.cdist`` has no ONNX export).
+    """
+
+    def __init__(self, policy: nn.Module, vq: bool):
+        super().__init__()
+        self.policy, self.vq = policy, vq
+
+    def forward(self, frame: Tensor, goal: Tensor, history: Tensor):
+        frames = torch.cat([history, frame.unsqueeze(1)], dim=1)
+        state = frames.flatten(1)
+        e_s, h = self.policy.encode(state, goal)
+        if self.vq:
+            cb = self.policy.bottleneck.codebook
+            dist = (h * h).sum(-1, keepdim=True) - 2.0 * h @ cb.t() + (cb * cb).sum(-1)
+            code = dist.argmin(-1)
+            zq = cb[code]
+        else:
+            zq, _, _ = self.policy.bottleneck(h, update=False)
+        mean, _ = self.policy.decode(state, zq, e_s)
+        if self.vq:
+            return mean, frames[:, 1:], code
+        return mean, frames[:, 1:]
+
+
+class OnnxRslRlStudent(nn.Module):
+    """(frame, goal, history) -> (action, next_history) of an rsl-rl actor on the student
+    observation: the env's student layout ``[history frames (oldest first), frame, goal]`` into
+    rsl-rl's own export module (`MLPModel.as_onnx`: normalizer, MLP, deterministic output)."""
+
+    def __init__(self, actor: nn.Module):
+        super().__init__()
+        self.actor = actor.as_onnx()
+
+    def forward(self, frame: Tensor, goal: Tensor, history: Tensor):
+        frames = torch.cat([history, frame.unsqueeze(1)], dim=1)
+        return self.actor(torch.cat([frames.flatten(1), goal], dim=-1)), frames[:, 1:]
+
+
+def export_module(loaded) -> nn.Module:
+    """The ONNX-exportable module of a loaded checkpoint (`mugen_rl.checkpoints.load_policy`)."""
+    from mugen_rl.checkpoints import RslRlLoadedPolicy
+
+    if isinstance(loaded, RslRlLoadedPolicy):
+        return OnnxRslRlStudent(loaded.actor).eval()
+    return OnnxStudent(loaded.alg.student_average, loaded.codebook is not None).eval()
+
+
+def _normalization(loaded) -> str:
+    from mugen_rl.checkpoints import RslRlLoadedPolicy
+
+    if isinstance(loaded, RslRlLoadedPolicy) and loaded.config["ppo"]["actor"].get("obs_normalization"):
+        return "none outside the graph: raw values (the rsl-rl actor's empirical normalization is inside it)"
+    return "none: raw values"
+
+
+def policy_metadata(loaded, robot=None) -> dict:
+    """Everything a deployment needs, JSON-able (see the module docstring)."""
+    from mugen_gym.observation_layout import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM
+    from mugen_gym.robot import DEFAULT_ROOT_HEIGHT, FOOT_LIKE_BODIES, Robot
+
+    robot = robot or Robot.default()
+    env = loaded.config["env"]
+    vq = loaded.codebook is not None
+    lst = lambda a: [float(x) for x in np.asarray(a)]  # noqa: E731
+    meta = {
+        "format": fmt.FORMAT,
+        "joint_names": list(robot.joint_names),
+        "default_joint_pos": lst(robot.default_joint_pos),
+        "default_root_height": DEFAULT_ROOT_HEIGHT,
+        "action_scale": lst(robot.action_scale),
+        "action_clip": float(env["action_clip"]),
+        "kp": lst(robot.kp),
+        "kd": lst(robot.kd),
+        "effort_limit": lst(robot.effort_limit),
+        "armature": lst(robot.armature),
+        "joint_lower": lst(robot.joint_lower),
+        "joint_upper": lst(robot.joint_upper),
+        "pd_law": "q_target = default_joint_pos + action_scale * clip(action, -action_clip, action_clip); "
+                  "tau = clip(kp * (q_target - q) - kd * qd, -effort_limit, effort_limit)",
+        "control_dt": float(env["control_dt"]),
+        "control_rate_hz": round(1.0 / float(env["control_dt"]), 6),
+        "history_length": int(loaded.student_history),
+        "history_order": "oldest first; next_history = history[1:] + [frame]; at start fill it with the first frame",
+        "observation": {**fmt.observation_metadata(),
+                        "gravity_frame": "pelvis (IMU) frame", "ang_vel_frame": "pelvis (IMU) frame",
+                        "goal_frame": "the reference frame after the current one (t + 1)",
+                        "normalization": _normalization(loaded)},
+        "inputs": {"frame": ["B", STUDENT_FRAME_DIM], "goal": ["B", STUDENT_GOAL_DIM],
+                   "history": ["B", int(loaded.student_history), STUDENT_FRAME_DIM]},
+        "outputs": {"action": ["B", robot.num_joints],
+                    "next_history": ["B", int(loaded.student_history), STUDENT_FRAME_DIM],
+                    **({"code": ["B"]} if vq else {})},
+        "termination": {"height": float(env["termination_height"]),
+                        "margin": float(env.get("termination_margin", 0.1)),
+                        "bodies": [b for b in robot.body_names if b not in FOOT_LIKE_BODIES],
+                        "rule": "fallen when any of these bodies is below min(height, its reference height - margin) "
+                                "(m); without body references (mugen-deploy), below height"},
+        "source": {"checkpoint": os.path.abspath(loaded.path), "iteration": loaded.iteration,
+                   "algo": loaded.config.get("algo"), "bottleneck": loaded.bottleneck, "num_codes": loaded.num_codes,
+                   "task": loaded.config.get("task")},
+    }
+    return {**meta, **{k: v for k, v in fmt.mjlab_keys(meta).items() if k not in meta}}
+
+
+def export_onnx(checkpoint: str, out: str, opset: int = 18) -> dict:
+    """Write ``out`` (ONNX, metadata embedded) and ``<out>.json``; returns the metadata."""
+    import onnx
+
+    from mugen_rl.checkpoints import load_policy
+
+    loaded = load_policy(checkpoint, "student")
+    meta = policy_metadata(loaded)
+    module = export_module(loaded)
+    bad = [name for name, t in module.state_dict().items() if t.is_floating_point() and not torch.isfinite(t).all()]
+    if bad:
+        raise ExportError(f"{checkpoint}: the policy has non-finite weights ({', '.join(bad[:3])}"
+                        f"{', ...' if len(bad) > 3 else ''}); refusing to export it")
+    hs = loaded.student_history
+    b = 2
+    args = (torch.zeros(b, 52), torch.zeros(b, 55), torch.zeros(b, hs, 52))
+    outputs = list(fmt.OUTPUTS) + ([fmt.CODE_OUTPUT] if loaded.codebook is not None else [])
+    batch = torch.export.Dim("batch", min=1)
+    folder = os.path.dirname(os.path.abspath(out))
+    os.makedirs(folder, exist_ok=True)
+    quiet = io.StringIO()
+    with torch.no_grad(), warnings.catch_warnings(), contextlib.redirect_stdout(quiet), _quiet_loggers():
+        warnings.simplefilter("ignore")
+        program = torch.onnx.export(module, args, None, input_names=list(fmt.INPUTS),
+                                    output_names=outputs, dynamo=True, opset_version=opset, external_data=False,
+                                    dynamic_shapes={"frame": {0: batch}, "goal": {0: batch}, "history": {0: batch}})
+    model = program.model_proto
+    for key, value in meta.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, json.dumps(value)
+    model.producer_name = "mugen-export"
+    produced = next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), None)
+    if produced != opset:
+        raise ExportError(f"--opset {opset}: torch's ONNX exporter produced opset {produced}; "
+                        f"choose an opset it converts to (18 works)")
+    with atomic_path(out) as tmp:
+        onnx.save(model, tmp)
+    with atomic_path(sidecar_path(out)) as tmp, open(tmp, "w") as f:
+        json.dump(meta, f, indent=2)
+    return meta
+
+
+def sidecar_path(onnx_path: str) -> str:
+    root, _ = os.path.splitext(onnx_path)
+    return root + ".json"
+
+
+@contextlib.contextmanager
+def _quiet_loggers():
+    names = ["torch.onnx", "torch.export", "torch._dynamo", "torch.fx", "onnxscript", "torch._subclasses"]
+    loggers = [logging.getLogger(n) for n in names]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        for lg, lv in zip(loggers, levels):
+            lg.setLevel(lv)
