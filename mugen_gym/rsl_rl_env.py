@@ -6,8 +6,8 @@ config maps them, e.g. ``obs_groups = {"actor": ["student"], "critic": ["teacher
 ended) holds the ended envs' last observations before their reset, as rsl-rl 6's off-policy
 algorithms need (rows of the other envs are their current observations), and
 ``extras["log"]`` carries the env's episode scalars (survival, MJRE, MVE, reward terms,
-termination causes, simulator resets), which rsl-rl's logger averages per iteration. `sim_state()` and
-`reference_goal()` pass through for MuGen's trainer.
+termination causes, simulator resets), which rsl-rl's logger averages per iteration. A pure
+adapter: MuGen's trainer reaches the simulator's state through ``unwrapped``.
 """
 
 from __future__ import annotations
@@ -63,15 +63,6 @@ class RslRlVecEnv(VecEnv):
         if "final_obs" in info:
             extras["final_obs"] = self._wrap(info["final_obs"])
         return self._obs, reward, terminated | truncated, extras
-
-    def sim_state(self) -> dict[str, torch.Tensor]:
-        return self.env.sim_state()
-
-    def reference_goal(self):
-        return self.env.reference_goal()
-
-    def student_noise(self) -> torch.Tensor:
-        return self.env.student_noise()
 
     def close(self) -> None:
         self.env.close()

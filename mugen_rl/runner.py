@@ -168,18 +168,19 @@ class MuGenRunner:
     def collect(self, num_steps: int, p_teacher: float) -> float:
         """Step all envs `num_steps` times into the buffer; returns the fraction of teacher actions."""
         teacher_steps = 0
+        sim = self.env.unwrapped  # the simulator's state and references, beyond rsl-rl's VecEnv contract
         with torch.inference_mode():
             for _ in range(num_steps):
                 obs = self.env.get_observations()
-                state = self.env.sim_state()
-                ref = self.env.reference_goal()
+                state = sim.sim_state()
+                ref = sim.reference_goal()
                 ot, os_ = obs["teacher"].to(self.device), obs["student"].to(self.device)
                 actions, use_teacher = self.alg.act(ot, os_, p_teacher)
                 record = {**BodyState(state["pos"], state["quat"], state["lin_vel"], state["ang_vel"]).to_dict("state"),
                           **ref.body.to_dict("ref"), "action": actions, "obs.teacher": ot, "obs.student": os_,
                           "teacher_acted": use_teacher}
                 if self.cfg["algorithm"]["resample_student_noise"]:
-                    record["obs.student_noise"] = self.env.student_noise().to(self.device)
+                    record["obs.student_noise"] = sim.student_noise().to(self.device)
                 self.buffer.add(record, self._episode_start)
                 _, rewards, dones, extras = self.env.step(actions.to(self.env.device))
                 self._episode_start = dones.to(self.device, torch.bool)
