@@ -81,17 +81,8 @@ def progress(prog: str, total: int, unit: str = "steps", every_s: float = 30.0, 
             thread.join()
         return
     from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
 
-    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn(unit),
-                   TimeElapsedColumn(), TimeRemainingColumn(), console=Console(file=stream), transient=True)
+    bar = rich_progress("{task.description}", unit, console=Console(file=stream), transient=True)
     with bar:
         task = bar.add_task(prog, total=total)
 
@@ -99,3 +90,12 @@ def progress(prog: str, total: int, unit: str = "steps", every_s: float = 30.0, 
             bar.update(task, advance=n, description=f"{prog} {item}" if item else prog)
 
         yield advance
+
+
+def rich_progress(description: str, middle: str, **kwargs):
+    """A rich `Progress` with the columns both bars use: description, bar, n / total, `middle`
+    text, elapsed and remaining time."""
+    from rich import progress as rp
+
+    return rp.Progress(rp.TextColumn(description), rp.BarColumn(), rp.MofNCompleteColumn(), rp.TextColumn(middle),
+                       rp.TimeElapsedColumn(), rp.TimeRemainingColumn(), **kwargs)

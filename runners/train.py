@@ -352,17 +352,9 @@ class RichDisplay:
                ("MJRE", "Episode/mjre", "{:.3f}"), ("codes", "Codebook/perplexity", "{:.0f}")]
 
     def __init__(self, start: int, total: int):
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
+        from runners.progress import rich_progress
 
-        self.progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                 TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn())
+        self.progress = rich_progress("[bold]{task.description}", "iterations")
         self.task = self.progress.add_task("iterations", total=total, completed=start)
         self.live = None
         self._table = None

@@ -102,3 +102,16 @@ def test_teacher_from_branches_a_new_student_off_a_pretrained_teacher(tiny_cli, 
     assert "pass one of them" in capsys.readouterr().err
     assert main([*args, "--teacher-from", ckpt_path, "--teacher-history", "2"]) == 2
     assert "was trained with teacher_history 0" in capsys.readouterr().err
+
+
+def test_rich_display_shows_the_iteration_and_its_numbers(capsys):
+    """The terminal display of mugen-train: a bar at the iteration reached, a table of its numbers."""
+    from runners.train import make_display
+
+    display = make_display(2, 5, tty=True)
+    with display:
+        display.update({"it": 2, "stage": "warmup", "teacher_prob": 1.0,
+                        "scalars": {"Loss/teacher": 0.5, "Episode/survival": float("nan")}})
+    assert display.progress.tasks[0].completed == 3
+    out = capsys.readouterr().out
+    assert "3/5" in out and "warmup" in out and "0.500" in out
