@@ -295,3 +295,45 @@ def test_compare_tiny_mode_end_to_end(files, tmp_path, capsys):
     curves = compare.curves_of(result["runs"][1])
     assert curves["Training/mean_episode_length"][0] == [32.0, 64.0]  # ppo: (it + 1) x 4 envs x 8 steps
     assert compare.main(["--tiny", "--algos", "mugen", "ppo", "mlp", "vae", "--dry-run"]) == 0
+
+
+# ---------------------------------------------------------------------- benchmarks/learning_curve.py
+def _learning_curve():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import learning_curve
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    return learning_curve
+
+
+def test_learning_curve_training_cost_by_hand():
+    lc = _learning_curve()
+    scalars = {"Performance/total_env_steps": ([0, 1, 2], [100.0, 164.0, 228.0]),
+               "Performance/collection_time": ([0, 1, 2], [6.0, 6.0, 6.0]),
+               "Performance/learning_time": ([0, 1, 2], [24.0, 54.0, 54.0])}
+    assert lc.training_cost(scalars, 2, 64) == (164.0, 1.5)  # 6 + 24 + 6 + 54 s
+    assert lc.training_cost({}, 3, 64) == (192.0, 0.0)  # rsl-rl: iterations x envs x steps
+    rows = [{"SR_seen": 0.5}, {"SR_seen": None}, {"SR_seen": 0.9}, {"SR_seen": 1.0}]
+    assert lc.first_reaching(rows, 0.8, "SR_seen") is rows[2]
+    assert lc.first_reaching(rows, 1.1, "SR_seen") is None
+
+
+def test_learning_curve_of_a_tiny_run(files, tmp_path, capsys):
+    lc = _learning_curve()
+    root, lib, cfg = files
+    every_iteration = tmp_path / "save_each.json"
+    every_iteration.write_text(json.dumps({**json.loads(cfg.read_text()), "save_interval": 1}))
+    run, _ = _train((root, lib, every_iteration), "mugen", "--max-iterations", "3", run_name="curve")
+    out = tmp_path / "curve.json"
+    assert lc.main(["--run", str(run), "--every", "1", "--num-envs", "1", "--max-frames", "5",
+                    "--target", "0", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert [r["iterations"] for r in data["rows"]] == [1, 2, 3]
+    for r in data["rows"]:
+        assert r["env_steps"] == torch.load(r["checkpoint"], weights_only=True)["env_steps"]
+        assert 0.0 <= r["SR_seen"] <= 1.0
+    minutes = [r["minutes"] for r in data["rows"]]
+    assert 0 < minutes[0] < minutes[1] < minutes[2]
+    assert data["first_reaching"]["iterations"] == 1
+    assert "SR seen >= 0.0 first at iteration 1" in capsys.readouterr().out
