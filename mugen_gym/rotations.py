@@ -88,10 +88,15 @@ def rot6d_to_quat(d6: Tensor) -> Tensor:
     return matrix_to_quat(rot6d_to_matrix(d6))
 
 
+def quat_to_yaw(q: Tensor) -> Tensor:
+    """q's yaw (heading) angle about world z (rad), (...,)."""
+    w, x, y, z = q.unbind(-1)
+    return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
 def yaw_quat(q: Tensor) -> Tensor:
     """The heading part of q: rotation about world z by q's yaw."""
-    w, x, y, z = q.unbind(-1)
-    yaw = torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    yaw = quat_to_yaw(q)
     zero = torch.zeros_like(yaw)
     return torch.stack([torch.cos(yaw / 2), zero, zero, torch.sin(yaw / 2)], dim=-1)
 

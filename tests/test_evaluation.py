@@ -315,3 +315,28 @@ def test_paper_table_beside_the_papers_rows(ckpt, shared_dir, tmp_path, capsys):
     assert "| MLP w/o history | ours: not trained (`mugen-train --task g1_lafan1_ablation" in missing
     with pytest.raises(SystemExit, match="checkpoint not found"):
         pt.parse_rows([f"MuGen={tmp_path / 'none.pt'}"])
+
+
+# ---------------------------------------------------------------------- benchmarks/generation.py
+def test_generation_benchmark_report(ckpt, capsys, tmp_path):
+    from pathlib import Path
+
+    bench = str(Path(__file__).resolve().parents[1] / "benchmarks")
+    sys.path.insert(0, bench)
+    try:
+        import generation
+    finally:
+        sys.path.remove(bench)
+    # by hand: 2 envs over 10 steps of 0.1 s; env 1 fell after 4 steps
+    r = generation.summarize(torch.tensor([10, 4]), torch.tensor([1.0, 0.2]), torch.tensor([1.0, 0.4]),
+                             torch.tensor([0.5, 0.1]), torch.tensor([3.0, 1.0]), torch.tensor([6, 2]), 10, 0.1)
+    assert r["survival"] == 0.5 and r["time_up"] == pytest.approx(0.7) and r["distance_m"] == pytest.approx(0.6)
+    assert r["mean_speed_mps"] == pytest.approx((1.0 / 1.0 + 0.4 / 0.4) / 2)
+    assert r["steps_per_env"] == 4.0 and r["codes_per_env"] == 2.0
+    out = tmp_path / "gen.json"
+    assert generation.main(["--checkpoint", str(ckpt), "--num-envs", "2", "--seconds", "0.2", "--json", str(out)]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last.startswith("survival: ") and " distance_m: " in last
+    report = json.loads(out.read_text())
+    assert report["num_envs"] == 2 and 1 <= report["distinct_codes"] <= 2 * 6
+    assert 0.0 <= report["survival"] <= report["time_up"] <= 1.0

@@ -1,0 +1,139 @@
+"""Reference-free generation (paper Sec. "Generation Ability"): does the student walk from the
+code prior alone?
+
+    python benchmarks/generation.py [--checkpoint PATH] [--num-envs 64] [--seconds 20] [--seed 0]
+                                    [--greedy] [--motion-dir DIR] [--no-randomization] [--json OUT]
+
+N envs start from frame 0 of the checkpoint's longest training clip (the only use of a
+reference: its goal part of the observation is ignored) and act by the code prior ->
+codebook -> student decoder (`LoadedPolicy.generate`) for ``--seconds``, under Tab. domain
+randomization. An env has fallen once a non-foot link is below h_0 (``termination_height``;
+the reference plays no part) or its simulation blew up; it is not reset. Per env, up to its
+fall or the end: distance (straight line in the ground plane between start and end, m), mean
+speed (path length / time, m/s), heading change (summed |yaw rate| dt, rad), distinct codes,
+and steps (changes of the lower foot). The last line is ``survival: X distance_m: Y``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+DEFAULT_CHECKPOINT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models",
+                                  "g1_lafan1_locomotion", "mugen_g1_lafan1_locomotion.pt")
+FEET = ("left_ankle_roll_link", "right_ankle_roll_link")
+
+
+def summarize(alive_steps, distance, path, turning, codes_per_env, foot_changes, steps: int, dt: float) -> dict:
+    """The report from per-env tensors (alive_steps, distance, path length, turning, codes, foot changes)."""
+    n = int(alive_steps.numel())
+    seconds = alive_steps.double().clamp_min(1) * dt
+    return {"num_envs": n, "seconds": steps * dt, "survival": float((alive_steps >= steps).double().mean()),
+            "time_up": float(alive_steps.double().mean() / steps), "distance_m": float(distance.double().mean()),
+            "mean_speed_mps": float((path.double() / seconds).mean()),
+            "heading_change_rad": float(turning.double().mean()), "codes_per_env": float(codes_per_env.mean()),
+            "steps_per_env": float(foot_changes.double().mean())}
+
+
+def run(args) -> dict:
+    import torch
+
+    from mugen_gym.env import MuGenG1TrackingVecEnv
+    from mugen_gym.rotations import quat_to_yaw
+    from mugen_rl.checkpoints import load_policy
+    from mugen_rl.evaluation import eval_env_config
+    from runners.eval import motion_sets
+
+    policy = load_policy(args.checkpoint, "student")
+    if policy.prior is None:
+        raise SystemExit(f"generation.py: error: {args.checkpoint} has no code prior (algo "
+                         f"{policy.config.get('algo')!r}); generation needs a MuGen (VQ) checkpoint")
+    (lib, _), = motion_sets(argparse.Namespace(task=None, motions=None, sets=["seen"], motion_dir=args.motion_dir,
+                                               checkpoint=args.checkpoint), policy).values()
+    clip = lib.names[int(lib.clip_length.argmax())]
+    steps = int(round(args.seconds / policy.env_config().control_dt))
+    cfg = eval_env_config(policy, steps + 1, randomize=not args.no_randomization)
+    env = MuGenG1TrackingVecEnv(num_envs=args.num_envs, motion_lib=lib, cfg=cfg, autoreset=False)
+    n, dt = args.num_envs, cfg.control_dt
+    feet = [env.robot.body_names.index(f) for f in FEET]
+    non_foot = torch.as_tensor(env.robot.non_foot_body_idx)
+    try:
+        with torch.inference_mode():
+            env.reset(seed=args.seed, options={"clip": clip})
+            s = env.sim_state()
+            start = s["pos"][:, 0, :2].clone()
+            last_xy, last_yaw = start.clone(), quat_to_yaw(s["quat"][:, 0])
+            alive = torch.ones(n, dtype=torch.bool)
+            alive_steps = torch.zeros(n, dtype=torch.long)
+            path, turning = torch.zeros(n), torch.zeros(n)
+            end = start.clone()
+            lower = (s["pos"][:, feet[0], 2] < s["pos"][:, feet[1], 2])
+            foot_changes = torch.zeros(n, dtype=torch.long)
+            seen_codes = torch.zeros(n, int(policy.num_codes), dtype=torch.bool)
+            for _ in range(steps):
+                obs = env.observations()
+                action, k = policy.generate(obs["student"], deterministic=args.greedy)
+                seen_codes[torch.arange(n)[alive], k[alive]] = True
+                _, _, _, _, info = env.step_tensors(action)
+                s = env.sim_state()
+                down = (s["pos"][:, non_foot, 2] < cfg.termination_height).any(-1) | info["sim_reset"]
+                alive &= ~down
+                xy, yaw = s["pos"][:, 0, :2], quat_to_yaw(s["quat"][:, 0])
+                path += torch.where(alive, (xy - last_xy).norm(dim=-1), torch.zeros(n))
+                turn = torch.remainder(yaw - last_yaw + math.pi, 2 * math.pi) - math.pi
+                turning += torch.where(alive, turn.abs(), torch.zeros(n))
+                now_lower = s["pos"][:, feet[0], 2] < s["pos"][:, feet[1], 2]
+                foot_changes += (alive & (now_lower != lower)).long()
+                lower = now_lower
+                end = torch.where(alive[:, None], xy, end)
+                alive_steps += alive.long()
+                last_xy, last_yaw = xy.clone(), yaw
+    finally:
+        env.close()
+    report = summarize(alive_steps, (end - start).norm(dim=-1), path, turning, seen_codes.sum(-1).double(),
+                       foot_changes, steps, dt)
+    report.update({"checkpoint": os.path.abspath(args.checkpoint), "start_clip": clip, "seed": args.seed,
+                   "greedy": args.greedy, "randomization": not args.no_randomization,
+                   "distinct_codes": int(seen_codes.any(0).sum())})
+    return report
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="generation.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="a MuGen checkpoint (default: the shipped "
+                                                                    "g1_lafan1_locomotion model)")
+    p.add_argument("--num-envs", type=int, default=64)
+    p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--greedy", action="store_true", help="the prior's most likely code instead of a sample")
+    p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 checkpoints: the start clip)")
+    p.add_argument("--no-randomization", action="store_true")
+    p.add_argument("--json", help="write the report as JSON")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.num_envs < 1 or not args.seconds > 0:
+        raise SystemExit("generation.py: error: --num-envs and --seconds must be positive")
+    if not os.path.isfile(args.checkpoint):
+        raise SystemExit(f"generation.py: error: checkpoint not found: {args.checkpoint}")
+    r = run(args)
+    print(f"generation: {r['num_envs']} envs x {r['seconds']:.0f} s from the code prior of {r['checkpoint']} "
+          f"(start: {r['start_clip']} frame 0)")
+    print(f"generation: time up {r['time_up']:.3f}, mean speed {r['mean_speed_mps']:.2f} m/s, heading change "
+          f"{r['heading_change_rad']:.2f} rad, steps {r['steps_per_env']:.1f}, codes per env "
+          f"{r['codes_per_env']:.1f} ({r['distinct_codes']} distinct over all envs)")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(r, f, indent=2)
+    print(f"survival: {r['survival']:.3f} distance_m: {r['distance_m']:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    sys.exit(main())
