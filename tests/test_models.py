@@ -1,4 +1,5 @@
-"""The committed checkpoint under models/g1_walk: it loads safely, acts, and `--resume` continues it."""
+"""The committed checkpoints under models/: they load safely, match their model cards, act, and
+`--resume` continues them."""
 
 import glob
 import json
@@ -12,16 +13,30 @@ from mugen_rl.checkpoints import load_policy
 from mugen_rl.evaluation import eval_env_config
 from runners.train import main
 
-MODEL_DIR = Path(__file__).resolve().parents[1] / "models" / "g1_walk"
+MODELS = Path(__file__).resolve().parents[1] / "models"
+MODEL_DIR = MODELS / "g1_walk"
 CHECKPOINT = MODEL_DIR / "mugen_g1_walk.pt"
+LAFAN1_CHECKPOINT = MODELS / "g1_lafan1_ablation" / "mugen.pt"
 
 
-def test_model_card_matches_the_checkpoint():
-    ckpt = torch.load(CHECKPOINT, weights_only=True)  # no pickled code in a shipped file
-    config = json.loads((MODEL_DIR / "config.json").read_text())
+@pytest.mark.parametrize("path", [CHECKPOINT, LAFAN1_CHECKPOINT], ids=lambda p: p.parent.name)
+def test_model_card_matches_the_checkpoint(path):
+    ckpt = torch.load(path, weights_only=True)  # no pickled code in a shipped file
+    config = json.loads((path.parent / "config.json").read_text())
     assert ckpt["config"] == config and ckpt["iter"] == config["max_iterations"]
-    card = (MODEL_DIR / "README.md").read_text()
-    assert f"iteration {ckpt['iter']}" in card and "mugen-train --task g1_walk" in card
+    card = (path.parent / "README.md").read_text()
+    assert f"iteration {ckpt['iter']}" in card and f"mugen-train --task {config['task']}" in card
+
+
+def test_lafan1_model_card_numbers_come_from_its_report():
+    """The card's headline SRs are the means over the two eval seeds in the report beside it."""
+    report = json.loads((LAFAN1_CHECKPOINT.parent / "eval_paper_table.json").read_text())
+    card = (LAFAN1_CHECKPOINT.parent / "README.md").read_text()
+    student = next(r for r in report["rows"] if r["role"] == "student")
+    assert [r["model"]["iteration"] for r in student["reports"]] == [1400, 1400]
+    for key in ("seen", "unseen", "unseen_disjoint"):
+        mean = sum(r[key]["SR"] for r in student["reports"]) / 2
+        assert f"**{mean:.3f}**" in card, key
 
 
 @pytest.mark.parametrize("role", ["teacher", "student"])
@@ -47,3 +62,19 @@ def test_resume_continues_the_committed_checkpoint(tmp_path):
                  "--max-iterations", str(it + 1), "--log-dir", str(logs), "--run-name", "more"]) == 0
     (run,) = glob.glob(str(logs / "g1_walk" / "*_more"))
     assert torch.load(Path(run) / f"model_{it + 1}.pt", weights_only=True)["iter"] == it + 1
+
+
+@pytest.mark.shared
+def test_lafan1_teacher_walks_a_lafan1_clip(shared_dir):
+    policy = load_policy(str(LAFAN1_CHECKPOINT), "teacher")
+    env = MuGenG1TrackingVecEnv(2, task="g1_lafan1_ablation", motion_dir=str(shared_dir / "motions/lafan1_g1"),
+                                cfg=eval_env_config(policy, 1100))
+    obs = env.reset_tensors(seed=0, options={"clip": "walk1_subject1[100:1170]"})
+    fell = torch.zeros(2, dtype=torch.bool)
+    for _ in range(90):
+        with torch.no_grad():
+            action, _ = policy.act(obs)
+        obs, _, terminated, _, _ = env.step_tensors(action)
+        fell |= terminated
+    assert not fell.any()
+    env.close()
