@@ -101,7 +101,7 @@ class EnvConfig:
     # torch.compile the per-step tensor work (FK of all envs, reference placement, tracking
     # errors and reward, observation features): about 3x less overhead per step on a CPU, after
     # a one-off compile of tens of seconds when the env is built (benchmarks/env_throughput.py
-    # --compile). mugen-train turns it on (mugen_rl.config)
+    # --compile). mugen-train turns it on (mugen_rl.config_types)
     compile: bool = False
     # SAME_STEP autoreset's final observations (info["final_obs"]): one more observation pass on
     # steps where an env ends. Gymnasium users and off-policy learners need them; mugen-train's

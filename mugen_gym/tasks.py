@@ -1,4 +1,5 @@
-"""The task registry: one place per task for its motions, env config and runner defaults.
+"""The task registry: one place per task for its motions and env config (its trainer settings:
+`mugen_rl.tasks`).
 
 | task | motions | source |
 |---|---|---|
@@ -28,7 +29,7 @@ class UnknownTaskError(KeyError):
 
 @dataclass
 class Task:
-    """A named training setup (mjlab-style task config)."""
+    """A named training setup (mjlab-style task config): its motions and env overrides."""
 
     name: str
     description: str
@@ -38,7 +39,6 @@ class Task:
     #: a second test set sharing no frame and no subject with the training motions
     disjoint_motions: tuple[str, ...] = ()
     env: dict = field(default_factory=dict)  # EnvConfig overrides
-    runner: dict = field(default_factory=dict)  # runner config overrides
 
     def motions(self, split: str) -> tuple[str, ...]:
         """The motion specs of a split: "train", "test" or "disjoint"."""
@@ -101,19 +101,7 @@ _LOCOMOTION = ("walk2_subject4", "walk2_subject3", "walk3_subject2", "walk1_subj
                "walk1_subject1", "walk3_subject5", "walk4_subject1", "walk1_subject2", "walk3_subject3",
                "run2_subject4", "run1_subject5", "run2_subject1", "run1_subject2")
 _BUILTIN_TEST = ("walk_fwd_0.9", "turn_right")
-# g1_walk's runner defaults: the whole recipe of the committed models/g1_walk checkpoint in one
-# run (models/g1_walk/README.md). Teacher rollouts of Tab. hyper's l_T = 24 steps through a world
-# model trained on 8-step clips (l_W = 24 made its loss grow 4x in the first 45 iterations); an
-# 8-step teacher horizon, shorter than a fall, left the teacher at SR 0 (see the model card).
-# The distillation: a replay buffer of 1024 steps for the student (the world model and teacher
-# keep the newest 256, Tab. hyper's buff_len), 32 x 128 student updates, the teacher's
-# probability annealed over 300 iterations, a Polyak average of the student as the deployed one,
-# adaptive start-state sampling.
-_G1_WALK_RUNNER = {"schedule": {"milestones": [500, 800, 1100]}, "max_iterations": 1400,
-                   "buffer_steps": 1024, "model_buffer_steps": 256,
-                   "algorithm": {"learning_rate": 5e-4, "wm_horizon": 8, "num_wm_updates": 20,
-                                 "teacher_horizon": 24, "num_teacher_updates": 5, "num_student_updates": 32,
-                                 "student_batch_size": 128, "student_average_decay": 0.99}}
+# adaptive start-state sampling: part of g1_walk's recipe (its trainer settings: mugen_rl/tasks.py)
 _G1_WALK_ENV = {"adaptive_sampling": {"enabled": True}}
 
 
@@ -126,10 +114,9 @@ def _builtin_train() -> tuple[str, ...]:
 def _make_tasks() -> dict[str, Task]:
     return {t.name: t for t in (
         Task("g1_walk", "built-in gaits: walk at 0.3-1.2 m/s, backward, sideways, turning, crouching, standing",
-             "builtin", _builtin_train(), _BUILTIN_TEST, env=_G1_WALK_ENV, runner=_G1_WALK_RUNNER),
-        # not trained yet: g1_walk's recipe as the starting point for the paper's Tab. baseline
+             "builtin", _builtin_train(), _BUILTIN_TEST, env=_G1_WALK_ENV),
         Task("g1_lafan1_ablation", "paper Tab. dataset2 (about 200 s of walking; 90 s test)", "lafan1",
-             _ABLATION_TRAIN, _ABLATION_TEST, _ABLATION_DISJOINT, env=_G1_WALK_ENV, runner=_G1_WALK_RUNNER),
+             _ABLATION_TRAIN, _ABLATION_TEST, _ABLATION_DISJOINT, env=_G1_WALK_ENV),
         Task("g1_lafan1_locomotion", "paper Tab. dataset (14 LAFAN1 walk and run clips, one hour)", "lafan1",
              _LOCOMOTION, _ABLATION_TEST[:3]),
     )}

@@ -3,10 +3,10 @@
     mugen-train --task g1_walk [--algo mugen|mlp|vae|ppo] [--num-envs N] [--max-iterations N]
                 [--seed S] [--device cpu|cuda] [--run-name X] [--resume PATH|latest] [--teacher-from PATH]
                 [--teacher-history N] [--student-history N]
-                [--log-dir DIR] [--motion-dir DIR] [--motion-lib FILE] [--config FILE.json]
+                [--log-dir DIR] [--motion-dir DIR] [--motion-lib FILE] [--config FILE.json] [--set KEY=VALUE ...]
                 [--logger tensorboard|wandb] [--wandb-project NAME]
 
-Algorithms (`mugen_rl.config`): ``mugen`` (VQ bottleneck), ``vae`` and ``mlp`` (the paper's
+Algorithms (`mugen_rl.config_types`): ``mugen`` (VQ bottleneck), ``vae`` and ``mlp`` (the paper's
 ablation baselines: the same model-based trainer with a VAE / no bottleneck) run
 `mugen_rl.runner.MuGenRunner`; ``ppo`` runs rsl-rl's own OnPolicyRunner (`mugen_rl.ppo`).
 ``--teacher-history`` / ``--student-history`` set the env's #HT / #HS (paper Tab. ablation).
@@ -22,7 +22,9 @@ that total, with the checkpoint's algorithm and histories. ``--teacher-from`` st
 run from a pretraining-stage checkpoint's world model, teacher and codebook with a fresh
 student (Tab. ablation: ``--student-history`` 0 and 5 distilled from one teacher). ``--config`` merges a JSON file
 shaped like ``config.json`` (any subset of its keys, ``env`` included) over the task's
-defaults. Errors a user can fix print one line and exit with status 2.
+defaults (or the checkpoint's config with ``--resume`` / ``--teacher-from``); then each ``--set KEY=VALUE``
+(``KEY`` dotted, e.g. ``algorithm.num_student_updates``; ``VALUE`` JSON, else a string), then
+the other flags. Errors a user can fix print one line and exit with status 2.
 """
 
 from __future__ import annotations
@@ -63,6 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
     p.add_argument("--motion-lib", help="a saved MotionLibrary .npz to train on instead of the task's motions")
     p.add_argument("--config", help="JSON file of config overrides (same shape as a run's config.json)")
+    # plain argparse, not tyro: one flag of dotted overrides is not worth a new dependency
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="assignments",
+                   help="one config override, after --config (repeatable): KEY dotted as in config.json, "
+                        "VALUE JSON or else a string, e.g. --set algorithm.num_student_updates=32")
     p.add_argument("--logger", choices=["tensorboard", "wandb"],
                    help="tensorboard (default) or wandb (W&B and TensorBoard; WANDB_MODE=offline works offline)")
     p.add_argument("--wandb-project", help="W&B project name (default: mugen)")
@@ -113,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
     for flag, n in (("--teacher-history", args.teacher_history), ("--student-history", args.student_history)):
         if n is not None and n < 0:
             raise UserError(f"{flag} must be >= 0, got {n}")
-    file_overrides = _read_json(args.config) if args.config else {}
+    # --config, then each --set, then the flags below: later ones win
+    overrides = [_read_json(args.config) if args.config else {}, *map(parse_assignment, args.assignments)]
     cli = {k: v for k, v in {"algo": args.algo, "num_envs": args.num_envs, "max_iterations": args.max_iterations,
                               "seed": args.seed, "device": args.device, "run_name": args.run_name,
                               "motion_dir": args.motion_dir, "motion_lib": args.motion_lib, "logger": args.logger,
@@ -146,14 +153,17 @@ def run(args: argparse.Namespace) -> int:
                 raise UserError(f"--teacher-from {source}: a ppo checkpoint has no MuGen teacher")
             cli["teacher_from"] = os.path.abspath(source)
         # defaults first: keys added since the checkpoint was written get their default values
-        cfg = validate_config(deep_merge(deep_merge(deep_merge(default_config(), ckpt_cfg), file_overrides), cli))
+        cfg = default_config()
+        for o in (ckpt_cfg, *overrides, cli):
+            cfg = deep_merge(cfg, o)
+        cfg = validate_config(cfg)
         # a run under --log-dir goes on in its own folder; a checkpoint from elsewhere (models/,
         # a download) starts a new run folder and is left untouched; a branched run always does
         ckpt_dir = os.path.dirname(os.path.abspath(source))
         inside = os.path.commonpath([ckpt_dir, os.path.abspath(args.log_dir)]) == os.path.abspath(args.log_dir)
         run_dir = ckpt_dir if inside and args.resume else None
     else:
-        cfg = resolve_config(args.task, file_overrides, cli)
+        cfg = resolve_config(args.task, *overrides, cli)
         run_dir = None
     if cfg["device"].startswith("cuda") and not torch.cuda.is_available():
         raise UserError("--device cuda: no CUDA device is available")
@@ -270,6 +280,21 @@ def _read_json(path: str) -> dict:
     if not isinstance(data, dict):
         raise UserError(f"{path}: a config file must hold a JSON object")
     return data
+
+
+def parse_assignment(text: str) -> dict:
+    """``--set a.b=VALUE`` as the override ``{"a": {"b": VALUE}}``; VALUE is parsed as JSON
+    (``32``, ``0.5``, ``true``, ``null``, ``[64, 64]``), anything else is a string."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise UserError(f"--set {text!r}: expected KEY=VALUE, e.g. --set algorithm.num_student_updates=32")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    for part in reversed(key.strip().split(".")):
+        value = {part: value}
+    return value
 
 
 def make_run_dir(log_root: str, task: str, run_name: str) -> str:

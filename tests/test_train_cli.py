@@ -7,24 +7,31 @@ import os
 import pytest
 import torch
 
-from runners.train import main
+from runners.train import main, parse_assignment
 
 
 def test_train_then_resume(tiny_cli, capsys):
     args, logs = tiny_cli
-    assert main([*args, "--max-iterations", "2", "--run-name", "smoke", "--seed", "3"]) == 0
+    # --set after --config (its num_student_updates 1), the flags after --set (--num-envs 4)
+    assert main([*args, "--max-iterations", "2", "--run-name", "smoke", "--seed", "3",
+                 "--set", "algorithm.num_student_updates=2", "--set", "num_envs=8"]) == 0
     (run,) = glob.glob(str(logs / "g1_walk" / "*_smoke"))
     files = os.listdir(run)
     assert {"config.json", "model_2.pt", "curves.png"} <= set(files)
     assert any(f.startswith("events.out.tfevents") for f in files)
     cfg = json.load(open(os.path.join(run, "config.json")))
     assert cfg["task"] == "g1_walk" and cfg["seed"] == 3 and cfg["num_envs"] == 4
+    assert cfg["algorithm"]["num_student_updates"] == 2
     assert cfg["env"]["student_history"] == 5 and cfg["policy"]["emb_dim"] == 16
     out = capsys.readouterr().out
     assert "[it 1/2] pretrain" in out and "[it 2/2] warmup" in out  # plain lines: stdout is not a TTY
 
-    assert main([*args, "--max-iterations", "3", "--resume", "latest"]) == 0
-    assert torch.load(os.path.join(run, "model_3.pt"), weights_only=True)["iter"] == 3
+    assert main([*args, "--max-iterations", "3", "--resume", "latest", "--set", "algorithm.bogus=1"]) == 2
+    assert "unknown config key 'algorithm.bogus'" in capsys.readouterr().err
+    assert main([*args, "--max-iterations", "3", "--resume", "latest", "--set", "algorithm.num_student_updates=3"]) == 0
+    resumed = torch.load(os.path.join(run, "model_3.pt"), weights_only=True)
+    assert resumed["iter"] == 3 and resumed["config"]["algorithm"]["num_student_updates"] == 3
+    assert resumed["config"]["run_name"] == "smoke"  # the rest as the checkpoint (and --config) had it
     assert "[it 3/3] distill" in capsys.readouterr().out
     assert main([*args, "--max-iterations", "4", "--resume", os.path.join(run, "model_2.pt")]) == 0
     assert torch.load(os.path.join(run, "model_4.pt"), weights_only=True)["iter"] == 4
@@ -61,6 +68,28 @@ def test_unknown_config_key_is_a_user_error(tiny_cli, tmp_path, capsys):
     bad.write_text(json.dumps({"algorithm": {"learning_rat": 1e-3}}))
     assert main([*args, "--config", str(bad)]) == 2
     assert "unknown config key 'algorithm.learning_rat'" in capsys.readouterr().err
+
+
+def test_set_values_are_json_or_strings():
+    assert parse_assignment("algorithm.num_student_updates=32") == {"algorithm": {"num_student_updates": 32}}
+    assert parse_assignment("env.adaptive_sampling.enabled=false") == {"env": {"adaptive_sampling": {"enabled": False}}}
+    assert parse_assignment("policy.encoder_hidden=[64, 64]") == {"policy": {"encoder_hidden": [64, 64]}}
+    assert parse_assignment("model_buffer_steps=null") == {"model_buffer_steps": None}
+    assert parse_assignment("run_name=a=b") == {"run_name": "a=b"}  # not JSON: a string; the first '=' splits
+
+
+@pytest.mark.parametrize("assignment, message", [
+    ("algorithm.num_student_update=2", "unknown config key 'algorithm.num_student_update'"),
+    ("algorithm.num_student_updates=many", "config key 'algorithm.num_student_updates' must be a int"),
+    ("algorithm.num_student_updates", "--set 'algorithm.num_student_updates': expected KEY=VALUE"),
+    ("=2", "--set '=2': expected KEY=VALUE"),
+])
+def test_bad_set_is_a_user_error(assignment, message, tiny_cli, capsys):
+    args, logs = tiny_cli
+    assert main([*args, "--set", assignment]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not logs.exists()  # nothing left behind
 
 
 def test_teacher_from_branches_a_new_student_off_a_pretrained_teacher(tiny_cli, capsys):

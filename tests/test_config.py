@@ -1,0 +1,72 @@
+"""The trainer config: typed defaults, the resolved dicts they give, each task's trainer settings."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+
+from mugen_gym.env import EnvConfig
+from mugen_gym.tasks import Task, UnknownTaskError, task_names
+from mugen_rl import config_types as types
+from mugen_rl.config import ConfigError, default_config, resolve_config
+from mugen_rl.tasks import TRAINER_OVERRIDES
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+def test_default_config_is_the_dataclasses_as_dicts():
+    cfg = default_config()
+    sections = {"schedule": types.ScheduleConfig, "policy": types.PolicyConfig, "world_model": types.WorldModelConfig,
+                "prior": types.PriorConfig, "algorithm": types.AlgorithmConfig, "ppo": types.PpoConfig}
+    for name, cls in sections.items():
+        assert cfg[name] == dataclasses.asdict(cls()), name
+    assert cfg["env"] == {**dataclasses.asdict(EnvConfig()), "compile": True, "final_obs": False}
+    assert list(cfg) == [f.name for f in dataclasses.fields(types.TrainConfig)]
+    assert json.loads(json.dumps(cfg)) == cfg  # plain JSON values: lists, not tuples
+    cfg["policy"]["encoder_hidden"].append(8)
+    assert default_config()["policy"]["encoder_hidden"] == [256, 256]  # a fresh copy each call
+
+
+def test_resolved_configs_are_those_before_the_dataclasses():
+    """The dicts `resolve_config` gave when the defaults were one nested dict (commit 02255ab):
+    the config.json that code wrote for a committed run comes back key for key, in order."""
+    committed = json.loads((MODELS / "g1_lafan1_ablation" / "vq_hs0" / "config.json").read_text())
+    run = {k: committed[k] for k in ("seed", "run_name", "motion_dir", "teacher_from")}
+    cfg = resolve_config("g1_lafan1_ablation", run, {"env": {"student_history": 0}})
+    assert json.dumps(cfg) == json.dumps(committed)
+    # g1_walk has the same recipe; a few of its values by hand
+    walk = resolve_config("g1_walk")
+    assert walk == {**resolve_config("g1_lafan1_ablation"), "task": "g1_walk"}
+    assert (walk["max_iterations"], walk["buffer_steps"], walk["model_buffer_steps"]) == (1400, 1024, 256)
+    assert walk["schedule"] == {"milestones": [500, 800, 1100], "smooth_transition": True}
+    a = walk["algorithm"]
+    assert (a["learning_rate"], a["wm_horizon"], a["teacher_horizon"], a["student_horizon"]) == (5e-4, 8, 24, 32)
+    assert a["teacher_weights"] == [0.2, 0.1, 0.5 / 30, 0.5 / 30] and walk["policy"]["bottleneck"] == "vq"
+    assert walk["env"]["adaptive_sampling"]["enabled"] and walk["env"]["compile"] and not walk["env"]["final_obs"]
+    assert walk["ppo"]["actor"]["distribution_cfg"] == {"class_name": "GaussianDistribution", "init_std": 0.3,
+                                                        "std_type": "scalar"}
+    assert "distribution_cfg" not in walk["ppo"]["critic"]
+
+
+def test_tasks_trainer_settings_live_in_mugen_rl():
+    assert "runner" not in {f.name for f in dataclasses.fields(Task)}  # the gym task: motions and env only
+    assert set(TRAINER_OVERRIDES) <= set(task_names())
+    assert resolve_config("g1_walk")["algorithm"]["num_student_updates"] == \
+        TRAINER_OVERRIDES["g1_walk"]["algorithm"]["num_student_updates"] == 32
+    # a task without trainer settings trains with the defaults
+    assert "g1_lafan1_locomotion" not in TRAINER_OVERRIDES
+    expected = default_config()
+    expected["task"], expected["policy"]["bottleneck"] = "g1_lafan1_locomotion", "vq"
+    assert resolve_config("g1_lafan1_locomotion") == expected
+    with pytest.raises(UnknownTaskError, match="unknown task 'g1_fly'; known tasks: g1_walk, "):
+        resolve_config("g1_fly")
+
+
+def test_overrides_stay_strict():
+    with pytest.raises(ConfigError, match="unknown config key 'ppo.actor.hidden_dim'"):
+        resolve_config("g1_walk", {"ppo": {"actor": {"hidden_dim": [8]}}})
+    with pytest.raises(ConfigError, match="config key 'schedule.smooth_transition' must be a bool"):
+        resolve_config("g1_walk", {"schedule": {"smooth_transition": "yes"}})
+    cfg = resolve_config("g1_walk", {"ppo": {"actor": {"distribution_cfg": {"init_std": 1}}}})
+    assert cfg["ppo"]["actor"]["distribution_cfg"]["init_std"] == 1
