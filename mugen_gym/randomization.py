@@ -8,6 +8,7 @@ can be switched off in `RandomizationConfig`.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, fields
 
 import mujoco
@@ -51,6 +52,17 @@ class RandomizationConfig:
         for f in fields(cfg):
             getattr(cfg, f.name).enabled = False
         return cfg
+
+    def without_sensor_noise(self) -> RandomizationConfig:
+        """A copy with the physical terms as they are and the four observation-noise terms off."""
+        cfg = copy.deepcopy(self)
+        for name in SENSOR_NOISE_TERMS:
+            getattr(cfg, name).enabled = False
+        return cfg
+
+
+#: the observation-noise terms of `RandomizationConfig` (the rest are physical)
+SENSOR_NOISE_TERMS = ("joint_pos_noise", "joint_vel_noise", "ang_vel_noise", "gravity_noise")
 
 
 class DomainRandomizer:

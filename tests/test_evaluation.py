@@ -1,5 +1,6 @@
 """mugen_rl.evaluation and mugen-eval: metric definitions, the protocol, reports, bad input."""
 
+import argparse
 import json
 import math
 import subprocess
@@ -14,6 +15,7 @@ from mugen_rl.checkpoints import load_policy
 from mugen_rl.evaluation import aggregate, eval_env_config, evaluate, load_motion_files, summarize
 from mugen_rl.reports import markdown_table
 from runners.eval import main as eval_main
+from runners.eval import motion_sets
 
 
 @pytest.fixture(scope="module")
@@ -340,3 +342,55 @@ def test_generation_benchmark_report(ckpt, capsys, tmp_path):
     report = json.loads(out.read_text())
     assert report["num_envs"] == 2 and 1 <= report["distinct_codes"] <= 2 * 6
     assert 0.0 <= report["survival"] <= report["time_up"] <= 1.0
+
+
+# ---------------------------------------------------------------------- benchmarks/student_diagnosis.py
+def test_protocol_without_sensor_noise(ckpt):
+    from mugen_gym.randomization import SENSOR_NOISE_TERMS
+
+    r = eval_env_config(load_policy(str(ckpt)), 100, sensor_noise=False).randomization
+    assert not any(getattr(r, t).enabled for t in SENSOR_NOISE_TERMS)
+    assert r.friction.enabled and r.torso_payload.enabled and r.kp_scale.enabled and r.kd_scale.enabled
+
+
+def test_student_diagnosis_variants(ckpt, capsys, tmp_path):
+    from pathlib import Path
+
+    from mugen_gym.env import MuGenG1TrackingVecEnv
+    from mugen_rl.evaluation import evaluate_library
+
+    bench = str(Path(__file__).resolve().parents[1] / "benchmarks")
+    sys.path.insert(0, bench)
+    try:
+        import student_diagnosis as sd
+    finally:
+        sys.path.remove(bench)
+    student, teacher = load_policy(str(ckpt), "student"), load_policy(str(ckpt), "teacher")
+    # the recombined halves, by hand on one observation
+    env = MuGenG1TrackingVecEnv(3, task="g1_walk", cfg=eval_env_config(student, 50))
+    env.reset(seed=0)
+    obs = env.observations()
+    env.close()
+    alg = student.alg
+    s_out = alg.student_average(*alg.split_student(obs["student"]))
+    t_out = alg.teacher(*alg.split_teacher(obs["teacher"]))
+    act = {v: sd.Recombined(student, v).act(obs)[0] for v in sd.VARIANTS}
+    assert torch.equal(act["student"], s_out.mean) and torch.equal(act["teacher"], t_out.mean)
+    assert torch.equal(act["student_decoder_teacher_code"],
+                       alg.student_average.decode(alg.split_student(obs["student"])[0], t_out.zq)[0])
+    assert torch.equal(act["teacher_decoder_student_code"],
+                       alg.teacher.decode(alg.split_teacher(obs["teacher"])[0], s_out.zq)[0])
+    assert not torch.equal(act["student_decoder_teacher_code"], act["student"])
+    # the student and teacher variants are the deployed policies: the protocol's numbers exactly
+    out = tmp_path / "diag.json"
+    assert sd.main([str(ckpt), "--num-envs", "2", "--max-frames", "20", "--variants", "student", "teacher",
+                    "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    (lib, _), = motion_sets(argparse.Namespace(task=None, motions=None, sets=["seen"], motion_dir=None,
+                                               checkpoint=str(ckpt)), student).values()
+    for role, policy in (("student", student), ("teacher", teacher)):
+        want = {r.name: r.SR for r in evaluate_library(policy, lib, 2, 0, 20)}
+        assert report["variants"][role]["clips"] == want
+    assert capsys.readouterr().out.splitlines()[0].startswith("student: SR ")
+    with pytest.raises(SystemExit, match="unknown variant"):
+        sd.Recombined(student, "oracle")

@@ -1,0 +1,116 @@
+"""Where does a MuGen student lose to its teacher: its code choice, its decoder, or the sensor noise?
+
+    python benchmarks/student_diagnosis.py CHECKPOINT [--set seen] [--num-envs 16] [--seed 0]
+                                           [--variants student teacher ...] [--no-sensor-noise]
+                                           [--max-frames N] [--motion-dir DIR] [--json OUT]
+
+Each variant tracks every clip of one evaluation set by the protocol of `mugen_rl.evaluation`
+(from frame 0, no resets, Tab. domain randomization; ``--no-sensor-noise`` keeps its physical
+terms and drops the observation noise, which only the student sees). The variants recombine the
+two halves of the policies around the shared codebook (paper Fig. pipeline, App. "Network
+Structure": encoder -> code -> decoder):
+
+| variant | code from | decoder (and the state it sees) |
+|---|---|---|
+| ``student`` | student encoder | student decoder, proprioception (the deployed policy) |
+| ``teacher`` | teacher encoder | teacher decoder, privileged state |
+| ``student_decoder_teacher_code`` | teacher encoder | student decoder, proprioception |
+| ``teacher_decoder_student_code`` | student encoder | teacher decoder, privileged state |
+
+If the teacher's decoder on the student's codes does as well as the teacher, the student picks
+its codes well and its decoder is what fails; if the student's decoder on the teacher's codes
+fails as the student does, the same. The student is its Polyak average, as deployed. Prints one
+line per variant (set SR, mean fraction of a clip an env stays up, per-clip SR).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+VARIANTS = ("student", "teacher", "student_decoder_teacher_code", "teacher_decoder_student_code")
+
+
+class Recombined:
+    """A `LoadedPolicy` (role student) acting as one of `VARIANTS`: `act(obs) -> (actions, codes)`."""
+
+    def __init__(self, policy, variant: str):
+        if policy.codebook is None:
+            raise SystemExit(f"student_diagnosis.py: error: {policy.path} has no codebook (algo "
+                             f"{policy.config.get('algo')!r}); the variants need a VQ checkpoint")
+        if variant not in VARIANTS:
+            raise SystemExit(f"student_diagnosis.py: error: unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
+        self.base, self.variant = policy, variant
+        alg = policy.alg
+        self.student, self.teacher = alg.student_average, alg.teacher
+        self.split_student, self.split_teacher = alg.split_student, alg.split_teacher
+
+    def __getattr__(self, name):  # config, num_codes, ... of the checkpoint
+        return getattr(self.base, name)
+
+    def act(self, obs):
+        import torch
+
+        with torch.no_grad():
+            s_state, s_goal = self.split_student(obs["student"])
+            t_state, t_goal = self.split_teacher(obs["teacher"])
+            if self.variant in ("student", "teacher_decoder_student_code"):
+                code = self.student(s_state, s_goal)
+            else:
+                code = self.teacher(t_state, t_goal)
+            if self.variant in ("student", "teacher"):
+                return code.mean, code.indices
+            if self.variant == "student_decoder_teacher_code":
+                return self.student.decode(s_state, code.zq)[0], code.indices
+            return self.teacher.decode(t_state, code.zq)[0], code.indices
+
+
+def run(args) -> dict:
+    from mugen_rl.checkpoints import load_policy
+    from mugen_rl.evaluation import SET_SPLITS, aggregate, evaluate_library
+    from runners.eval import motion_sets
+
+    policy = load_policy(args.checkpoint, "student")
+    (lib, source), = motion_sets(argparse.Namespace(task=None, motions=None, sets=[args.set],
+                                                    motion_dir=args.motion_dir, checkpoint=args.checkpoint),
+                                 policy).values()
+    report = {"checkpoint": args.checkpoint, "set": args.set, "split": SET_SPLITS[args.set], "source": source,
+              "num_envs_per_clip": args.num_envs, "seed": args.seed, "sensor_noise": not args.no_sensor_noise,
+              "max_frames": args.max_frames,
+              "variants": {}}
+    for variant in args.variants:
+        results = evaluate_library(Recombined(policy, variant), lib, args.num_envs, args.seed, args.max_frames,
+                                   sensor_noise=not args.no_sensor_noise)
+        clips = [r.to_dict() for r in results]
+        up = sum(c["alive_fraction"] for c in clips) / len(clips)
+        row = {"SR": aggregate(clips)["SR"], "time_up": up, "clips": {c["name"]: c["SR"] for c in clips}}
+        report["variants"][variant] = row
+        per_clip = " ".join(f"{k}={v:.2f}" for k, v in row["clips"].items())
+        print(f"{variant}: SR {row['SR']:.3f} time_up {up:.3f} | {per_clip}", flush=True)
+    return report
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint", help="a MuGen (VQ) checkpoint")
+    p.add_argument("--set", default="seen", choices=["seen", "unseen", "unseen_disjoint"])
+    p.add_argument("--num-envs", type=int, default=16, help="envs per clip (default 16: a diagnostic)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    p.add_argument("--no-sensor-noise", action="store_true", help="drop Tab. domain's observation noise")
+    p.add_argument("--max-frames", type=int, help="cut clips to N frames (a quick check)")
+    p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
+    p.add_argument("--json", help="write the report here")
+    args = p.parse_args(argv)
+    report = run(args)
+    if args.json:
+        from mugen_rl.reports import write_json
+
+        write_json(report, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    raise SystemExit(main())
