@@ -166,12 +166,27 @@ class MuGen:
         return teacher_probability(it, s["milestones"], s["smooth_transition"])
 
     def set_stage(self, stage: str) -> None:
-        """From distill on, the codebook is frozen (Sec. "Skill Embeddings")."""
+        """From distill on, the codebook is frozen (Sec. "Skill Embeddings"); from warmup on the
+        student trains (`start_student` before its first update)."""
         if stage not in STAGES:
             raise ValueError(f"unknown stage {stage!r}")
         self.stage = stage
         if self.codebook is not None:
             (self.codebook.freeze if stage in ("distill", "post") else self.codebook.unfreeze)()
+        if stage != "pretrain" and self.average_updates == 0:
+            self.start_student()
+
+    @torch.no_grad()
+    def start_student(self) -> None:
+        """Before the student's first update (also after a resume or `load_teacher_state_dict`
+        that left it untrained): with ``algorithm.student_decoder_init`` "teacher", its decoder
+        and action heads become copies of the teacher's (same shapes: App. "Network Structure");
+        its embeddings and encoder stay its own. The average restarts from the student."""
+        if self.a["student_decoder_init"] != "teacher":
+            return
+        for name in ("decoder", "mean_head", "log_std_head"):
+            getattr(self.student, name).load_state_dict(getattr(self.teacher, name).state_dict())
+        self.student_average.load_state_dict(self.student.state_dict())
 
     def updates_of(self, stage: str) -> dict[str, int]:
         """Minibatch updates per iteration by stage (Alg. 1): W and pi^T before ms2, pi^S from ms1."""

@@ -129,6 +129,9 @@ def _validate(cfg: dict) -> dict:
     if a["student_records"] == "uniform" and a["gamma"] != 1.0:
         raise ConfigError("algorithm.student_records 'uniform' drops the order of Eq. 4's steps: it needs "
                           f"gamma = 1 (got {a['gamma']}); use 'clips'")
+    if a["student_decoder_init"] not in ("random", "teacher"):
+        raise ConfigError(f"algorithm.student_decoder_init must be 'random' or 'teacher', "
+                          f"got {a['student_decoder_init']!r}")
     if a["teacher_frame"] not in ("own", "target"):
         raise ConfigError(f"algorithm.teacher_frame must be 'own' or 'target', got {a['teacher_frame']!r}")
     try:

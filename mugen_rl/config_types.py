@@ -146,6 +146,12 @@ class AlgorithmConfig:
     student_average_decay: float = 0.0
     # redraw the student obs' sensor noise each time a record is replayed (MuGen.resample_student_noise)
     resample_student_noise: bool = False
+    # the student decoder's start (MuGen.start_student): "random" (the paper's separate D^S) or
+    # "teacher", a copy of D^T and its action heads at the student's first update. App. "Network
+    # Structure": the two policies differ "only slightly in input dimensionality", so D^S and D^T
+    # have one shape (code + state embedding -> action); the student's decoder, not its code
+    # choice, is what loses SR (models/g1_lafan1_ablation/README.md)
+    student_decoder_init: str = "random"
     # code prior (Sec. "Generation Ability"), trained on the side at a low rate
     prior_batch_size: int = 256
     num_prior_updates: int = 1

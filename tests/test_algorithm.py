@@ -147,6 +147,46 @@ def test_student_average_follows_polyak_schedule():
     assert not any(p.requires_grad for p in alg.student_average.parameters())
 
 
+def test_student_decoder_starts_as_the_teachers_once():
+    heads = ("decoder", "mean_head", "log_std_head")
+
+    def same(alg, module):
+        return all(torch.equal(a, b) for a, b in zip(getattr(alg.student, module).state_dict().values(),
+                                                     getattr(alg.teacher, module).state_dict().values()))
+
+    alg = tiny_alg(student_decoder_init="teacher")
+    with torch.no_grad():
+        alg.teacher.mean_head.bias.fill_(0.7)  # a "trained" teacher head (init is 0)
+    alg.set_stage("pretrain")
+    assert not any(same(alg, m) for m in heads)  # the student does not train in pretraining
+    alg.set_stage("warmup")
+    assert all(same(alg, m) for m in heads) and not same(alg, "encoder") and not same(alg, "emb_s")
+    assert torch.equal(alg.student_average.mean_head.bias, alg.teacher.mean_head.bias)
+    alg.update_student_average()  # after its first iteration of updates it is the student's own
+    with torch.no_grad():
+        alg.teacher.mean_head.bias.fill_(-1.0)
+    alg.set_stage("warmup")
+    alg.set_stage("distill")
+    assert torch.allclose(alg.student.mean_head.bias, torch.full((23,), 0.7))
+    # resumed from a checkpoint whose student has trained: no copy; with an untrained one: copied
+    resumed = tiny_alg(student_decoder_init="teacher")
+    resumed.load_state_dict(alg.state_dict())
+    resumed.set_stage("post")
+    assert torch.allclose(resumed.student.mean_head.bias, torch.full((23,), 0.7))
+    untrained = tiny_alg(student_decoder_init="teacher")
+    untrained.load_state_dict({**alg.state_dict(), "average_updates": 0})
+    untrained.set_stage("warmup")
+    assert torch.allclose(untrained.student.mean_head.bias, torch.full((23,), -1.0))
+    # the paper's default: a decoder of its own
+    paper = tiny_alg()
+    with torch.no_grad():
+        paper.teacher.mean_head.bias.fill_(0.7)
+    paper.set_stage("warmup")
+    assert not same(paper, "mean_head") and not same(paper, "decoder")
+    with pytest.raises(ConfigError, match="student_decoder_init"):
+        tiny_alg(student_decoder_init="copy")
+
+
 def test_student_average_off_is_the_student_and_loads_from_old_checkpoints():
     alg = tiny_alg(student_average_decay=0.0)
     with torch.no_grad():

@@ -34,6 +34,8 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     committed = json.loads((MODELS / "g1_lafan1_ablation" / "vq_hs0" / "config.json").read_text())
     run = {k: committed[k] for k in ("seed", "run_name", "motion_dir", "teacher_from")}
     cfg = resolve_config("g1_lafan1_ablation", run, {"env": {"student_history": 0}})
+    # keys added since, at their defaults (which keep the behaviour of that code)
+    assert cfg["algorithm"].pop("student_decoder_init") == "random"
     assert json.dumps(cfg) == json.dumps(committed)
     # g1_walk has the same recipe; a few of its values by hand
     walk = resolve_config("g1_walk")
