@@ -11,6 +11,10 @@ next state of record t is record t+1's state (clips never cross an episode bound
 
 The bottleneck is a config choice ("vq": MuGen; "vae" / "none": the paper's VAE and MLP
 baselines), everything else is shared.
+
+In a distributed run (`mugen_rl.distributed`: a process group of several ranks when `MuGen` is
+built) every optimizer step averages its gradients over the ranks, the codebook its EMA
+statistics, and `broadcast_parameters` / `initialize` give every rank rank 0's networks.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from mugen_gym.kinematics import BodyState
 from mugen_gym.observation_layout import NUM_JOINTS, STUDENT_FRAME_DIM, TEACHER_FRAME_DIM
 from mugen_gym.observations import student_frame_noise, teacher_goal, teacher_state
 from mugen_gym.randomization import observation_noise
+from mugen_rl import distributed
 from mugen_rl.networks import LatentPolicy, PriorEncoder, VectorQuantizer
 from mugen_rl.state import state_l1
 from mugen_rl.world_model import WorldModel
@@ -151,6 +156,10 @@ class MuGen:
         self._skips = {k: torch.zeros((), dtype=torch.long, device=self.device) for k in self.modules}
         self._consecutive = {k: torch.zeros((), dtype=torch.long, device=self.device) for k in self.modules}
         self.stage = "pretrain"
+        # data-parallel training: gradients and codebook statistics averaged over the ranks
+        self.distributed = distributed.is_active()
+        if self.codebook is not None:
+            self.codebook.synchronize = self.distributed
 
     # ------------------------------------------------------------------ schedule
     @property
@@ -234,9 +243,19 @@ class MuGen:
         """Once, from the first buffer data (clips of 2 records, (B, 2, ...)): fix the world
         model's and the policies' input normalization (ControlVAE / MoConVQ) and k-means-initialize the
         codebook from the teacher's encoder outputs on recorded teacher obs. After
-        `load_teacher_state_dict` only the new student's and prior's part is done."""
+        `load_teacher_state_dict` only the new student's and prior's part is done.
+
+        Distributed: each rank fits on its own data, without synchronizing the codebook, and then
+        all take rank 0's result (`broadcast_parameters`): the same statistics and codebook as a
+        single-process run on rank 0's data (k-means centroids cannot be averaged across ranks)."""
         if not self.teacher_initialized:
-            self._initialize_teacher(transitions)
+            if self.codebook is not None:
+                self.codebook.synchronize = False
+            try:
+                self._initialize_teacher(transitions)
+            finally:
+                if self.codebook is not None:
+                    self.codebook.synchronize = self.distributed
         if self.cfg["policy"]["obs_normalization"]:
             floor = self.cfg["policy"]["obs_std_floor"]
             student_state, student_goal = self.split_student(transitions["obs.student"][:, 0])
@@ -245,6 +264,17 @@ class MuGen:
                 self.prior.state_norm.fit(student_state, floor)
         self.student_average.load_state_dict(self.student.state_dict())
         self.teacher_initialized = self.initialized = True
+        if self.distributed:
+            self.broadcast_parameters()
+
+    def broadcast_parameters(self) -> None:
+        """Distributed: every rank's networks (parameters, normalizers, codebook and its EMA
+        statistics, the averaged student) become rank 0's (`mugen_rl.distributed.broadcast_module`)."""
+        if not self.distributed:
+            return
+        distributed.broadcast_module(*self.modules.values(), self.student_average)
+        if self.codebook is not None:
+            self.codebook._known_initialized = False  # read the broadcast flag at the next update
 
     def _initialize_teacher(self, transitions: dict[str, Tensor]) -> None:
         states = BodyState.from_dict(transitions, "state")
@@ -409,13 +439,20 @@ class MuGen:
         (counted). With Adam this never reads a value back to the host: the fused Adam skips
         the step itself when told, by a tensor, that the gradient is not finite (as PyTorch's
         GradScaler does); `check_nonfinite` raises after ``max_nonfinite_skips`` consecutive
-        skips, once per iteration."""
+        skips, once per iteration. Distributed: the gradients are averaged over the ranks before
+        clipping, with the share of ranks whose loss is finite, so every rank clips the same
+        gradient and skips the same steps."""
         opt = self.optimizers[name]
         opt.zero_grad(set_to_none=True)
         params = [p for p in self.modules[name].parameters() if p.requires_grad]
         loss.backward()
+        finite_loss = torch.isfinite(loss.detach())
+        if self.distributed:
+            share = finite_loss.to(params[0].dtype).reshape(1)
+            distributed.all_reduce_grads(params, share)
+            finite_loss = share[0] == 1.0
         norm = nn.utils.clip_grad_norm_(params, self.a["max_grad_norm"])
-        bad = ~(torch.isfinite(loss.detach()) & torch.isfinite(norm))
+        bad = ~(finite_loss & torch.isfinite(norm))
         if self._fused:
             opt.found_inf = bad.float()
             opt.step()

@@ -16,6 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from mugen_rl import distributed
+
 ACTIVATIONS = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU}
 
 
@@ -63,6 +65,10 @@ class VectorQuantizer(nn.Module):
     of the uniform share (the EMA of rows per update / number of codes), so the rule does not
     depend on the batch size; ``dead_threshold`` (an absolute count) is the older rule, which
     checkpoints that were trained with it keep. ``restarts`` counts restarted codes.
+
+    With ``synchronize`` (data-parallel training, `mugen_rl.distributed`; set by `MuGen`) each
+    update's code counts and sums are averaged over the ranks, and dead codes restart at rank 0's
+    encoder outputs, in one all-reduce: the codebook stays the same on every rank.
     """
 
     def __init__(self, num_codes: int, code_dim: int, decay: float = 0.99, commitment: float = 0.05,
@@ -76,6 +82,7 @@ class VectorQuantizer(nn.Module):
         self.dead_fraction = dead_fraction
         self.register_buffer("restarts", torch.zeros((), dtype=torch.long), persistent=False)
         self.frozen = False
+        self.synchronize = False
         codebook = torch.randn(num_codes, code_dim)
         self.register_buffer("codebook", codebook)
         self.register_buffer("ema_count", torch.ones(num_codes))
@@ -144,6 +151,9 @@ class VectorQuantizer(nn.Module):
         d = self.decay
         count = torch.bincount(idx, minlength=self.num_codes).to(flat.dtype)
         sums = torch.zeros_like(self.ema_sum).index_add_(0, idx, flat)
+        fresh = flat[torch.randint(flat.shape[0], (self.num_codes,), device=flat.device)]  # restart candidates
+        if self.synchronize:  # every rank's batch counts; restarts take rank 0's rows
+            distributed.all_reduce_mean_([count, sums], from_main=[fresh])
         self.ema_count.mul_(d).add_(count, alpha=1 - d)
         self.ema_sum.mul_(d).add_(sums, alpha=1 - d)
         total = self.ema_count.sum()
@@ -153,7 +163,6 @@ class VectorQuantizer(nn.Module):
         # any code is dead (a GPU would wait for that answer at every rollout step)
         dead = self.dead()[:, None]
         self.restarts += dead.sum()
-        fresh = flat[torch.randint(flat.shape[0], (self.num_codes,), device=flat.device)]
         self.codebook.copy_(torch.where(dead, fresh, self.codebook))
         self.ema_sum.copy_(torch.where(dead, fresh, self.ema_sum))
         self.ema_count.copy_(torch.where(dead[:, 0], torch.ones_like(self.ema_count), self.ema_count))

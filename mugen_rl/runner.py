@@ -11,6 +11,13 @@ schedule's probability P, else student); then the stage's minibatch updates
 Checkpoints (``model_<iter>.pt``, written atomically) hold everything needed to resume
 except the replay buffer, which refills: ``iter`` is the number of completed iterations
 and a resumed `learn` starts there. They load with ``torch.load(weights_only=True)``.
+
+Distributed (``WORLD_SIZE`` > 1, e.g. under torchrun; `mugen_rl.distributed`, rsl-rl's
+convention): every rank runs this loop with its own envs, reset with seed + rank, and its own
+replay buffer; `MuGen` keeps the networks identical. Rank 0 alone logs, prints and saves (the
+``log_dir`` of the other ranks is ignored). ``Performance/total_env_steps`` and
+``…/steps_per_second`` count the steps of all ranks (as rsl-rl's logger); the losses, episode
+and codebook numbers are rank 0's.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from mugen_gym.files import atomic_path
 from mugen_gym.kinematics import BodyState
 from mugen_gym.observation_layout import ObservationLayout
 from mugen_gym.robot import JOINT_NAMES
+from mugen_rl import distributed
 from mugen_rl.algorithm import STAGES, MuGen, eval_mode
 from mugen_rl.buffer import ReplayBuffer
 from mugen_rl.checkpoints import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint
@@ -86,23 +94,31 @@ class MuGenRunner:
         device: torch device of the networks and the replay buffer.
 
     ``on_iteration``: a callable receiving each iteration's summary dict (``it``, ``total``,
-    ``stage``, ``teacher_prob``, ``collect_time``, ``learn_time``, ``scalars``); by default
-    `format_summary` lines are printed.
+    ``stage``, ``teacher_prob``, ``collect_time``, ``learn_time``, ``scalars``), on every rank; by
+    default rank 0 prints `format_summary` lines.
     """
 
     def __init__(self, env, train_cfg: dict | None, log_dir: str | None = None, device: str = "cpu"):
         import dataclasses
 
         self.env = env
-        self.device = torch.device(device)
+        self.device = distributed.device_for(device)
+        self.is_distributed = distributed.init(self.device)  # joins torchrun's process group (WORLD_SIZE > 1)
+        self.rank, self.world_size = (distributed.rank(), distributed.world_size()) if self.is_distributed else (0, 1)
         u = env.unwrapped
         cfg = deep_merge(default_config(), {k: v for k, v in (train_cfg or {}).items() if k != "env"})
         cfg["env"] = dataclasses.asdict(u.cfg)
         cfg["num_envs"] = env.num_envs
         cfg["device"] = str(self.device)
         self.cfg = validate_config(cfg)
-        self.log_dir = log_dir
+        self.log_dir = log_dir if self.rank == 0 else None  # rank 0 writes logs and checkpoints
         self.num_envs = env.num_envs
+        # envs of all ranks (for the env-step counts)
+        self.total_envs = self.num_envs
+        if self.is_distributed:
+            count = torch.tensor([float(self.num_envs)], device=self.device)
+            distributed.all_reduce_mean_([count])
+            self.total_envs = round(float(count) * self.world_size)
         layout = ObservationLayout(int(u.cfg.teacher_history), int(u.cfg.student_history))
         self.obs_dims = layout.obs_dims()
         env_dims = {"teacher": int(u.teacher_dim), "student": int(u.student_dim), "actions": int(env.num_actions)}
@@ -118,7 +134,7 @@ class MuGenRunner:
         self.update_times: dict[str, float] = {}  # seconds per module in the last `update`
         self._restarts_seen = 0
         self.sync_timing = False
-        self._reset_env(self.cfg["seed"])
+        self._reset_env(self.cfg["seed"] + self.rank)
 
     # ------------------------------------------------------------------ learning
     def learn(self, num_learning_iterations: int) -> None:
@@ -130,6 +146,7 @@ class MuGenRunner:
         a = self.cfg["algorithm"]
         need = max(a["wm_horizon"] + 1, a["teacher_horizon"], a["student_horizon"])
         last_saved = None
+        self.alg.broadcast_parameters()  # distributed: every rank starts from rank 0's networks
         try:
             for it in range(start, total):
                 stage = self.alg.stage_of(it)
@@ -141,7 +158,7 @@ class MuGenRunner:
                 if held + steps < need:  # first iteration (or after resume): fill up to the longest clip
                     steps = need - held
                 teacher_frac = self.collect(steps, p)
-                self.total_env_steps += steps * self.num_envs
+                self.total_env_steps += steps * self.total_envs
                 collect_time = time.time() - t0
                 t1 = time.time()
                 losses = self.update(stage)
@@ -152,8 +169,12 @@ class MuGenRunner:
                 self._record_history(it, scalars)
                 summary = {"it": it, "total": total, "stage": stage, "teacher_prob": p,
                            "collect_time": collect_time, "learn_time": learn_time, "scalars": scalars}
-                (self.on_iteration or (lambda s: print(format_summary(s), flush=True)))(summary)
-                if it == start and (self.cfg["algorithm"]["compile"] or self.cfg["env"]["compile"]):
+                if self.on_iteration is not None:
+                    self.on_iteration(summary)
+                elif self.rank == 0:
+                    print(format_summary(summary), flush=True)
+                compiled = self.cfg["algorithm"]["compile"] or self.cfg["env"]["compile"]
+                if it == start and compiled and self.rank == 0:
                     print(f"mugen: the first iteration took {collect_time + learn_time:.0f} s, torch.compile's one-off "
                           f"compilation included (PyTorch caches it on disk: seconds in later runs)", flush=True)
                 if self.log_dir is not None and (it + 1) % self.cfg["save_interval"] == 0:
@@ -213,10 +234,19 @@ class MuGenRunner:
         sums: dict[str, list[float]] = {}
         skipped = 0
         self.update_times = {}
-        for name, n in self.alg.updates_of(stage).items():
+        todo = self.alg.updates_of(stage)
+        # no clip of that length yet (episodes too short); distributed: on any rank, so that all
+        # ranks take the same updates (and collectives)
+        short = {name: bool(n) and self.buffer.num_valid_starts(plan[name][2], plan[name][3]) == 0
+                 for name, n in todo.items()}
+        if self.is_distributed:
+            flags = torch.tensor([float(v) for v in short.values()], device=self.device)
+            distributed.all_reduce_mean_([flags])
+            short = dict(zip(short, (flags > 0).tolist()))
+        for name, n in todo.items():
             fn, batch_size, length, window = plan[name]
-            if n and self.buffer.num_valid_starts(length, window) == 0:
-                skipped += n  # no clip of that length yet (episodes too short)
+            if short[name]:
+                skipped += n
                 continue
             t0 = self._clock()
             for _ in range(n):
@@ -256,7 +286,7 @@ class MuGenRunner:
         s.update(self.logger.episode_scalars())
         if "Codebook/perplexity" not in s and self.alg.codebook is not None:
             s.update(self._codebook_metrics())
-        n = steps * self.num_envs
+        n = steps * self.total_envs
         s["Performance/steps_per_second"] = n / max(collect_time + learn_time, 1e-9)
         s["Performance/total_env_steps"] = float(self.total_env_steps)
         s["Performance/collection_time"] = collect_time
@@ -307,7 +337,8 @@ class MuGenRunner:
         ckpt = {
             "format": CHECKPOINT_FORMAT,
             "iter": self.current_learning_iteration,
-            "env_steps": self.total_env_steps,
+            "env_steps": self.total_env_steps,  # of all ranks
+            "world_size": self.world_size,  # ranks of the run that wrote it (1: single-process)
             "algorithm": self.alg.state_dict(),
             "rng": _rng_state(),
             "config": copy.deepcopy(self.cfg),
@@ -368,7 +399,10 @@ class MuGenRunner:
         self.total_env_steps = int(ckpt.get("env_steps", env_steps_of(self.cfg, self.current_learning_iteration)))
         self.history = {k: list(v) for k, v in ckpt.get("history", {}).items()} or self.history
         _set_rng_state(ckpt["rng"])
-        self._reset_env(self.cfg["seed"] + self.current_learning_iteration)
+        if self.rank > 0:  # the checkpoint holds rank 0's RNG states: the others draw their own streams
+            _seed_all(int(np.random.SeedSequence([self.cfg["seed"], self.rank, self.current_learning_iteration])
+                          .generate_state(1)[0]))
+        self._reset_env(self.cfg["seed"] + self.current_learning_iteration + self.rank)
 
     def plot_curves(self, path: str) -> None:
         """Training curves (losses, SR, MJRE, world-model error, teacher probability) as a PNG."""
@@ -395,6 +429,12 @@ def _rng_state() -> dict:
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
+
+
+def _seed_all(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)  # all devices, CUDA included
 
 
 def _set_rng_state(state: dict) -> None:

@@ -25,6 +25,12 @@ shaped like ``config.json`` (any subset of its keys, ``env`` included) over the 
 defaults (or the checkpoint's config with ``--resume`` / ``--teacher-from``); then each ``--set KEY=VALUE``
 (``KEY`` dotted, e.g. ``algorithm.num_student_updates``; ``VALUE`` JSON, else a string), then
 the other flags. Errors a user can fix print one line and exit with status 2.
+
+Multi-GPU / distributed (`mugen_rl.distributed`, rsl-rl's convention): ``torchrun --nproc-per-node N
+-m runners.train --task ... [--device cuda]`` runs N data-parallel ranks, each with its own
+``--num-envs`` envs and seed + rank; ``--device cuda`` means ``cuda:LOCAL_RANK`` (NCCL), the CPU
+uses gloo. Rank 0 alone makes the run directory and writes the config, logs and checkpoints.
+``--algo ppo`` is rsl-rl's own multi-GPU training, which needs ``--device cuda``.
 """
 
 from __future__ import annotations
@@ -109,6 +115,7 @@ def _interrupt(signum, frame):
 def run(args: argparse.Namespace) -> int:
     from mugen_gym.files import clean_stale_temps
     from mugen_gym.tasks import get_task
+    from mugen_rl import distributed
     from mugen_rl.config import deep_merge, default_config, resolve_config, validate_config
 
     get_task(args.task)  # unknown task: a clear error before anything else
@@ -167,22 +174,38 @@ def run(args: argparse.Namespace) -> int:
         run_dir = None
     if cfg["device"].startswith("cuda") and not torch.cuda.is_available():
         raise UserError("--device cuda: no CUDA device is available")
+    # under torchrun (WORLD_SIZE > 1): this process is rank `rank`, on cuda:LOCAL_RANK with --device cuda
+    ranks = distributed.world_size()
+    rank = distributed.rank() if ranks > 1 else 0
+    device = str(distributed.device_for(cfg["device"]))
+    if ranks > 1:
+        if cfg["algo"] == "ppo" and not device.startswith("cuda"):
+            raise UserError("--algo ppo under torchrun needs --device cuda: rsl-rl's multi-GPU PPO runs NCCL on "
+                            "cuda:LOCAL_RANK (the algos mugen, vae and mlp also train distributed on the CPU)")
+        if device.startswith("cuda") and distributed.local_rank() >= torch.cuda.device_count():
+            raise UserError(f"LOCAL_RANK {distributed.local_rank()}: this machine has "
+                            f"{torch.cuda.device_count()} CUDA device(s)")
     check_writable(run_dir or args.log_dir, "--log-dir")  # before the motions are built and the run starts
 
-    seed_everything(cfg["seed"])
+    seed_everything(cfg["seed"] + rank)
     env = make_env(cfg)  # before the run dir: a missing motion set leaves nothing behind
     try:
-        run_dir = run_dir or make_run_dir(args.log_dir, args.task, cfg["run_name"])
-        for stale in clean_stale_temps(run_dir):  # a killed run's half-written files
-            print(f"mugen-train: removed {stale} (left by an interrupted write)", flush=True)
-        with open(os.path.join(run_dir, "config.json"), "w") as f:
-            json.dump(cfg, f, indent=2)
-        print(f"mugen-train: task {args.task}, algo {cfg['algo']}, run dir {run_dir}", flush=True)
+        if rank == 0:  # the other ranks write nothing
+            run_dir = run_dir or make_run_dir(args.log_dir, args.task, cfg["run_name"])
+            for stale in clean_stale_temps(run_dir):  # a killed run's half-written files
+                print(f"mugen-train: removed {stale} (left by an interrupted write)", flush=True)
+            with open(os.path.join(run_dir, "config.json"), "w") as f:
+                json.dump(cfg, f, indent=2)
+            on = f", {ranks} ranks" if ranks > 1 else ""
+            print(f"mugen-train: task {args.task}, algo {cfg['algo']}{on}, run dir {run_dir}", flush=True)
+        else:
+            run_dir = None
         if cfg["algo"] == "ppo":
-            return train_ppo(env, cfg, run_dir, resume_path)
-        return train_mugen(env, cfg, run_dir, resume_path, args.teacher_from)
+            return train_ppo(env, cfg, run_dir, resume_path, device, rank)
+        return train_mugen(env, cfg, run_dir, resume_path, args.teacher_from, device, rank)
     finally:
         env.close()
+        distributed.shutdown()
 
 
 def checkpoint_config(path: str) -> dict:
@@ -200,22 +223,29 @@ def checkpoint_config(path: str) -> dict:
     return check_checkpoint(ckpt, path)["config"]
 
 
-def train_mugen(env, cfg: dict, run_dir: str, resume_path: str | None, teacher_from: str | None = None) -> int:
-    """algos mugen / mlp / vae: `MuGenRunner` up to ``max_iterations`` completed iterations."""
+def train_mugen(env, cfg: dict, run_dir: str | None, resume_path: str | None, teacher_from: str | None = None,
+                device: str | None = None, rank: int = 0) -> int:
+    """algos mugen / mlp / vae: `MuGenRunner` up to ``max_iterations`` completed iterations
+    (distributed: on every rank; rank 0, with the `run_dir`, shows the progress and saves)."""
     from mugen_rl.runner import MuGenRunner
 
-    runner = MuGenRunner(env, cfg, log_dir=run_dir, device=cfg["device"])
+    say = print if rank == 0 else (lambda *a, **k: None)
+    runner = MuGenRunner(env, cfg, log_dir=run_dir, device=device or cfg["device"])
     if resume_path:
         runner.load(resume_path)
-        print(f"mugen-train: resumed {resume_path} at iteration {runner.current_learning_iteration}", flush=True)
+        say(f"mugen-train: resumed {resume_path} at iteration {runner.current_learning_iteration}", flush=True)
     elif teacher_from:
         runner.load_teacher(teacher_from)
-        print(f"mugen-train: world model, teacher and codebook of {teacher_from} (iteration "
-              f"{runner.current_learning_iteration}), a new student", flush=True)
+        say(f"mugen-train: world model, teacher and codebook of {teacher_from} (iteration "
+            f"{runner.current_learning_iteration}), a new student", flush=True)
     remaining = cfg["max_iterations"] - runner.current_learning_iteration
     if remaining <= 0:
-        print(f"mugen-train: already at iteration {runner.current_learning_iteration} "
-              f"(max_iterations {cfg['max_iterations']}); nothing to do", flush=True)
+        say(f"mugen-train: already at iteration {runner.current_learning_iteration} "
+            f"(max_iterations {cfg['max_iterations']}); nothing to do", flush=True)
+        return 0
+    if rank != 0:
+        runner.on_iteration = lambda summary: None
+        runner.learn(remaining)
         return 0
     display = make_display(runner.current_learning_iteration, cfg["max_iterations"], sys.stdout.isatty())
     runner.on_iteration = display.update
@@ -226,31 +256,39 @@ def train_mugen(env, cfg: dict, run_dir: str, resume_path: str | None, teacher_f
     return 0
 
 
-def train_ppo(env, cfg: dict, run_dir: str, resume_path: str | None) -> int:
+def train_ppo(env, cfg: dict, run_dir: str | None, resume_path: str | None, device: str | None = None,
+              rank: int = 0) -> int:
     """algo ppo: rsl-rl's OnPolicyRunner (unchanged) up to ``max_iterations`` finished
-    iterations; rsl-rl writes the events and checkpoints, we add curves.png."""
+    iterations; rsl-rl writes the events and checkpoints, we add curves.png. Under torchrun
+    rsl-rl distributes the training itself (its ``WORLD_SIZE`` / ``RANK`` / ``LOCAL_RANK``
+    convention, NCCL); rank 0, with the `run_dir`, writes, the other ranks get none."""
+    import contextlib
+
     from mugen_rl import ppo
     from mugen_rl.logger import end_wandb, wandb_dir
 
+    say = print if rank == 0 else (lambda *a, **k: None)
     done = 0
     with torch.inference_mode():  # as MuGenRunner: env state tensors stay usable in rsl-rl's rollouts
-        env.reset(seed=cfg["seed"])
-    runner = ppo.make_runner(env, cfg, log_dir=run_dir, device=cfg["device"])
+        env.reset(seed=cfg["seed"] + rank)
+    runner = ppo.make_runner(env, cfg, log_dir=run_dir, device=device or cfg["device"])
     if resume_path:
         done = ppo.resume(runner, resume_path)
         with torch.inference_mode():
-            env.reset(seed=cfg["seed"] + done)
-        print(f"mugen-train: resumed {resume_path} after {done} iterations (rsl-rl iter {done - 1})", flush=True)
+            env.reset(seed=cfg["seed"] + done + rank)
+        say(f"mugen-train: resumed {resume_path} after {done} iterations (rsl-rl iter {done - 1})", flush=True)
     remaining = cfg["max_iterations"] - done
     if remaining <= 0:
-        print(f"mugen-train: already at {done} iterations (max_iterations {cfg['max_iterations']}); nothing to do",
-              flush=True)
+        say(f"mugen-train: already at {done} iterations (max_iterations {cfg['max_iterations']}); nothing to do",
+            flush=True)
         return 0
     try:
-        with wandb_dir(run_dir):  # rsl-rl starts its W&B run inside learn()
+        with wandb_dir(run_dir) if run_dir else contextlib.nullcontext():  # rsl-rl starts W&B inside learn()
             runner.learn(remaining)
     except KeyboardInterrupt:
         last = runner.current_learning_iteration
+        if run_dir is None:
+            return 130
         if last is not None and last >= done:  # it finished iterations in this session: keep them
             runner.save(os.path.join(run_dir, f"model_{last}.pt"))
             print(f"mugen-train: interrupted; saved model_{last}.pt ({last + 1} iterations)", file=sys.stderr)
@@ -260,11 +298,12 @@ def train_ppo(env, cfg: dict, run_dir: str, resume_path: str | None) -> int:
     finally:
         ppo.close_writer(runner)
         end_wandb()
-        if any(f.startswith("events.out.tfevents") for f in os.listdir(run_dir)):
+        if run_dir and any(f.startswith("events.out.tfevents") for f in os.listdir(run_dir)):
             ppo.plot_curves(run_dir)
     last = runner.current_learning_iteration
-    print(f"mugen-train: done, {last + 1} iterations; checkpoint {os.path.join(run_dir, f'model_{last}.pt')} "
-          f"(rsl-rl names checkpoints by the last finished iteration's index)", flush=True)
+    if run_dir:
+        print(f"mugen-train: done, {last + 1} iterations; checkpoint {os.path.join(run_dir, f'model_{last}.pt')} "
+              f"(rsl-rl names checkpoints by the last finished iteration's index)", flush=True)
     return 0
 
 
