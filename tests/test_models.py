@@ -19,13 +19,24 @@ CHECKPOINT = MODEL_DIR / "mugen_g1_walk.pt"
 LAFAN1_CHECKPOINT = MODELS / "g1_lafan1_ablation" / "mugen.pt"
 
 
-@pytest.mark.parametrize("path", [CHECKPOINT, LAFAN1_CHECKPOINT], ids=lambda p: p.parent.name)
+#: each shipped checkpoint and the folder of its model card and config.json
+CARDS = {CHECKPOINT: MODEL_DIR, LAFAN1_CHECKPOINT: LAFAN1_CHECKPOINT.parent,
+         LAFAN1_CHECKPOINT.parent / "mugen_hs0.pt": LAFAN1_CHECKPOINT.parent / "vq_hs0",
+         LAFAN1_CHECKPOINT.parent / "mlp_hs0.pt": LAFAN1_CHECKPOINT.parent / "mlp_hs0"}
+
+
+@pytest.mark.parametrize("path", [p for p in CARDS if p.exists()], ids=lambda p: p.name)
 def test_model_card_matches_the_checkpoint(path):
     ckpt = torch.load(path, weights_only=True)  # no pickled code in a shipped file
-    config = json.loads((path.parent / "config.json").read_text())
+    config = json.loads((CARDS[path] / "config.json").read_text())
     assert ckpt["config"] == config and ckpt["iter"] == config["max_iterations"]
-    card = (path.parent / "README.md").read_text()
+    card = (CARDS[path] / "README.md").read_text()
     assert f"iteration {ckpt['iter']}" in card and f"mugen-train --task {config['task']}" in card
+    assert f"{ckpt['env_steps']:,} env steps" in card
+    if config["algo"] != "mugen":
+        assert f"--algo {config['algo']}" in card
+    if config["env"]["student_history"] != 5:
+        assert f"--student-history {config['env']['student_history']}" in card
 
 
 def test_lafan1_model_card_numbers_come_from_its_report():
