@@ -25,6 +25,8 @@ from mugen_gym.rotations import quat_angle, quat_rotate_inv
 
 @dataclass
 class RewardConfig:
+    """Each term's weight and each kernel's width (BeyondMimic's: weight 1 per kernel)."""
+
     anchor_body: int = 13  # torso_link in BODY_NAMES
     sigma_anchor_pos: float = 0.3
     sigma_anchor_ori: float = 0.4
@@ -32,7 +34,13 @@ class RewardConfig:
     sigma_body_ori: float = 0.4
     sigma_body_lin_vel: float = 1.0
     sigma_body_ang_vel: float = 3.14
-    action_rate_weight: float = 0.1
+    weight_anchor_pos: float = 1.0
+    weight_anchor_ori: float = 1.0
+    weight_body_pos: float = 1.0
+    weight_body_ori: float = 1.0
+    weight_body_lin_vel: float = 1.0
+    weight_body_ang_vel: float = 1.0
+    action_rate_weight: float = 0.1  # the penalty's weight (the term is its negative)
 
 
 def _local(body: BodyState) -> BodyState:
@@ -71,18 +79,26 @@ def _gravity_z(quat: Tensor) -> Tensor:
 REWARD_TERMS = ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel", "action_rate")
 
 
+#: kernel name -> (its error in `tracking_errors`, whether that error is a norm, to be squared)
+_KERNEL_ERRORS = {"anchor_pos": ("anchor_pos", True), "anchor_ori": ("anchor_ori", True),
+                  "body_pos": ("body_pos_sq", False), "body_ori": ("body_ori_sq", False),
+                  "body_lin_vel": ("body_lin_vel_sq", False), "body_ang_vel": ("body_ang_vel_sq", False)}
+
+
+def kernel(sq_error: Tensor, sigma: float, weight: float) -> Tensor:
+    """One tracking term: ``weight * exp(-err^2 / sigma^2)``."""
+    return weight * torch.exp(-sq_error / sigma ** 2)
+
+
 def reward_terms(err: dict[str, Tensor], action: Tensor, last_action: Tensor, cfg: RewardConfig) -> dict[str, Tensor]:
-    """The reward's named terms, each (N,) and weighted: the exponential tracking kernels and
-    the (negative) action-rate penalty. The env logs each as ``Episode_Reward/<name>``."""
-    return {
-        "anchor_pos": torch.exp(-err["anchor_pos"] ** 2 / cfg.sigma_anchor_pos ** 2),
-        "anchor_ori": torch.exp(-err["anchor_ori"] ** 2 / cfg.sigma_anchor_ori ** 2),
-        "body_pos": torch.exp(-err["body_pos_sq"] / cfg.sigma_body_pos ** 2),
-        "body_ori": torch.exp(-err["body_ori_sq"] / cfg.sigma_body_ori ** 2),
-        "body_lin_vel": torch.exp(-err["body_lin_vel_sq"] / cfg.sigma_body_lin_vel ** 2),
-        "body_ang_vel": torch.exp(-err["body_ang_vel_sq"] / cfg.sigma_body_ang_vel ** 2),
-        "action_rate": -cfg.action_rate_weight * ((action - last_action) ** 2).sum(-1),
-    }
+    """The reward's named terms, each (N,) and weighted (`RewardConfig`): the exponential tracking
+    kernels and the (negative) action-rate penalty. The env logs each as ``Episode_Reward/<name>``."""
+    terms = {}
+    for name, (key, is_norm) in _KERNEL_ERRORS.items():
+        sq = err[key] ** 2 if is_norm else err[key]
+        terms[name] = kernel(sq, getattr(cfg, f"sigma_{name}"), getattr(cfg, f"weight_{name}"))
+    terms["action_rate"] = -cfg.action_rate_weight * ((action - last_action) ** 2).sum(-1)
+    return terms
 
 
 def tracking_reward(err: dict[str, Tensor], action: Tensor, last_action: Tensor, cfg: RewardConfig) -> Tensor:

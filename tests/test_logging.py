@@ -30,6 +30,11 @@ def test_reward_terms_sum_to_the_reward():
     assert torch.allclose(terms["body_pos"], torch.tensor([1.0, float(np.exp(-1))]))
     assert torch.allclose(terms["action_rate"], torch.tensor([-0.3, -0.3]))
     assert torch.allclose(tracking_reward(err, a, last, RewardConfig()), torch.stack(list(terms.values())).sum(0))
+    # each term's weight from the config: 2 x exp(-1) at one sigma, the others as before
+    weighted = reward_terms(err, a, last, RewardConfig(weight_anchor_pos=2.0, action_rate_weight=0.2))
+    assert torch.allclose(weighted["anchor_pos"], torch.tensor([2.0, 2 * float(np.exp(-1))]))
+    assert torch.allclose(weighted["action_rate"], torch.tensor([-0.6, -0.6]))
+    assert torch.equal(weighted["body_pos"], terms["body_pos"])
 
 
 def test_env_logs_reward_terms_and_termination_causes(tiny_library):
