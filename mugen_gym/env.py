@@ -26,8 +26,6 @@ puts the last one in ``info["final_obs"]`` (mask ``_final_obs``); the torch-leve
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import gymnasium as gym
 import numpy as np
 import torch
@@ -36,120 +34,18 @@ from gymnasium.vector.utils import batch_space
 from torch import Tensor
 
 from mugen_gym import observations as obs
+from mugen_gym import termination
+from mugen_gym.env_config import EnvConfig
 from mugen_gym.kinematics import BodyState, ForwardKinematics
 from mugen_gym.motion.library import MotionLibrary, RefFrames, align_to
-from mugen_gym.motion.sampling import AdaptiveSampler, AdaptiveSampling
+from mugen_gym.motion.sampling import AdaptiveSampler
 from mugen_gym.observation_layout import STUDENT_FRAME_DIM, TEACHER_FRAME_DIM, ObservationLayout
-from mugen_gym.randomization import DomainRandomizer, RandomizationConfig
+from mugen_gym.randomization import DomainRandomizer
 from mugen_gym.robot import Robot
 from mugen_gym.rotations import axis_angle_to_quat, quat_conj, quat_mul, quat_rotate, quat_rotate_inv, yaw_quat
 from mugen_gym.sim import BatchedSim
+from mugen_gym.termination import fallen
 from mugen_gym.tracking import REWARD_TERMS, RewardConfig, reward_terms, tracking_errors
-
-
-@dataclass
-class ResetNoise:
-    """Uniform noise on the initial reference state (BeyondMimic (HybridRobotics/whole_body_tracking)'s values)."""
-
-    pos_xy: float = 0.05
-    pos_z: float = 0.01
-    roll_pitch: float = 0.1
-    yaw: float = 0.2
-    joints: float = 0.1
-    scale: float = 1.0
-
-
-@dataclass
-class DeviationTermination:
-    """Optional early termination when the robot has left its reference (BeyondMimic,
-    HybridRobotics/whole_body_tracking:
-    anchor height error > 0.25 m, projected-gravity z difference > 0.8); None switches a test off.
-
-    The paper ends episodes only at h_0; a falling robot then spends its last ~0.5 s in
-    unrecoverable states that fill the replay buffer and dominate the world-model and teacher
-    losses. Evaluation (`mugen_rl.evaluation`) always switches these off: SR counts falls only.
-    """
-
-    anchor_height: float | None = None
-    gravity_z: float | None = None
-
-
-@dataclass
-class EnvConfig:
-    """Everything about the env that a task or a user may change (paper Tab. hyper defaults)."""
-
-    control_dt: float = 1.0 / 30.0
-    substeps: int = 6
-    max_episode_length: int = 1500  # T
-    segment_length: int | None = 120  # T_m; None: track each clip from its start to its end
-    # where segments start: uniform over frames (paper Alg. 1) or, enabled, more often where
-    # the policy falls (`mugen_gym.motion.sampling`, BeyondMimic's adaptive sampling)
-    adaptive_sampling: AdaptiveSampling = field(default_factory=AdaptiveSampling)
-    termination_height: float = 0.2  # h_0
-    # a link counts as down below min(h_0, its reference's height - termination_margin): the
-    # paper's rule (Tab. hyper, h_0) wherever the reference keeps the link 0.3 m up, and no fall
-    # for a robot that follows a reference whose knee dips below h_0 (LAFAN1 does, to -0.11 m)
-    termination_margin: float = 0.1
-    deviation: DeviationTermination = field(default_factory=DeviationTermination)
-    teacher_history: int = 0  # #HT
-    student_history: int = 5  # #HS
-    action_clip: float = 10.0
-    reset_noise: ResetNoise = field(default_factory=ResetNoise)
-    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
-    reward: RewardConfig = field(default_factory=RewardConfig)
-    nthread: int | None = None
-    # torch.compile the per-step tensor work (FK of all envs, reference placement, tracking
-    # errors and reward, observation features): about 3x less overhead per step on a CPU, after
-    # a one-off compile of tens of seconds when the env is built (benchmarks/env_throughput.py
-    # --compile). mugen-train turns it on (mugen_rl.config_types)
-    compile: bool = False
-    # SAME_STEP autoreset's final observations (info["final_obs"]): one more observation pass on
-    # steps where an env ends. Gymnasium users and off-policy learners need them; mugen-train's
-    # MuGen and PPO runners do not read them and turn them off
-    final_obs: bool = True
-
-    @classmethod
-    def from_dict(cls, d: dict | None) -> EnvConfig:
-        """Build from a plain (e.g. JSON) dict of overrides; an unknown key or a value out of range
-        is an error naming it."""
-        cfg = cls()
-        _apply_overrides(cfg, d or {}, "EnvConfig")
-        cfg.validate()
-        return cfg
-
-    def validate(self) -> None:
-        """`ValueError` naming the first field whose value cannot work."""
-        def need(ok: bool, field: str, what: str):
-            if not ok:
-                raise ValueError(f"EnvConfig.{field} must be {what}, got {getattr(self, field)!r}")
-
-        def is_int(v) -> bool:
-            return isinstance(v, int) and not isinstance(v, bool)
-
-        need(is_int(self.substeps) and self.substeps >= 1, "substeps", "an integer >= 1")
-        need(is_int(self.max_episode_length) and self.max_episode_length >= 1, "max_episode_length", "an integer >= 1")
-        need(self.segment_length is None or (is_int(self.segment_length) and self.segment_length >= 2),
-             "segment_length", "None or an integer >= 2")
-        need(is_int(self.teacher_history) and self.teacher_history >= 0, "teacher_history", "an integer >= 0")
-        need(is_int(self.student_history) and self.student_history >= 0, "student_history", "an integer >= 0")
-        for name in ("control_dt", "action_clip"):
-            need(isinstance(getattr(self, name), (int, float)) and getattr(self, name) > 0, name, "a number > 0")
-        for name in ("termination_height", "termination_margin"):
-            v = getattr(self, name)
-            need(isinstance(v, (int, float)) and v == v, name, "a number")
-        need(self.nthread is None or (is_int(self.nthread) and self.nthread >= 1), "nthread", "None or an integer >= 1")
-
-
-def _apply_overrides(obj, overrides: dict, path: str) -> None:
-    """Set dataclass fields from a nested dict, recursing into nested dataclasses."""
-    for key, value in overrides.items():
-        if not hasattr(obj, key):
-            raise KeyError(f"{path} has no field {key!r}")
-        current = getattr(obj, key)
-        if isinstance(value, dict) and hasattr(current, "__dataclass_fields__"):
-            _apply_overrides(current, value, f"{path}.{key}")
-        else:
-            setattr(obj, key, value)
 
 
 class MuGenG1TrackingVecEnv(VectorEnv):
@@ -309,7 +205,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
                                          self.cfg.termination_margin)
         reward = torch.stack(list(terms.values())).sum(0)
         self.last_action.copy_(actions)
-        deviated = _deviated(err, self.cfg.deviation) & ~fell
+        deviated = termination.deviated(err, self.cfg.deviation) & ~fell
 
         terminated = (fell | deviated) & ~blown
         if self.sampler is not None:
@@ -533,23 +429,6 @@ def _measure(body: BodyState, joint_pos: Tensor, ref: BodyState, ref_joint_pos: 
     err = tracking_errors(body, joint_pos, ref, ref_joint_pos, reward_cfg.anchor_body)
     terms = reward_terms(err, action, last_action, reward_cfg)
     return err, terms, fallen(body, ref, non_foot, height, margin)
-
-
-def fallen(body: BodyState, ref: BodyState, non_foot: Tensor, height: float, margin: float) -> Tensor:
-    """(N,) a non-foot link is below min(h_0, its reference's height - margin) (paper Tab. hyper's
-    h_0 where the reference is well above it; a perfect tracker of any reference never falls)."""
-    limit = torch.clamp(ref.pos[:, non_foot, 2] - margin, max=height)
-    return (body.pos[:, non_foot, 2] < limit).any(-1)
-
-
-def _deviated(err: dict[str, Tensor], cfg: DeviationTermination) -> Tensor:
-    """Envs past a `DeviationTermination` threshold, from `tracking_errors`."""
-    out = torch.zeros_like(err["anchor_height"], dtype=torch.bool)
-    if cfg.anchor_height is not None:
-        out |= err["anchor_height"] > cfg.anchor_height
-    if cfg.gravity_z is not None:
-        out |= err["anchor_gravity_z"] > cfg.gravity_z
-    return out
 
 
 def _frames(body: BodyState, joint_pos: Tensor, joint_vel: Tensor, default_joint_pos: Tensor,

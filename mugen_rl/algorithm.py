@@ -25,7 +25,7 @@ from collections.abc import Iterator
 import torch
 from torch import Tensor, nn
 
-from mugen_gym.env import EnvConfig
+from mugen_gym.env_config import EnvConfig
 from mugen_gym.kinematics import BodyState
 from mugen_gym.observation_layout import NUM_JOINTS, STUDENT_FRAME_DIM, TEACHER_FRAME_DIM
 from mugen_gym.observations import student_frame_noise, teacher_goal, teacher_state

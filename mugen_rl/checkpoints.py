@@ -139,7 +139,7 @@ class LoadedPolicy:
 
     def env_config(self, **overrides):
         """The checkpoint's `EnvConfig` (histories, control rate, ...), with overrides."""
-        from mugen_gym.env import EnvConfig
+        from mugen_gym.env_config import EnvConfig
 
         cfg = EnvConfig.from_dict(self.config["env"])
         for k, v in overrides.items():

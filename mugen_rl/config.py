@@ -5,7 +5,7 @@ A resolved config is a plain JSON-able dict. `default_config()` is the typed def
 *overrides)` starts from it, merges the task's trainer overrides (`mugen_rl.tasks`) and env
 overrides (`mugen_gym.tasks.get_task(task).env`) and then each override dict in turn, with
 `deep_merge`, which refuses keys the defaults do not have (a typo is an error, not a silently
-ignored setting). The ``env`` section holds every `mugen_gym.env.EnvConfig` field.
+ignored setting). The ``env`` section holds every `mugen_gym.env_config.EnvConfig` field.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 
-from mugen_gym.env import EnvConfig
+from mugen_gym.env_config import EnvConfig
 from mugen_gym.tasks import get_task
 from mugen_rl.config_types import ALGO_BOTTLENECK, KNOWN_ALGOS, TrainConfig
 from mugen_rl.tasks import TRAINER_OVERRIDES

@@ -1,5 +1,5 @@
 """The training settings as typed dataclasses (like mjlab's `RslRlOnPolicyRunnerCfg` and our
-`mugen_gym.env.EnvConfig`), with their defaults and the reason for each value.
+`mugen_gym.env_config.EnvConfig`), with their defaults and the reason for each value.
 
 `TrainConfig` holds the shared settings, one dataclass a section (`ScheduleConfig`,
 `PolicyConfig`, `WorldModelConfig`, `PriorConfig`, `AlgorithmConfig`, `PpoConfig`) and the env's
@@ -17,7 +17,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, field
 
-from mugen_gym.env import EnvConfig
+from mugen_gym.env_config import EnvConfig
 
 #: Algorithms. "mugen", "vae", "mlp": the MuGen trainer (`mugen_rl.runner.MuGenRunner`) with
 #: the policy bottleneck below; "vae" / "mlp" are the paper's ablation baselines (App.

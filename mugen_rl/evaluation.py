@@ -154,9 +154,9 @@ def eval_env_config(policy: LoadedPolicy, max_clip_frames: int, randomize: bool 
     None), no reset noise, no deviation termination (only falls end a rollout), no adaptive
     sampling, Tab. domain randomization (or none; `sensor_noise` False: its physical terms
     only, a diagnostic, not the protocol), no episode-length cut."""
-    from mugen_gym.env import DeviationTermination
     from mugen_gym.motion.sampling import AdaptiveSampling
     from mugen_gym.randomization import RandomizationConfig
+    from mugen_gym.termination import DeviationTermination
 
     cfg = policy.env_config(segment_length=None)
     cfg.compile = False  # a batch size of its own each time: a compile would not pay

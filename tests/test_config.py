@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from mugen_gym.env import EnvConfig
+from mugen_gym.env_config import EnvConfig
 from mugen_gym.tasks import Task, UnknownTaskError, task_names
 from mugen_rl import config_types as types
 from mugen_rl.config import ConfigError, default_config, resolve_config

@@ -350,8 +350,8 @@ def test_single_env_needs_reset_after_the_episode_ends(tiny_library):
 def test_fall_rule_follows_the_reference_near_the_ground():
     """A link is down below min(h_0, reference height - margin): the paper's h_0 where the
     reference keeps it high, the reference's own height (less 0.1 m) where it dips lower."""
-    from mugen_gym.env import fallen
     from mugen_gym.kinematics import BodyState
+    from mugen_gym.termination import fallen
 
     def body(z):
         pos = torch.zeros(len(z), 2, 3)
@@ -370,9 +370,9 @@ def test_a_perfect_tracker_never_falls_on_lafan1(shared_dir, robot):
     """Replaying every LAFAN1 clip of ../shared kinematically (the robot exactly on its
     reference) reports no fall on any frame; the paper's plain h_0 rule would (knees of the
     references go below 0.2 m)."""
-    from mugen_gym.env import fallen
     from mugen_gym.motion.csv_io import load_lafan1_csv
     from mugen_gym.motion.library import MotionLibrary
+    from mugen_gym.termination import fallen
 
     non_foot = torch.as_tensor(robot.non_foot_body_idx)
     plain_rule_falls = 0
