@@ -272,16 +272,21 @@ def test_plain_progress_lines_when_not_a_terminal():
 
 
 # ---------------------------------------------------------------------- benchmarks/paper_table.py
-def _paper_table():
+def _benchmark(name: str):
+    """The module of ``benchmarks/<name>.py`` (a script folder, not a package)."""
+    import importlib
     from pathlib import Path
 
     bench = str(Path(__file__).resolve().parents[1] / "benchmarks")
     sys.path.insert(0, bench)
     try:
-        import paper_table
+        return importlib.import_module(name)
     finally:
         sys.path.remove(bench)
-    return paper_table
+
+
+def _paper_table():
+    return _benchmark("paper_table")
 
 
 def test_paper_table_cells_are_seed_means_with_their_range():
@@ -321,14 +326,7 @@ def test_paper_table_beside_the_papers_rows(ckpt, shared_dir, tmp_path, capsys):
 
 # ---------------------------------------------------------------------- benchmarks/generation.py
 def test_generation_benchmark_report(ckpt, capsys, tmp_path):
-    from pathlib import Path
-
-    bench = str(Path(__file__).resolve().parents[1] / "benchmarks")
-    sys.path.insert(0, bench)
-    try:
-        import generation
-    finally:
-        sys.path.remove(bench)
+    generation = _benchmark("generation")
     # by hand: 2 envs over 10 steps of 0.1 s; env 1 fell after 4 steps
     r = generation.summarize(torch.tensor([10, 4]), torch.tensor([1.0, 0.2]), torch.tensor([1.0, 0.4]),
                              torch.tensor([0.5, 0.1]), torch.tensor([3.0, 1.0]), torch.tensor([6, 2]), 10, 0.1)
@@ -354,17 +352,10 @@ def test_protocol_without_sensor_noise(ckpt):
 
 
 def test_student_diagnosis_variants(ckpt, capsys, tmp_path):
-    from pathlib import Path
-
     from mugen_gym.env import MuGenG1TrackingVecEnv
     from mugen_rl.evaluation import evaluate_library
 
-    bench = str(Path(__file__).resolve().parents[1] / "benchmarks")
-    sys.path.insert(0, bench)
-    try:
-        import student_diagnosis as sd
-    finally:
-        sys.path.remove(bench)
+    sd = _benchmark("student_diagnosis")
     student, teacher = load_policy(str(ckpt), "student"), load_policy(str(ckpt), "teacher")
     # the recombined halves, by hand on one observation
     env = MuGenG1TrackingVecEnv(3, task="g1_walk", cfg=eval_env_config(student, 50))
