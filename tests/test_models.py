@@ -39,10 +39,12 @@ def test_model_card_matches_the_checkpoint(path):
         assert f"--student-history {config['env']['student_history']}" in card
 
 
-def test_lafan1_model_card_numbers_come_from_its_report():
+@pytest.mark.parametrize("card_dir", [LAFAN1_CHECKPOINT.parent, LAFAN1_CHECKPOINT.parent / "vq_hs0"],
+                         ids=lambda p: p.name)
+def test_lafan1_model_card_numbers_come_from_its_report(card_dir):
     """The card's headline SRs are the means over the two eval seeds in the report beside it."""
-    report = json.loads((LAFAN1_CHECKPOINT.parent / "eval_paper_table.json").read_text())
-    card = (LAFAN1_CHECKPOINT.parent / "README.md").read_text()
+    report = json.loads((card_dir / "eval_paper_table.json").read_text())
+    card = (card_dir / "README.md").read_text()
     student = next(r for r in report["rows"] if r["role"] == "student")
     assert [r["model"]["iteration"] for r in student["reports"]] == [1400, 1400]
     for key in ("seen", "unseen", "unseen_disjoint"):
