@@ -39,7 +39,8 @@ def test_model_card_matches_the_checkpoint(path):
         assert f"--student-history {config['env']['student_history']}" in card
 
 
-@pytest.mark.parametrize("card_dir", [LAFAN1_CHECKPOINT.parent, LAFAN1_CHECKPOINT.parent / "vq_hs0"],
+@pytest.mark.parametrize("card_dir", [LAFAN1_CHECKPOINT.parent, LAFAN1_CHECKPOINT.parent / "vq_hs0",
+                                      LAFAN1_CHECKPOINT.parent / "mlp_hs0"],
                          ids=lambda p: p.name)
 def test_lafan1_model_card_numbers_come_from_its_report(card_dir):
     """The card's headline SRs are the means over the two eval seeds in the report beside it."""
