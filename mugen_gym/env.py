@@ -43,7 +43,7 @@ from mugen_gym.observation_layout import STUDENT_FRAME_DIM, TEACHER_FRAME_DIM, O
 from mugen_gym.randomization import DomainRandomizer
 from mugen_gym.robot import Robot
 from mugen_gym.rotations import axis_angle_to_quat, quat_conj, quat_mul, quat_rotate, quat_rotate_inv, yaw_quat
-from mugen_gym.sim import BatchedSim
+from mugen_gym.sim import make_sim
 from mugen_gym.termination import fallen
 from mugen_gym.tracking import REWARD_TERMS, RewardConfig, reward_terms, tracking_errors
 
@@ -75,7 +75,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             raise ValueError(f"motion library at {self.motion_lib.fps} fps, control at {1 / self.cfg.control_dt} Hz")
         self.sampler = (AdaptiveSampler(self.cfg.adaptive_sampling, self.motion_lib.clip_length, self.motion_lib.fps)
                         if self.cfg.adaptive_sampling.enabled else None)
-        self.sim = BatchedSim(self.robot.model, num_envs, self.cfg.control_dt, self.cfg.substeps, self.cfg.nthread)
+        self.sim = make_sim(self.robot.model, num_envs, self.cfg, self.device)
         self.randomizer = DomainRandomizer(self.cfg.randomization, self.sim.base_model, self.robot, num_envs)
         self.fk = ForwardKinematics(self.robot, device=self.device)
         t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=self.device)  # noqa: E731
@@ -351,7 +351,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         qvel[:, self._dof_adr] = ref.joint_vel.cpu().numpy()
         self.sim.set_state(ids_np, qpos, qvel)
         self._refresh_state()
-        self.randomizer.randomize(self.sim.models, ids_np, self._rng)
+        self.randomizer.randomize(self.sim, ids_np, self._rng)
         self.episode_length[ids] = 0
         self.last_action[ids] = 0.0
 

@@ -23,6 +23,10 @@ class ResetNoise:
     scale: float = 1.0
 
 
+#: the physics backends `EnvConfig.physics` may name (`mugen_gym.sim.make_sim`)
+PHYSICS = ("mujoco", "warp")
+
+
 @dataclass
 class EnvConfig:
     """Everything about the env that a task or a user may change (paper Tab. hyper defaults)."""
@@ -46,7 +50,10 @@ class EnvConfig:
     reset_noise: ResetNoise = field(default_factory=ResetNoise)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
-    nthread: int | None = None
+    # the physics backend: "mujoco" (mujoco.rollout on CPU threads, `mugen_gym.sim`) or "warp"
+    # (MuJoCo Warp on the env's device, `mugen_gym.warp_sim`; pip install "mugen[warp]")
+    physics: str = "mujoco"
+    nthread: int | None = None  # mujoco.rollout's threads (default: all cores)
     # torch.compile the per-step tensor work (FK of all envs, reference placement, tracking
     # errors and reward, observation features): about 3x less overhead per step on a CPU, after
     # a one-off compile of tens of seconds when the env is built (benchmarks/env_throughput.py
@@ -86,6 +93,7 @@ class EnvConfig:
         for name in ("termination_height", "termination_margin"):
             v = getattr(self, name)
             need(isinstance(v, (int, float)) and v == v, name, "a number")
+        need(self.physics in PHYSICS, "physics", f"one of {PHYSICS}")
         need(self.nthread is None or (is_int(self.nthread) and self.nthread >= 1), "nthread", "None or an integer >= 1")
 
 

@@ -1,7 +1,8 @@
 """Domain randomization, exactly the terms and ranges of the paper's Tab. domain.
 
 Physical terms (friction, torso payload, Kp and Kd scales) are drawn once per episode
-and written into that env's `MjModel`; observation noise is uniform, drawn every step,
+and written into that env's model fields (its `MjModel` copy, or its world's slice of MuJoCo
+Warp's batched fields); observation noise is uniform, drawn every step,
 and added to the student's observations only (the teacher is privileged). Every term
 can be switched off in `RandomizationConfig`.
 """
@@ -80,23 +81,24 @@ class DomainRandomizer:
         self.params = {k: np.ones(num_envs) for k in ("friction", "kp_scale", "kd_scale")}
         self.params["torso_payload"] = np.zeros(num_envs)
 
-    def randomize(self, models: list[mujoco.MjModel], env_ids: np.ndarray, rng: np.random.Generator) -> None:
-        """Draw new physical parameters for `env_ids` (at their episode start)."""
+    def randomize(self, sim, env_ids: np.ndarray, rng: np.random.Generator) -> None:
+        """Draw new physical parameters for `env_ids` (at their episode start) and write them
+        into the simulator's per-env model fields (`BatchedSim.write_model`, or the per-world
+        fields of `mugen_gym.warp_sim.WarpSim`)."""
         n = len(env_ids)
         c = self.cfg
         draws = {"friction": c.friction.sample(rng, n, 1.0), "torso_payload": c.torso_payload.sample(rng, n, 0.0),
                  "kp_scale": c.kp_scale.sample(rng, n, 1.0), "kd_scale": c.kd_scale.sample(rng, n, 1.0)}
         for k, v in draws.items():
             self.params[k][env_ids] = v
-        for j, e in enumerate(env_ids):  # per-episode, on reset only: not a per-step loop
-            m = models[e]
-            # all geoms, floor included: MuJoCo takes the max of the two geoms' friction
-            m.geom_friction[:, 0] = self.base_friction * 0 + draws["friction"][j]
-            m.body_mass[self.torso_id] = self.base_mass + draws["torso_payload"][j]
-            kp = self.kp * draws["kp_scale"][j]
-            m.actuator_gainprm[self.act_ids, 0] = kp
-            m.actuator_biasprm[self.act_ids, 1] = -kp
-            m.actuator_biasprm[self.act_ids, 2] = -self.kd * draws["kd_scale"][j]
+        # all geoms, floor included: MuJoCo takes the max of the two geoms' friction
+        sim.write_model("geom_friction", env_ids, (slice(None), 0),
+                        np.repeat(draws["friction"][:, None], len(self.base_friction), axis=1))
+        sim.write_model("body_mass", env_ids, (self.torso_id,), self.base_mass + draws["torso_payload"])
+        kp = self.kp[None] * draws["kp_scale"][:, None]
+        sim.write_model("actuator_gainprm", env_ids, (self.act_ids, 0), kp)
+        sim.write_model("actuator_biasprm", env_ids, (self.act_ids, 1), -kp)
+        sim.write_model("actuator_biasprm", env_ids, (self.act_ids, 2), -self.kd[None] * draws["kd_scale"][:, None])
 
     def noise(self, shape_joint: tuple[int, ...], generator: torch.Generator | None, device) -> dict[str, Tensor]:
         """Observation noise for one step of all envs (`observation_noise`, shape_joint (N, 23))."""

@@ -3,7 +3,7 @@
 `mujoco.rollout` runs the substeps of all envs in C++ on a thread pool (it releases the
 GIL), so one control step of N envs is one call and no Python loop over envs. Each env
 has its own `MjModel` copy, which is where per-env domain randomization (friction,
-payload, gains) lives. States are MuJoCo's ``mjSTATE_FULLPHYSICS`` vectors
+payload, gains) lives (`write_model`). States are MuJoCo's ``mjSTATE_FULLPHYSICS`` vectors
 ``[time, qpos, qvel]`` kept in one (N, nstate) array.
 
 Blow-ups (non-finite state, absurd velocities, a teleport of the root, or MuJoCo's silent
@@ -21,6 +21,16 @@ import numpy as np
 from mujoco import rollout
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+def make_sim(model: mujoco.MjModel, num_envs: int, cfg, device):
+    """The physics backend `cfg.physics` (an `EnvConfig`) names: "mujoco" (`BatchedSim`, CPU
+    threads) or "warp" (`mugen_gym.warp_sim.WarpSim` on the env's device; optional extra)."""
+    if cfg.physics == "warp":
+        from mugen_gym.warp_sim import WarpSim
+
+        return WarpSim(model, num_envs, cfg.control_dt, cfg.substeps, device=str(device))
+    return BatchedSim(model, num_envs, cfg.control_dt, cfg.substeps, cfg.nthread)
 
 
 class BatchedSim:
@@ -91,6 +101,16 @@ class BatchedSim:
         self.state[:] = after
         self.state[bad] = self._rest_state
         return bad
+
+    def write_model(self, field: str, env_ids: np.ndarray, index: tuple, values: np.ndarray) -> None:
+        """``models[e].<field>[index] = values[j]`` for the j-th env e of `env_ids` (domain
+        randomization, at resets only: not a per-step loop)."""
+        for j, e in enumerate(env_ids):
+            getattr(self.models[e], field)[index] = values[j]
+
+    def model_field(self, field: str, env_id: int) -> np.ndarray:
+        """One env's copy of a model field (what `write_model` wrote)."""
+        return np.array(getattr(self.models[env_id], field))
 
     def close(self) -> None:
         self._pool.close()

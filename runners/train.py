@@ -1,7 +1,8 @@
 """``mugen-train``: train MuGen (paper Alg. 1) or a baseline on a task and write a run directory.
 
     mugen-train --task g1_walk [--algo mugen|mlp|vae|ppo] [--num-envs N] [--max-iterations N]
-                [--seed S] [--device cpu|cuda] [--run-name X] [--resume PATH|latest] [--teacher-from PATH]
+                [--seed S] [--device cpu|cuda] [--physics mujoco|warp] [--run-name X]
+                [--resume PATH|latest] [--teacher-from PATH]
                 [--teacher-history N] [--student-history N]
                 [--log-dir DIR] [--motion-dir DIR] [--motion-lib FILE] [--config FILE.json] [--set KEY=VALUE ...]
                 [--logger tensorboard|wandb] [--wandb-project NAME]
@@ -48,6 +49,7 @@ import sys
 import numpy as np
 import torch
 
+from mugen_gym.env_config import PHYSICS
 from runners.common import EXIT_USAGE, UserError, check_writable, first_line, is_disk_error
 
 
@@ -62,6 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-iterations", type=int, help="total iterations the run should reach")
     p.add_argument("--seed", type=int, help="random seed")
     p.add_argument("--device", choices=["cpu", "cuda"], help="torch device of the networks")
+    p.add_argument("--physics", choices=list(PHYSICS),
+                   help="physics backend: mujoco (CPU threads, default) or warp (MuJoCo Warp; pip install mugen[warp])")
     p.add_argument("--run-name", help="suffix of the run directory name")
     p.add_argument("--resume", metavar="PATH|latest", help="continue from a checkpoint, or the newest one")
     p.add_argument("--teacher-from", metavar="PATH",
@@ -134,8 +138,9 @@ def run(args: argparse.Namespace) -> int:
                               "wandb_project": args.wandb_project}.items() if v is not None}
     histories = {k: v for k, v in {"teacher_history": args.teacher_history,
                                     "student_history": args.student_history}.items() if v is not None}
-    if histories:
-        cli["env"] = histories
+    env_flags = {**histories, **({"physics": args.physics} if args.physics else {})}
+    if env_flags:
+        cli["env"] = env_flags
     resume_path = None
     if args.resume and args.teacher_from:
         raise UserError("--resume continues a run; --teacher-from starts a new one: pass one of them")

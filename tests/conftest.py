@@ -118,3 +118,17 @@ def make_env(robot, tiny_library):
     yield make
     for e in envs:
         e.close()
+
+
+def assert_model_holds_the_draws(env, e: int) -> None:
+    """Env e's model fields (whichever physics backend) hold its drawn Tab. domain terms."""
+    p, base, field = env.randomizer.params, env.sim.base_model, env.sim.model_field
+    torso = base.body("torso_link").id
+    assert field("body_mass", e)[torso] == pytest.approx(base.body_mass[torso] + p["torso_payload"][e], rel=1e-6)
+    a = env.robot.actuator_ids[3]
+    kp = base.actuator_gainprm[a, 0] * p["kp_scale"][e]
+    assert field("actuator_gainprm", e)[a, 0] == pytest.approx(kp, rel=1e-6)
+    assert field("actuator_biasprm", e)[a, 1] == pytest.approx(-kp, rel=1e-6)
+    kd = -base.actuator_biasprm[a, 2] * p["kd_scale"][e]
+    assert field("actuator_biasprm", e)[a, 2] == pytest.approx(-kd, rel=1e-6)
+    assert (field("geom_friction", e)[:, 0] == pytest.approx(p["friction"][e], rel=1e-6))

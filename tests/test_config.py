@@ -38,6 +38,7 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     assert cfg["algorithm"].pop("student_decoder_init") == "random"
     for term in ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel"):
         assert cfg["env"]["reward"].pop(f"weight_{term}") == 1.0
+    assert cfg["env"].pop("physics") == "mujoco"
     assert json.dumps(cfg) == json.dumps(committed)
     # g1_walk has the same recipe; a few of its values by hand
     walk = resolve_config("g1_walk")

@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from conftest import assert_model_holds_the_draws
 from gymnasium.utils.env_checker import check_env
 
 import mugen_gym  # noqa: F401  (registers the env)
@@ -132,12 +133,7 @@ def test_domain_randomization_follows_the_paper_ranges(tiny_library):
     assert ((0.6 <= p["friction"]) & (p["friction"] <= 1.0)).all() and p["friction"].std() > 0
     assert ((-2 <= p["torso_payload"]) & (p["torso_payload"] <= 2)).all()
     assert ((0.9 <= p["kp_scale"]) & (p["kp_scale"] <= 1.1)).all()
-    m, base = env.sim.models[5], env.sim.base_model
-    torso = base.body("torso_link").id
-    assert m.body_mass[torso] == pytest.approx(base.body_mass[torso] + p["torso_payload"][5])
-    a = env.robot.actuator_ids[3]
-    assert m.actuator_gainprm[a, 0] == pytest.approx(base.actuator_gainprm[a, 0] * p["kp_scale"][5])
-    assert m.geom_friction[0, 0] == pytest.approx(p["friction"][5])
+    assert_model_holds_the_draws(env, 5)
     noise = env.randomizer.noise((1000, 23), None, "cpu")
     assert noise["joint_vel"].abs().max() <= 0.5 and noise["joint_vel"].abs().max() > 0.4
     env.close()
