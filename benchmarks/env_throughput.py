@@ -20,6 +20,7 @@ import torch
 from mujoco import rollout
 
 from mugen_gym.env import MuGenG1TrackingVecEnv
+from mugen_gym.motion.library import MotionLibrary
 from mugen_gym.robot import Robot
 
 
@@ -52,14 +53,18 @@ def raw_limit(robot: Robot, num_envs: int, steps: int, substeps: int, nthread: i
     return steps * num_envs * substeps / elapsed
 
 
-def env_rate(num_envs: int, steps: int, compile: bool, final_obs: bool) -> float:
-    env = MuGenG1TrackingVecEnv(num_envs, cfg={"compile": compile, "final_obs": final_obs})
+def env_rate(num_envs: int, steps: int, compile: bool, final_obs: bool, physics: str = "mujoco",
+             device: str = "cpu", task: str = "g1_walk", motion_lib: str | None = None) -> float:
+    """Physics steps/s of the vector env (the task's motions, or a motion library file)."""
+    lib = MotionLibrary.load(motion_lib, device=device) if motion_lib else None
+    env = MuGenG1TrackingVecEnv(num_envs, task=task, motion_lib=lib, device=device,
+                                cfg={"compile": compile, "final_obs": final_obs, "physics": physics})
     env.reset(seed=0)
-    warmup = torch.zeros(num_envs, env.num_actions)
+    warmup = torch.zeros(num_envs, env.num_actions, device=device)
     for _ in range(3):  # torch.compile's one-off compile (and first-call costs) are not timed
         env.step_tensors(warmup)
     gen = torch.Generator().manual_seed(0)
-    actions = [torch.rand(num_envs, env.num_actions, generator=gen) * 2 - 1 for _ in range(steps)]
+    actions = [(torch.rand(num_envs, env.num_actions, generator=gen) * 2 - 1).to(device) for _ in range(steps)]
     start = time.perf_counter()
     for a in actions:
         env.step_tensors(a)

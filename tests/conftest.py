@@ -132,3 +132,16 @@ def assert_model_holds_the_draws(env, e: int) -> None:
     kd = -base.actuator_biasprm[a, 2] * p["kd_scale"][e]
     assert field("actuator_biasprm", e)[a, 2] == pytest.approx(-kd, rel=1e-6)
     assert (field("geom_friction", e)[:, 0] == pytest.approx(p["friction"][e], rel=1e-6))
+
+
+def benchmark_module(name: str):
+    """The module of ``benchmarks/<name>.py`` (a script folder, not a package)."""
+    import importlib
+    import sys
+
+    bench = str(Path(__file__).resolve().parents[1] / "benchmarks")
+    sys.path.insert(0, bench)
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(bench)

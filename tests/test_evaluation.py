@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from conftest import benchmark_module
 from evalkit import tiny_checkpoint, tiny_library_file
 
 from mugen_rl.checkpoints import load_policy
@@ -272,21 +273,8 @@ def test_plain_progress_lines_when_not_a_terminal():
 
 
 # ---------------------------------------------------------------------- benchmarks/paper_table.py
-def _benchmark(name: str):
-    """The module of ``benchmarks/<name>.py`` (a script folder, not a package)."""
-    import importlib
-    from pathlib import Path
-
-    bench = str(Path(__file__).resolve().parents[1] / "benchmarks")
-    sys.path.insert(0, bench)
-    try:
-        return importlib.import_module(name)
-    finally:
-        sys.path.remove(bench)
-
-
 def _paper_table():
-    return _benchmark("paper_table")
+    return benchmark_module("paper_table")
 
 
 def test_paper_table_cells_are_seed_means_with_their_range():
@@ -326,7 +314,7 @@ def test_paper_table_beside_the_papers_rows(ckpt, shared_dir, tmp_path, capsys):
 
 # ---------------------------------------------------------------------- benchmarks/generation.py
 def test_generation_benchmark_report(ckpt, capsys, tmp_path):
-    generation = _benchmark("generation")
+    generation = benchmark_module("generation")
     # by hand: 2 envs over 10 steps of 0.1 s; env 1 fell after 4 steps
     r = generation.summarize(torch.tensor([10, 4]), torch.tensor([1.0, 0.2]), torch.tensor([1.0, 0.4]),
                              torch.tensor([0.5, 0.1]), torch.tensor([3.0, 1.0]), torch.tensor([6, 2]), 10, 0.1)
@@ -355,7 +343,7 @@ def test_student_diagnosis_variants(ckpt, capsys, tmp_path):
     from mugen_gym.env import MuGenG1TrackingVecEnv
     from mugen_rl.evaluation import evaluate_library
 
-    sd = _benchmark("student_diagnosis")
+    sd = benchmark_module("student_diagnosis")
     student, teacher = load_policy(str(ckpt), "student"), load_policy(str(ckpt), "teacher")
     # the recombined halves, by hand on one observation
     env = MuGenG1TrackingVecEnv(3, task="g1_walk", cfg=eval_env_config(student, 50))
