@@ -82,6 +82,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.default_joint_pos = t(self.robot.default_joint_pos)
         self.action_scale = t(self.robot.action_scale)
         self._qpos_adr, self._dof_adr = self.robot.qpos_adr, self.robot.dof_adr
+        self._actuator_ids = torch.as_tensor(self.robot.actuator_ids, device=self.device)
+        self._default_qpos = torch.as_tensor(self.robot.default_qpos, dtype=torch.float32, device=self.device)
         self._non_foot = torch.as_tensor(self.robot.non_foot_body_idx, device=self.device)
         jit = (lambda f: torch.compile(f, dynamic=False)) if self.cfg.compile else (lambda f: f)
         # index tensors made here, outside any inference mode: a compiled FK first called inside
@@ -190,9 +192,9 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         actions = torch.where(nonfinite[:, None], torch.zeros_like(actions), actions)
         actions = actions.clamp(-self.cfg.action_clip, self.cfg.action_clip)
         targets = self.default_joint_pos + self.action_scale * actions
-        ctrl = np.zeros((self.num_envs, self.sim.nu))
-        ctrl[:, self.robot.actuator_ids] = targets.cpu().numpy()
-        blown = torch.as_tensor(self.sim.step(ctrl), device=self.device)
+        ctrl = torch.zeros((self.num_envs, self.sim.nu), device=self.device)
+        ctrl[:, self._actuator_ids] = targets
+        blown = self.sim.step(ctrl).to(self.device)
         self._refresh_state()
 
         self.episode_length += 1
@@ -282,8 +284,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         resets too: at CPU batch sizes FK costs per call, not per env (profiled at 64 envs:
         ~1.8 ms a call either way), and it is the same, possibly compiled, function every time."""
         self._goal = None
-        qpos = torch.as_tensor(self.sim.qpos, dtype=torch.float32, device=self.device)
-        qvel = torch.as_tensor(self.sim.qvel, dtype=torch.float32, device=self.device)
+        qpos = self.sim.qpos.to(self.device, torch.float32)
+        qvel = self.sim.qvel.to(self.device, torch.float32)
         self._body = self._fk_all(qpos, qvel)
         self._joint_pos, self._joint_vel = qpos[:, self._qpos_adr], qvel[:, self._dof_adr]
 
@@ -311,8 +313,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             self.align_offset[ids] = 0.0
             return
         ref0 = lib.frames(lib.global_index(clip, start)).body
-        robot_pos = torch.as_tensor(self.sim.qpos[ids.cpu().numpy(), 0:3], dtype=torch.float32, device=self.device)
-        robot_quat = torch.as_tensor(self.sim.qpos[ids.cpu().numpy(), 3:7], dtype=torch.float32, device=self.device)
+        root = self.sim.qpos[ids.to(self.sim.qpos.device), 0:7].to(self.device, torch.float32)
+        robot_pos, robot_quat = root[:, 0:3], root[:, 3:7]
         q = quat_mul(yaw_quat(robot_quat), quat_conj(yaw_quat(ref0.quat[:, 0])))
         off = robot_pos - quat_rotate(q, ref0.pos[:, 0])
         off[:, 2] = 0.0
@@ -342,14 +344,14 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         jpos = torch.clamp(ref.joint_pos + u(n, self.num_actions) * rn.joints,
                            torch.as_tensor(self.robot.joint_lower, dtype=torch.float32, device=self.device),
                            torch.as_tensor(self.robot.joint_upper, dtype=torch.float32, device=self.device))
-        qpos = np.tile(self.robot.default_qpos, (n, 1))
-        qvel = np.zeros((n, self.sim.nv))
-        qpos[:, 0:3], qpos[:, 3:7] = root_pos.cpu().numpy(), root_quat.cpu().numpy()
-        qpos[:, self._qpos_adr] = jpos.cpu().numpy()
-        qvel[:, 0:3] = ref.body.lin_vel[:, 0].cpu().numpy()
-        qvel[:, 3:6] = quat_rotate_inv(root_quat, ref.body.ang_vel[:, 0]).cpu().numpy()
-        qvel[:, self._dof_adr] = ref.joint_vel.cpu().numpy()
-        self.sim.set_state(ids_np, qpos, qvel)
+        qpos = self._default_qpos.repeat(n, 1)
+        qvel = torch.zeros((n, self.sim.nv), device=self.device)
+        qpos[:, 0:3], qpos[:, 3:7] = root_pos, root_quat
+        qpos[:, self._qpos_adr] = jpos
+        qvel[:, 0:3] = ref.body.lin_vel[:, 0]
+        qvel[:, 3:6] = quat_rotate_inv(root_quat, ref.body.ang_vel[:, 0])
+        qvel[:, self._dof_adr] = ref.joint_vel
+        self.sim.set_state(ids, qpos, qvel)
         self._refresh_state()
         self.randomizer.randomize(self.sim, ids_np, self._rng)
         self.episode_length[ids] = 0

@@ -26,8 +26,8 @@ def _ghost_data(env) -> mujoco.MjData:
 
 def _robot_data(env) -> mujoco.MjData:
     data = mujoco.MjData(env.sim.base_model)
-    data.qpos[:] = env.sim.qpos[0]
-    data.qvel[:] = env.sim.qvel[0]
+    data.qpos[:] = env.sim.qpos[0].cpu().numpy()
+    data.qvel[:] = env.sim.qvel[0].cpu().numpy()
     mujoco.mj_forward(env.sim.base_model, data)
     return data
 

@@ -4,7 +4,8 @@
 GIL), so one control step of N envs is one call and no Python loop over envs. Each env
 has its own `MjModel` copy, which is where per-env domain randomization (friction,
 payload, gains) lives (`write_model`). States are MuJoCo's ``mjSTATE_FULLPHYSICS`` vectors
-``[time, qpos, qvel]`` kept in one (N, nstate) array.
+``[time, qpos, qvel]`` kept in one (N, nstate) array; the env sees them as torch tensors (views),
+the interface `mugen_gym.warp_sim.WarpSim` shares.
 
 Blow-ups (non-finite state, absurd velocities, a teleport of the root, or MuJoCo's silent
 reset of a diverged `MjData`, seen because the state's clock goes back to 0) are reported
@@ -18,7 +19,9 @@ import os
 
 import mujoco
 import numpy as np
+import torch
 from mujoco import rollout
+from torch import Tensor
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -59,6 +62,8 @@ class BatchedSim:
         self.nstate = mujoco.mj_stateSize(model, _STATE)
         self.state = np.zeros((num_envs, self.nstate))
         self.state[:, 1:1 + self.nq] = model.qpos0
+        self._qpos = torch.from_numpy(self.state[:, 1:1 + self.nq])  # views: they follow self.state
+        self._qvel = torch.from_numpy(self.state[:, 1 + self.nq:1 + self.nq + self.nv])
         self._rest_state = self.state[0].copy()  # where a blown-up env waits for its reset
         self._out = np.zeros((num_envs, substeps, self.nstate))
         self._ctrl = np.zeros((num_envs, substeps, self.nu))
@@ -66,27 +71,29 @@ class BatchedSim:
         self.max_root_jump = max_root_jump
 
     @property
-    def qpos(self) -> np.ndarray:
-        """(N, nq) view of the generalized positions."""
-        return self.state[:, 1:1 + self.nq]
+    def qpos(self) -> Tensor:
+        """(N, nq) generalized positions: a float64 CPU tensor sharing the state array's memory."""
+        return self._qpos
 
     @property
-    def qvel(self) -> np.ndarray:
-        """(N, nv) view of the generalized velocities."""
-        return self.state[:, 1 + self.nq:1 + self.nq + self.nv]
+    def qvel(self) -> Tensor:
+        """(N, nv) generalized velocities (a view, as `qpos`)."""
+        return self._qvel
 
-    def set_state(self, env_ids: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        self.state[env_ids, 0] = 0.0
-        self.state[env_ids, 1:1 + self.nq] = qpos
-        self.state[env_ids, 1 + self.nq:1 + self.nq + self.nv] = qvel
+    def set_state(self, env_ids: Tensor, qpos: Tensor, qvel: Tensor) -> None:
+        """Put envs `env_ids` at (qpos, qvel) with the clock at 0 (tensors on any device)."""
+        ids = env_ids.cpu().numpy()
+        self.state[ids, 0] = 0.0
+        self.state[ids, 1:1 + self.nq] = qpos.detach().cpu().double().numpy()
+        self.state[ids, 1 + self.nq:1 + self.nq + self.nv] = qvel.detach().cpu().double().numpy()
 
-    def step(self, ctrl: np.ndarray) -> np.ndarray:
+    def step(self, ctrl: Tensor) -> Tensor:
         """Advance all envs one control step with actuator controls `ctrl` (N, nu).
 
-        Returns a (N,) bool array of envs that blew up; their state is set to the model's
-        rest state (finite) for the caller to reset them.
+        Returns a (N,) bool tensor (CPU) of envs that blew up; their state is set to the
+        model's rest state (finite) for the caller to reset them.
         """
-        self._ctrl[:] = ctrl[:, None, :]
+        self._ctrl[:] = ctrl.detach().cpu().double().numpy()[:, None, :]
         before = self.state.copy()
         self._pool.rollout(self.models, self._datas, self.state, self._ctrl, nstep=self.substeps,
                            state=self._out, skip_checks=True)
@@ -100,7 +107,7 @@ class BatchedSim:
             bad |= np.abs(after[:, 0] - before[:, 0] - self.substeps * self.base_model.opt.timestep) > 1e-9
         self.state[:] = after
         self.state[bad] = self._rest_state
-        return bad
+        return torch.from_numpy(bad)
 
     def write_model(self, field: str, env_ids: np.ndarray, index: tuple, values: np.ndarray) -> None:
         """``models[e].<field>[index] = values[j]`` for the j-th env e of `env_ids` (domain

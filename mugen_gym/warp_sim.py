@@ -4,9 +4,8 @@ The interface is `mugen_gym.sim.BatchedSim`'s (``qpos``, ``qvel``, ``set_state``
 per-env blow-up flags, ``write_model`` / ``model_field`` for domain randomization), so the env
 does not know which backend steps it. MuJoCo Warp (``pip install "mugen[warp]"``, imported only
 here) keeps every world's state in Warp arrays on one device, float32; the torch views of them
-(``wp.to_torch``) share their memory, so nothing is copied on Warp's CPU device. The env reads
-and writes the state as numpy (on a GPU each read is a device-to-host copy: keeping the env's
-tensors on the device is the next step of the GPU path).
+(``wp.to_torch``) share their memory, and the env reads and writes them as tensors on its own
+device: on a GPU, stepping, reading the state and flagging blow-ups copy nothing to the host.
 
 Tab. domain's physical terms are Model fields that Warp batches per world
 (``put_model(batch_sizes=...)``: one slice per env): friction -> ``geom_friction``, torso
@@ -70,26 +69,28 @@ class WarpSim:
         self.max_root_jump = max_root_jump
 
     @property
-    def qpos(self) -> np.ndarray:
-        """(N, nq) generalized positions (a view on Warp's CPU device, a copy on a GPU)."""
-        return self._qpos.cpu().numpy()
+    def qpos(self) -> torch.Tensor:
+        """(N, nq) generalized positions: a float32 tensor on Warp's device sharing its memory."""
+        return self._qpos
 
     @property
-    def qvel(self) -> np.ndarray:
-        """(N, nv) generalized velocities."""
-        return self._qvel.cpu().numpy()
+    def qvel(self) -> torch.Tensor:
+        """(N, nv) generalized velocities (a view, as `qpos`)."""
+        return self._qvel
 
-    def set_state(self, env_ids: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        ids = torch.as_tensor(env_ids, device=self._qpos.device)
-        self._qpos[ids] = torch.as_tensor(qpos, dtype=self._qpos.dtype, device=ids.device)
-        self._qvel[ids] = torch.as_tensor(qvel, dtype=self._qvel.dtype, device=ids.device)
+    def set_state(self, env_ids: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+        """Put envs `env_ids` at (qpos, qvel) with the clock at 0 and a cold solver start."""
+        ids = env_ids.to(self._qpos.device)
+        self._qpos[ids] = qpos.to(self._qpos.device, self._qpos.dtype)
+        self._qvel[ids] = qvel.to(self._qvel.device, self._qvel.dtype)
         self._time[ids] = 0.0
-        self._warmstart[ids] = 0.0  # a reset world starts its solver cold, as a fresh MjData
+        self._warmstart[ids] = 0.0  # as a fresh MjData
 
-    def step(self, ctrl: np.ndarray) -> np.ndarray:
+    def step(self, ctrl: torch.Tensor) -> torch.Tensor:
         """Advance all envs one control step with actuator controls `ctrl` (N, nu); the (N,)
-        bool array of envs that blew up (their state is reset to the model's rest pose)."""
-        self._ctrl[:] = torch.as_tensor(ctrl, dtype=self._ctrl.dtype, device=self._ctrl.device)
+        bool tensor of envs that blew up (their state is reset to the model's rest pose). No
+        host round trip: everything stays on Warp's device."""
+        self._ctrl[:] = ctrl.to(self._ctrl.device, self._ctrl.dtype)
         root_before = self._qpos[:, :3].clone()
         fast = torch.zeros(self.num_envs, dtype=torch.bool, device=self._qpos.device)
         for _ in range(self.substeps):
@@ -97,8 +98,10 @@ class WarpSim:
             fast |= ~(self._qvel.abs() <= self.max_joint_speed).all(-1)  # NaN counts as too fast
         bad = fast | ~torch.isfinite(self._qpos).all(-1)
         bad |= ~((self._qpos[:, :3] - root_before).norm(dim=-1) <= self.max_root_jump)
-        self._qpos[bad], self._qvel[bad], self._warmstart[bad] = self._rest_qpos, 0.0, 0.0
-        return bad.cpu().numpy()
+        self._qpos.copy_(torch.where(bad[:, None], self._rest_qpos, self._qpos))
+        self._qvel.masked_fill_(bad[:, None], 0.0)
+        self._warmstart.masked_fill_(bad[:, None], 0.0)
+        return bad
 
     def write_model(self, field: str, env_ids: np.ndarray, index: tuple, values: np.ndarray) -> None:
         """``<field>[e][index] = values[j]`` in world e's slice, for the j-th env e of `env_ids`."""

@@ -76,7 +76,7 @@ def test_deviation_termination_ends_only_lost_envs(tiny_library):
         env = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=cfg)
         env.reset(seed=0)
         env.sim.qpos[0, 2] += 0.4  # 0.4 m above the reference, nothing near the ground
-        env.sim.qpos[2, 3:7] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]  # pitched 90 degrees
+        env.sim.qpos[2, 3:7] = torch.tensor([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0])  # pitched 90 degrees
         env._refresh_state()
         _, _, term, _, info = env.step_tensors(torch.zeros(3, 23))
         assert info["errors"]["anchor_height"][0] > 0.25 and info["errors"]["anchor_gravity_z"][2] > 0.8

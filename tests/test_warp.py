@@ -25,12 +25,18 @@ from runners.train import main  # noqa: E402
 QPOS_TOL, QVEL_TOL = 1e-4, 1e-2
 
 
-def _start(robot, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def _start(robot, n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     rng = np.random.default_rng(seed)
     qpos, qvel = np.tile(robot.default_qpos, (n, 1)), np.zeros((n, robot.model.nv))
     qpos[:, robot.qpos_adr] += rng.uniform(-0.05, 0.05, (n, robot.num_joints))
     qvel[:, robot.dof_adr] = rng.uniform(-0.5, 0.5, (n, robot.num_joints))
-    return qpos, qvel
+    return torch.as_tensor(qpos), torch.as_tensor(qvel)
+
+
+def _hold(robot, n: int, k: int = 0) -> torch.Tensor:
+    ctrl = torch.zeros(n, robot.model.nu, dtype=torch.float64)
+    ctrl[:, robot.actuator_ids] = torch.as_tensor(robot.default_joint_pos + 0.1 * np.sin(0.2 * k + np.arange(23)))
+    return ctrl
 
 
 def test_warp_sim_steps_as_mujoco(robot):
@@ -38,15 +44,13 @@ def test_warp_sim_steps_as_mujoco(robot):
     sims = BatchedSim(robot.model, n, nthread=1), WarpSim(robot.model, n)
     qpos, qvel = _start(robot, n)
     for sim in sims:
-        sim.set_state(np.arange(n), qpos, qvel)
+        sim.set_state(torch.arange(n), qpos, qvel)
     for k in range(30):
-        ctrl = np.zeros((n, robot.model.nu))
-        ctrl[:, robot.actuator_ids] = robot.default_joint_pos + 0.1 * np.sin(0.2 * k + np.arange(robot.num_joints))
-        blown = [sim.step(ctrl) for sim in sims]
+        blown = [sim.step(_hold(robot, n, k)) for sim in sims]
         assert not blown[0].any() and not blown[1].any()
     mj, wp = sims
-    assert np.abs(mj.qpos - wp.qpos).max() < QPOS_TOL
-    assert np.abs(mj.qvel - wp.qvel).max() < QVEL_TOL
+    assert (mj.qpos - wp.qpos.double()).abs().max() < QPOS_TOL
+    assert (mj.qvel - wp.qvel.double()).abs().max() < QVEL_TOL
     assert mj.qpos[0, 2] < robot.default_qpos[2] - 0.05  # it moved: the comparison is not of a still robot
 
 
@@ -54,11 +58,10 @@ def test_warp_sim_flags_and_resets_a_blown_up_env(robot):
     sim = WarpSim(robot.model, 3)
     qpos, qvel = _start(robot, 3)
     qvel[1, robot.dof_adr[0]] = 1e6
-    sim.set_state(np.arange(3), qpos, qvel)
-    ctrl = np.zeros((3, robot.model.nu))
-    ctrl[:, robot.actuator_ids] = robot.default_joint_pos
-    assert sim.step(ctrl).tolist() == [False, True, False]
-    assert np.isfinite(sim.qpos).all() and (sim.qvel[1] == 0).all()
+    sim.set_state(torch.arange(3), qpos, qvel)
+    assert sim.step(_hold(robot, 3)).tolist() == [False, True, False]
+    assert torch.isfinite(sim.qpos).all() and (sim.qvel[1] == 0).all()
+    assert torch.equal(sim.qpos[1], torch.as_tensor(robot.model.qpos0, dtype=torch.float32))
 
 
 def test_env_on_warp_matches_the_mujoco_env(tiny_library):
