@@ -149,11 +149,13 @@ class ClipResult:
         return d
 
 
-def eval_env_config(policy: LoadedPolicy, max_clip_frames: int, randomize: bool = True, sensor_noise: bool = True):
+def eval_env_config(policy: LoadedPolicy, max_clip_frames: int, randomize: bool = True, sensor_noise: bool = True,
+                    physics: str | None = None):
     """The protocol's env config: the checkpoint's, tracking whole clips (segment_length
     None), no reset noise, no deviation termination (only falls end a rollout), no adaptive
     sampling, Tab. domain randomization (or none; `sensor_noise` False: its physical terms
-    only, a diagnostic, not the protocol), no episode-length cut."""
+    only, a diagnostic, not the protocol), no episode-length cut; `physics`: another backend
+    than the one it trained on (`EnvConfig.physics`)."""
     from mugen_gym.motion.sampling import AdaptiveSampling
     from mugen_gym.randomization import RandomizationConfig
     from mugen_gym.termination import DeviationTermination
@@ -167,13 +169,17 @@ def eval_env_config(policy: LoadedPolicy, max_clip_frames: int, randomize: bool 
     if not sensor_noise:
         cfg.randomization = cfg.randomization.without_sensor_noise()
     cfg.max_episode_length = max(cfg.max_episode_length, max_clip_frames + 1)
+    if physics is not None:
+        cfg.physics = physics
+        cfg.validate()
     return cfg
 
 
 def evaluate_library(policy: LoadedPolicy, lib, num_envs: int = DEFAULT_NUM_ENVS, seed: int = 0,
                      max_frames: int | None = None, randomize: bool = True,
                      on_step: Callable[[int, str], None] | None = None, max_batch_envs: int = 1024,
-                     early_stop: bool = True, sensor_noise: bool = True) -> list[ClipResult]:
+                     early_stop: bool = True, sensor_noise: bool = True,
+                     physics: str | None = None) -> list[ClipResult]:
     """Track every clip of `lib` with `num_envs` envs by the protocol; one `ClipResult` each.
 
     Clips are stepped side by side, as many as fit `max_batch_envs` envs in one batched env
@@ -192,7 +198,7 @@ def evaluate_library(policy: LoadedPolicy, lib, num_envs: int = DEFAULT_NUM_ENVS
     lengths = [int(x) for x in lib.clip_length]
     if max_frames is not None:
         lengths = [min(n, max_frames) for n in lengths]
-    cfg = eval_env_config(policy, max(lengths), randomize, sensor_noise)
+    cfg = eval_env_config(policy, max(lengths), randomize, sensor_noise, physics)
     per_batch = max(1, max_batch_envs // num_envs)
     order = sorted(range(lib.num_clips), key=lambda i: -lengths[i])
     results: dict[int, ClipResult] = {}
@@ -268,18 +274,20 @@ def set_report(results: list[ClipResult], source: str) -> dict:
 
 
 def evaluate(policy: LoadedPolicy, sets: dict[str, tuple], num_envs: int = DEFAULT_NUM_ENVS, seed: int = 0,
-             max_frames: int | None = None, randomize: bool = True, on_step=None, max_batch_envs: int = 1024) -> dict:
+             max_frames: int | None = None, randomize: bool = True, on_step=None, max_batch_envs: int = 1024,
+             physics: str | None = None) -> dict:
     """The whole report: ``sets`` maps names of `SET_SPLITS` to (MotionLibrary, source text)."""
     report = {"model": policy.describe(),
               "protocol": {"num_envs_per_clip": num_envs, "paper_num_envs_per_clip": PAPER_NUM_ENVS, "seed": seed,
                            "randomization": "paper Tab. domain" if randomize else "off", "reset_noise": 0.0,
                            "from_frame": 0, "max_frames": max_frames, "resets": "none (a fallen env stays failed)",
                            "max_batch_envs": max_batch_envs,
+                           "physics": physics or policy.config["env"].get("physics", "mujoco"),
                            "MJRE_MVE_over": "successful rollouts",
                            "aggregate": "SR weighted by env count, MJRE/MVE by successful env count"}}
     for key, (lib, source) in sets.items():
         report[key] = set_report(evaluate_library(policy, lib, num_envs, seed, max_frames, randomize, on_step,
-                                                  max_batch_envs), source)
+                                                  max_batch_envs, physics=physics), source)
     return report
 
 

@@ -30,6 +30,7 @@ PROG = "mugen-eval"
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from mugen_gym.env_config import PHYSICS
     from mugen_rl.evaluation import DEFAULT_NUM_ENVS, PAPER_NUM_ENVS, SET_SPLITS
 
     p = argparse.ArgumentParser(prog=PROG, description="Evaluate a MuGen checkpoint (SR, MJRE, MVE).")
@@ -52,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int, help="cut clips to N frames (a quick check, not the paper's protocol)")
     p.add_argument("--name", help="model name in the Markdown row (default: algo, role, iteration)")
     p.add_argument("--no-randomization", action="store_true", help="no domain randomization (diagnostics)")
+    p.add_argument("--physics", choices=list(PHYSICS),
+                   help="physics backend (default: the checkpoint's): e.g. a MuJoCo-trained policy on MuJoCo Warp")
     return p
 
 
@@ -132,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
           f"{total} control steps", file=sys.stderr, flush=True)
     with progress(PROG, total, "control steps") as on_step:
         report = evaluate(policy, sets, args.num_envs, args.seed, args.max_frames, not args.no_randomization,
-                          on_step, args.max_batch_envs)
+                          on_step, args.max_batch_envs, physics=args.physics)
     console.print(rich_table(report))
     for key in sets:
         if report[key]["nonfinite_envs"]:

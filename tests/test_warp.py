@@ -93,3 +93,24 @@ def test_mugen_train_runs_on_warp(tiny_cli):
     (config,) = logs.glob("g1_walk/*/config.json")
     assert json.loads(config.read_text())["env"]["physics"] == "warp"
     assert list(config.parent.glob("model_*.pt"))
+
+
+def test_mugen_eval_runs_a_mujoco_trained_policy_on_warp(root, tmp_path, capsys):
+    """`mugen-eval --physics warp`: the same protocol on the other backend, which the report
+    records; on a short clip both backends give the same SR and nearly the same MJRE."""
+    from evalkit import tiny_checkpoint, tiny_library_file
+
+    from runners.eval import main as eval_main
+
+    ckpt, lib = tiny_checkpoint(root), tiny_library_file(root)
+    reports = {}
+    for physics in ("mujoco", "warp"):
+        out = tmp_path / f"{physics}.json"
+        assert eval_main(["--checkpoint", str(ckpt), "--motions", str(lib), "--num-envs", "2", "--max-frames", "20",
+                          "--sets", "unseen", "--physics", physics, "--json", str(out)]) == 0
+        reports[physics] = json.loads(out.read_text())
+    assert reports["warp"]["protocol"]["physics"] == "warp" and reports["mujoco"]["protocol"]["physics"] == "mujoco"
+    mj, wp = reports["mujoco"]["unseen"], reports["warp"]["unseen"]
+    assert wp["SR"] == mj["SR"] and wp["alive_fraction"] == pytest.approx(mj["alive_fraction"], abs=1e-6)
+    if mj["MJRE"] is not None:
+        assert wp["MJRE"] == pytest.approx(mj["MJRE"], abs=1e-3)
