@@ -76,7 +76,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.sampler = (AdaptiveSampler(self.cfg.adaptive_sampling, self.motion_lib.clip_length, self.motion_lib.fps)
                         if self.cfg.adaptive_sampling.enabled else None)
         self.sim = make_sim(self.robot.model, num_envs, self.cfg, self.device)
-        self.randomizer = DomainRandomizer(self.cfg.randomization, self.sim.base_model, self.robot, num_envs)
+        self.randomizer = DomainRandomizer(self.cfg.randomization, self.sim.base_model, self.robot, num_envs,
+                                           self.device)
         self.fk = ForwardKinematics(self.robot, device=self.device)
         t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=self.device)  # noqa: E731
         self.default_joint_pos = t(self.robot.default_joint_pos)
@@ -119,13 +120,14 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._teacher_hist = torch.zeros(n, self.cfg.teacher_history + 1, TEACHER_FRAME_DIM, device=dev)
         self._student_hist = torch.zeros(n, self.cfg.student_history + 1, STUDENT_FRAME_DIM, device=dev)
         self._student_noise_hist = torch.zeros_like(self._student_hist)  # the sensor noise in it
-        self._rng = np.random.default_rng()
         self._gen = torch.Generator(device=dev)
+        self._dr_gen = torch.Generator(device=dev)  # Tab. domain's per-episode draws, a stream of their own
+        self._dr_gen.manual_seed(_domain_seed(self._gen.initial_seed()))
         self._episode_sums = {k: torch.zeros(n, device=dev) for k in ("reward", "mjre", "mve")}
         self._episode_sums.update({f"reward/{k}": torch.zeros(n, device=dev) for k in REWARD_TERMS})
         self._renderer = None
         self._viewer = None
-        self.sim_resets_total = 0
+        self.sim_resets_total = torch.zeros((), dtype=torch.long, device=dev)
         self._goal: RefFrames | None = None
         self._refresh_state()
 
@@ -174,8 +176,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         """Reset every env (``options={"clip": name}``: all at that clip's frame 0; a list of
         ``num_envs`` names: env i at its clip's frame 0); the observations."""
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
             self._gen.manual_seed(seed)
+            self._dr_gen.manual_seed(_domain_seed(seed))
         ids = torch.arange(self.num_envs, device=self.device)
         self._reset_envs(ids, options)
         self._push_history(self._draw_student_noise(), reset_ids=ids)
@@ -218,6 +220,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             truncated |= clip_end
         truncated &= ~terminated
         done = terminated | truncated
+        done_ids = done.nonzero().squeeze(-1)  # read back, as mjlab's and Isaac Lab's resets do
         reward = torch.where(blown, torch.zeros_like(reward), reward)
 
         self._accumulate({"reward": reward, "mjre": err["joint_rot"], "mve": err["root_vel"],
@@ -226,17 +229,17 @@ class MuGenG1TrackingVecEnv(VectorEnv):
                 "time_outs": truncated, "nonfinite_action": nonfinite}
         causes = {"fell": fell & ~blown, "deviation": deviated & ~blown, "sim_reset": blown,
                   "time_out": truncated & ~blown}
-        info["log"] = self._episode_log(done, terminated, deviated, {**causes, "nonfinite_action": nonfinite})
+        info["log"] = self._episode_log(done_ids, terminated, deviated, {**causes, "nonfinite_action": nonfinite})
 
         # segments that ran out continue with a new one where the robot stands (paper Alg. 1)
         if self.cfg.segment_length is not None:
             seg_over = (self.ref_frame >= self.segment_end) & ~done
-            if seg_over.any():
-                self._new_segment(seg_over.nonzero().squeeze(-1), align=True)
+            seg_ids = seg_over.nonzero().squeeze(-1)  # read back, as mjlab's command resampling does
+            if len(seg_ids):
+                self._new_segment(seg_ids, align=True)
         noise = self._draw_student_noise()
         self._push_history(noise)
         observations = self.observations() if self.cfg.final_obs or not self.autoreset else None
-        done_ids = done.nonzero().squeeze(-1)
         if self.autoreset and len(done_ids):
             # Gymnasium's SAME_STEP autoreset: the ended envs' last observation goes into the
             # info, the returned one is their new episode's first
@@ -323,7 +326,6 @@ class MuGenG1TrackingVecEnv(VectorEnv):
     def _reset_envs(self, ids: Tensor, options: dict | None = None) -> None:
         """Reference-state initialization (paper Alg. 1) with reset noise and new randomization."""
         n = len(ids)
-        ids_np = ids.cpu().numpy()
         self._new_segment(ids, align=False)
         if options and "clip" in options:  # evaluation: a named clip (or one per env) from its first frame
             clip = options["clip"]
@@ -353,7 +355,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         qvel[:, self._dof_adr] = ref.joint_vel
         self.sim.set_state(ids, qpos, qvel)
         self._refresh_state()
-        self.randomizer.randomize(self.sim, ids_np, self._rng)
+        self.randomizer.randomize(self.sim, ids, self._dr_gen)
         self.episode_length[ids] = 0
         self.last_action[ids] = 0.0
 
@@ -382,33 +384,41 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         for k, v in values.items():
             self._episode_sums[k] += torch.where(exclude, torch.zeros_like(v), v)
 
-    def _episode_log(self, done: Tensor, terminated: Tensor, deviated: Tensor,
-                     causes: dict[str, Tensor]) -> dict[str, float]:
-        """Scalars for `extras["log"]`: every step, the number of envs that ended by each cause
-        (``Episode_Termination/<cause>``, as mjlab logs them) and the simulator resets; averaged
-        over the episodes that ended this step, their length, survival, per-step means of the
-        reward, MJRE and MVE, and of each reward term (``Episode_Reward/<term>``)."""
-        blown = causes["sim_reset"]
-        self.sim_resets_total += int(blown.sum())
-        log = {"Episode/sim_resets": float(blown.sum()), "Episode/sim_resets_total": float(self.sim_resets_total),
-               "Episode/nonfinite_actions": float(causes["nonfinite_action"].sum())}
-        log.update({f"Episode_Termination/{k}": float(v.sum()) for k, v in causes.items() if k != "nonfinite_action"})
+    def _episode_log(self, done_ids: Tensor, terminated: Tensor, deviated: Tensor,
+                     causes: dict[str, Tensor]) -> dict[str, Tensor]:
+        """Scalars (0-d tensors, read by the loggers once per iteration) for `extras["log"]`:
+        every step, the number of envs that ended by each cause (``Episode_Termination/<cause>``,
+        as mjlab logs them) and the simulator resets; when episodes ended this step (`done_ids`),
+        averaged over them, their length, survival, per-step means of the reward, MJRE and MVE,
+        and of each reward term (``Episode_Reward/<term>``)."""
+        count = lambda mask: mask.sum().float()  # noqa: E731
+        self.sim_resets_total += causes["sim_reset"].sum()
+        log = {"Episode/sim_resets": count(causes["sim_reset"]),
+               "Episode/sim_resets_total": self.sim_resets_total.float(),
+               "Episode/nonfinite_actions": count(causes["nonfinite_action"])}
+        log.update({f"Episode_Termination/{k}": count(v) for k, v in causes.items() if k != "nonfinite_action"})
         if self.sampler is not None:
             log["Episode/sampling_entropy"] = self.sampler.entropy()
-        if done.any():
-            length = self.episode_length[done].clamp_min(1).float()
-            log["Episode/length"] = float(length.mean())
-            log["Episode/survival"] = float((~terminated[done]).float().mean())
-            log["Episode/deviation_terminations"] = float(deviated[done].float().mean())
+        if len(done_ids):
+            length = self.episode_length[done_ids].clamp_min(1).float()
+            log["Episode/length"] = length.mean()
+            log["Episode/survival"] = (~terminated[done_ids]).float().mean()
+            log["Episode/deviation_terminations"] = deviated[done_ids].float().mean()
             for k, v in self._episode_sums.items():
                 tag = f"Episode_Reward/{k[7:]}" if k.startswith("reward/") else f"Episode/{k}"
-                log[tag] = float((v[done] / length).mean())
-                v[done] = 0.0
+                log[tag] = (v[done_ids] / length).mean()
+                v[done_ids] = 0.0
         return log
 
     @staticmethod
     def _numpy_obs(o: dict[str, Tensor]) -> dict[str, np.ndarray]:
         return {k: v.cpu().numpy() for k, v in o.items()}
+
+
+def _domain_seed(seed: int) -> int:
+    """The seed of the domain-randomization stream for an env seeded `seed`: another number, so
+    that its draws are not the reset noise's (both are torch generators)."""
+    return (seed ^ 0x9E3779B97F4A7C15) & (2**63 - 1)
 
 
 def _numpy_info(info: dict, mask: np.ndarray) -> dict:

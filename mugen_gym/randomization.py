@@ -13,7 +13,6 @@ import copy
 from dataclasses import dataclass, field, fields
 
 import mujoco
-import numpy as np
 import torch
 from torch import Tensor
 
@@ -24,10 +23,11 @@ class Range:
     high: float
     enabled: bool = True
 
-    def sample(self, rng: np.random.Generator, n: int, neutral: float) -> np.ndarray:
+    def sample(self, generator: torch.Generator, n: int, neutral: float) -> Tensor:
+        """`n` uniform draws on the generator's device (`neutral` for all when off)."""
         if not self.enabled:
-            return np.full(n, neutral)
-        return rng.uniform(self.low, self.high, n)
+            return torch.full((n,), neutral, device=generator.device)
+        return torch.rand(n, generator=generator, device=generator.device) * (self.high - self.low) + self.low
 
 
 @dataclass
@@ -69,31 +69,33 @@ SENSOR_NOISE_TERMS = ("joint_pos_noise", "joint_vel_noise", "ang_vel_noise", "gr
 class DomainRandomizer:
     """Writes per-episode physical parameters into per-env models; adds observation noise."""
 
-    def __init__(self, cfg: RandomizationConfig, base_model: mujoco.MjModel, robot, num_envs: int):
+    def __init__(self, cfg: RandomizationConfig, base_model: mujoco.MjModel, robot, num_envs: int, device="cpu"):
         self.cfg = cfg
         self.torso_id = base_model.body("torso_link").id
         self.base_mass = float(base_model.body_mass[self.torso_id])
-        self.base_friction = base_model.geom_friction[:, 0].copy()
-        self.act_ids = robot.actuator_ids
-        self.kp = base_model.actuator_gainprm[self.act_ids, 0].copy()
-        self.kd = -base_model.actuator_biasprm[self.act_ids, 2].copy()
-        #: current per-env parameters, for logging and tests
-        self.params = {k: np.ones(num_envs) for k in ("friction", "kp_scale", "kd_scale")}
-        self.params["torso_payload"] = np.zeros(num_envs)
+        self.num_geoms = base_model.ngeom
+        self.act_ids = torch.as_tensor(robot.actuator_ids, device=device)
+        t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
+        self.kp = t(base_model.actuator_gainprm[robot.actuator_ids, 0])
+        self.kd = -t(base_model.actuator_biasprm[robot.actuator_ids, 2])
+        #: current per-env parameters (tensors on the env's device), for logging and tests
+        self.params = {k: torch.ones(num_envs, device=device) for k in ("friction", "kp_scale", "kd_scale")}
+        self.params["torso_payload"] = torch.zeros(num_envs, device=device)
 
-    def randomize(self, sim, env_ids: np.ndarray, rng: np.random.Generator) -> None:
-        """Draw new physical parameters for `env_ids` (at their episode start) and write them
-        into the simulator's per-env model fields (`BatchedSim.write_model`, or the per-world
-        fields of `mugen_gym.warp_sim.WarpSim`)."""
+    def randomize(self, sim, env_ids: Tensor, generator: torch.Generator) -> None:
+        """Draw new physical parameters for `env_ids` (at their episode start) on the
+        generator's device and write them into the simulator's per-env model fields
+        (`BatchedSim.write_model`, or the per-world fields of `mugen_gym.warp_sim.WarpSim`)."""
         n = len(env_ids)
         c = self.cfg
-        draws = {"friction": c.friction.sample(rng, n, 1.0), "torso_payload": c.torso_payload.sample(rng, n, 0.0),
-                 "kp_scale": c.kp_scale.sample(rng, n, 1.0), "kd_scale": c.kd_scale.sample(rng, n, 1.0)}
+        draws = {"friction": c.friction.sample(generator, n, 1.0),
+                 "torso_payload": c.torso_payload.sample(generator, n, 0.0),
+                 "kp_scale": c.kp_scale.sample(generator, n, 1.0), "kd_scale": c.kd_scale.sample(generator, n, 1.0)}
         for k, v in draws.items():
             self.params[k][env_ids] = v
         # all geoms, floor included: MuJoCo takes the max of the two geoms' friction
         sim.write_model("geom_friction", env_ids, (slice(None), 0),
-                        np.repeat(draws["friction"][:, None], len(self.base_friction), axis=1))
+                        draws["friction"][:, None].expand(n, self.num_geoms))
         sim.write_model("body_mass", env_ids, (self.torso_id,), self.base_mass + draws["torso_payload"])
         kp = self.kp[None] * draws["kp_scale"][:, None]
         sim.write_model("actuator_gainprm", env_ids, (self.act_ids, 0), kp)

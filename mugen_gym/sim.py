@@ -109,10 +109,13 @@ class BatchedSim:
         self.state[bad] = self._rest_state
         return torch.from_numpy(bad)
 
-    def write_model(self, field: str, env_ids: np.ndarray, index: tuple, values: np.ndarray) -> None:
+    def write_model(self, field: str, env_ids: Tensor, index: tuple, values: Tensor) -> None:
         """``models[e].<field>[index] = values[j]`` for the j-th env e of `env_ids` (domain
-        randomization, at resets only: not a per-step loop)."""
-        for j, e in enumerate(env_ids):
+        randomization, at resets only: not a per-step loop; each env has its own `MjModel`,
+        so the values come to the host here)."""
+        index = tuple(i.cpu().numpy() if isinstance(i, Tensor) else i for i in index)
+        values = values.detach().cpu().double().numpy()
+        for j, e in enumerate(env_ids.tolist()):
             getattr(self.models[e], field)[index] = values[j]
 
     def model_field(self, field: str, env_id: int) -> np.ndarray:

@@ -103,13 +103,14 @@ class WarpSim:
         self._warmstart.masked_fill_(bad[:, None], 0.0)
         return bad
 
-    def write_model(self, field: str, env_ids: np.ndarray, index: tuple, values: np.ndarray) -> None:
-        """``<field>[e][index] = values[j]`` in world e's slice, for the j-th env e of `env_ids`."""
+    def write_model(self, field: str, env_ids: torch.Tensor, index: tuple, values: torch.Tensor) -> None:
+        """``<field>[e][index] = values[j]`` in world e's slice, for the j-th env e of `env_ids`
+        (tensors: on a GPU nothing comes to the host)."""
         table = self._fields[field]
-        ids = torch.as_tensor(env_ids, device=table.device)
+        ids = env_ids.to(table.device)
         rows = table[ids]
-        rows[(slice(None), *(torch.as_tensor(i) if isinstance(i, np.ndarray) else i for i in index))] = \
-            torch.as_tensor(np.asarray(values), dtype=table.dtype, device=table.device)
+        rows[(slice(None), *(i.to(table.device) if isinstance(i, torch.Tensor) else i for i in index))] = \
+            values.to(table.device, table.dtype)
         table[ids] = rows
 
     def model_field(self, field: str, env_id: int) -> np.ndarray:

@@ -224,10 +224,10 @@ class MuGen:
         n = obs_teacher.shape[0]
         noise_std = self.a["action_noise_std"] if noise_std is None else noise_std
         use_teacher = torch.rand(n, device=obs_teacher.device) < p_teacher
-        with eval_mode(self.teacher, self.student):
-            if bool(use_teacher.all()):
+        with eval_mode(self.teacher, self.student):  # branch on p, not on the draws: no read-back
+            if p_teacher >= 1:
                 actions = self.teacher(*self.split_teacher(obs_teacher)).mean
-            elif not bool(use_teacher.any()):
+            elif p_teacher <= 0:
                 actions = self.student(*self.split_student(obs_student)).mean
             else:
                 a_t = self.teacher(*self.split_teacher(obs_teacher)).mean

@@ -29,7 +29,7 @@ class ReplayBuffer:
         self.stamp = torch.full((capacity,), -1, dtype=torch.long, device=self.device)
         self.episode = torch.zeros(capacity, num_envs, dtype=torch.long, device=self.device)
         self._current_episode = torch.arange(num_envs, device=self.device)
-        self._next_episode = num_envs
+        self._next_episode = torch.tensor(num_envs, device=self.device)  # a tensor: no read-back per step
         self._steps = 0
 
     def __len__(self) -> int:
@@ -47,7 +47,7 @@ class ReplayBuffer:
         start = episode_start.to(self.device, torch.bool)
         new_ids = self._next_episode + torch.cumsum(start.long(), 0) - 1
         self._current_episode = torch.where(start, new_ids, self._current_episode)
-        self._next_episode += int(start.sum())
+        self._next_episode += start.sum()
         slot = self._steps % self.capacity
         for k, v in step.items():
             self.data[k][slot] = v.to(self.device)

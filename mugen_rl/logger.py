@@ -123,11 +123,13 @@ class EpisodeLogger:
 
     def __init__(self, num_envs: int, device: torch.device):
         self.writer = None
+        self.device = device
         self.ep_extras: list[dict] = []
         self.rewbuffer: deque = deque(maxlen=100)
         self.lenbuffer: deque = deque(maxlen=100)
         self.cur_reward_sum = torch.zeros(num_envs, device=device)
         self.cur_episode_length = torch.zeros(num_envs, device=device)
+        self._ended: list[tuple[Tensor, Tensor, Tensor]] = []  # (dones, reward sums, lengths) per step
 
     def open(self, kind: str, log_dir: str | None, project: str, env_cfg: dict, train_cfg: dict) -> None:
         if log_dir is not None and self.writer is None:
@@ -135,25 +137,31 @@ class EpisodeLogger:
             store_code_state(log_dir)
 
     def process_env_step(self, rewards: Tensor, dones: Tensor, extras: dict) -> None:
+        """Bookkeeping of one step on the device: nothing is read back to the host until
+        `episode_scalars` (a GPU would sync there once per iteration, not every step)."""
         if "log" in extras:
             self.ep_extras.append(extras["log"])
         self.cur_reward_sum += rewards
         self.cur_episode_length += 1
-        ids = dones.nonzero().squeeze(-1)
-        if len(ids):
-            self.rewbuffer.extend(self.cur_reward_sum[ids].tolist())
-            self.lenbuffer.extend(self.cur_episode_length[ids].tolist())
-            self.cur_reward_sum[ids] = 0
-            self.cur_episode_length[ids] = 0
+        dones = dones.bool()
+        self._ended.append((dones, self.cur_reward_sum.clone(), self.cur_episode_length.clone()))
+        self.cur_reward_sum.masked_fill_(dones, 0.0)
+        self.cur_episode_length.masked_fill_(dones, 0.0)
 
     def episode_scalars(self) -> dict[str, float]:
         """Each extras key averaged over the steps that reported it; clears the extras."""
-        out: dict[str, list[float]] = {}
+        out: dict[str, list[Tensor]] = {}
         for e in self.ep_extras:
             for k, v in e.items():
-                out.setdefault(k if "/" in k else f"Episode/{k}", []).append(float(v))
+                out.setdefault(k if "/" in k else f"Episode/{k}", []).append(
+                    torch.as_tensor(v, dtype=torch.float32, device=self.device))
         self.ep_extras.clear()
-        scalars = {k: sum(v) / len(v) for k, v in out.items()}
+        scalars = {k: float(torch.stack(v).mean()) for k, v in out.items()}
+        if self._ended:
+            dones, rewards, lengths = (torch.stack(x) for x in zip(*self._ended))
+            self._ended.clear()
+            self.rewbuffer.extend(rewards[dones].tolist())  # in step order, as they ended
+            self.lenbuffer.extend(lengths[dones].tolist())
         if self.rewbuffer:
             scalars["Training/mean_reward"] = statistics.mean(self.rewbuffer)
             scalars["Training/mean_episode_length"] = statistics.mean(self.lenbuffer)

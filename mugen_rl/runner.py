@@ -188,7 +188,7 @@ class MuGenRunner:
 
     def collect(self, num_steps: int, p_teacher: float) -> float:
         """Step all envs `num_steps` times into the buffer; returns the fraction of teacher actions."""
-        teacher_steps = 0
+        teacher_steps = torch.zeros((), device=self.device)  # counted on the device, read once at the end
         sim = self.env.unwrapped  # the simulator's state and references, beyond rsl-rl's VecEnv contract
         with torch.inference_mode():
             for _ in range(num_steps):
@@ -206,8 +206,8 @@ class MuGenRunner:
                 _, rewards, dones, extras = self.env.step(actions.to(self.env.device))
                 self._episode_start = dones.to(self.device, torch.bool)
                 self.logger.process_env_step(rewards.to(self.device), dones.to(self.device), extras)
-                teacher_steps += int(use_teacher.sum())
-        return teacher_steps / (num_steps * self.num_envs)
+                teacher_steps += use_teacher.sum()
+        return float(teacher_steps) / (num_steps * self.num_envs)
 
     def update(self, stage: str) -> dict[str, float]:
         """The stage's minibatch updates from the buffer; returns mean values per key."""

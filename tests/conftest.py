@@ -9,6 +9,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen rendering, befor
 
 import numpy as np
 import pytest
+import torch
 
 from mugen_gym.kinematics import mujoco_body_states
 from mugen_gym.motion.clip import MotionClip
@@ -122,7 +123,8 @@ def make_env(robot, tiny_library):
 
 def assert_model_holds_the_draws(env, e: int) -> None:
     """Env e's model fields (whichever physics backend) hold its drawn Tab. domain terms."""
-    p, base, field = env.randomizer.params, env.sim.base_model, env.sim.model_field
+    p = {k: v.cpu().numpy() for k, v in env.randomizer.params.items()}
+    base, field = env.sim.base_model, env.sim.model_field
     torso = base.body("torso_link").id
     assert field("body_mass", e)[torso] == pytest.approx(base.body_mass[torso] + p["torso_payload"][e], rel=1e-6)
     a = env.robot.actuator_ids[3]
@@ -132,6 +134,59 @@ def assert_model_holds_the_draws(env, e: int) -> None:
     kd = -base.actuator_biasprm[a, 2] * p["kd_scale"][e]
     assert field("actuator_biasprm", e)[a, 2] == pytest.approx(-kd, rel=1e-6)
     assert (field("geom_friction", e)[:, 0] == pytest.approx(p["friction"][e], rel=1e-6))
+
+
+def count_host_reads(monkeypatch, exempt: tuple[str, ...] = ()) -> dict:
+    """Count, in ``reads["n"]``, what would make a GPU wait for the host: reading values back
+    (``item``, ``tolist``, ``numpy``, ``float(t)``, ``bool(t)``, ...), ``nonzero`` and indexing
+    with a bool mask (both have a data-dependent shape); not when called from a file whose
+    path ends with one of `exempt`."""
+    import sys
+
+    reads = {"n": 0}
+
+    def count(k: int) -> None:
+        if k and not sys._getframe(2).f_code.co_filename.endswith(exempt or ("\0",)):
+            reads["n"] += k
+
+    for name in ("item", "tolist", "numpy", "nonzero", "__bool__", "__float__", "__int__", "__index__"):
+        original = getattr(torch.Tensor, name)
+
+        def counted(self, *args, _original=original, **kwargs):
+            count(1)
+            return _original(self, *args, **kwargs)
+
+        monkeypatch.setattr(torch.Tensor, name, counted)
+    for name in ("__getitem__", "__setitem__"):
+        original = getattr(torch.Tensor, name)
+
+        def masked(self, index, *args, _original=original):
+            parts = index if isinstance(index, tuple) else (index,)
+            count(sum(isinstance(i, torch.Tensor) and i.dtype == torch.bool for i in parts))
+            return _original(self, index, *args)
+
+        monkeypatch.setattr(torch.Tensor, name, masked)
+    return reads
+
+
+def rollout_step_reads(env, monkeypatch, p_teacher: float = 0.5, exempt: tuple[str, ...] = ()) -> float:
+    """Host reads (`count_host_reads`) per control step of `MuGenRunner.collect` on `env`,
+    steps with resets included."""
+    from mugen_rl.runner import MuGenRunner
+
+    r = MuGenRunner(env, tiny_train_config())
+    r.on_iteration = lambda summary: None
+    r.collect(4, p_teacher)
+    reads = count_host_reads(monkeypatch, exempt)
+    found = {}
+    for steps in (2, 6):
+        reads["n"] = 0
+        r.collect(steps, p_teacher)
+        found[steps] = reads["n"]
+    monkeypatch.undo()
+    ended = sum(int(d.sum()) for d, _, _ in r.logger._ended)
+    assert ended > 0 and "Episode/length" in r.logger.episode_scalars()  # the steps counted resets
+    return (found[6] - found[2]) / 4
 
 
 def benchmark_module(name: str):

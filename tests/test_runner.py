@@ -5,7 +5,7 @@ import os
 
 import pytest
 import torch
-from conftest import tiny_train_config
+from conftest import count_host_reads, rollout_step_reads, tiny_train_config
 
 from mugen_gym.observation_layout import STUDENT_FRAME_DIM
 from mugen_rl.checkpoints import CHECKPOINT_FORMAT, CheckpointError
@@ -172,15 +172,7 @@ def test_updates_read_nothing_back_per_update(make_env, monkeypatch):
     the update loops or the rollouts through the world model."""
     r = quiet(MuGenRunner(make_env(), tiny_train_config()))
     r.learn(3)  # buffer filled, normalization and codebook initialized
-    reads = {"n": 0}
-    for name in ("item", "tolist", "numpy", "nonzero", "__bool__", "__float__", "__int__", "__index__"):
-        original = getattr(torch.Tensor, name)
-
-        def counted(self, *args, _original=original, **kwargs):
-            reads["n"] += 1
-            return _original(self, *args, **kwargs)
-
-        monkeypatch.setattr(torch.Tensor, name, counted)
+    reads = count_host_reads(monkeypatch)
     a = r.cfg["algorithm"]
     for stage in ("pretrain", "warmup", "distill"):
         found = {}
@@ -191,3 +183,16 @@ def test_updates_read_nothing_back_per_update(make_env, monkeypatch):
             r.update(stage)
             found[n] = reads["n"]
         assert found[1] == found[3], (stage, found)
+
+
+@pytest.mark.parametrize("p_teacher", [1.0, 0.5, 0.0])
+def test_a_rollout_step_reads_back_only_the_env_ids_to_restart(make_env, monkeypatch, p_teacher):
+    """GPU readiness of the env and the collection loop: a control step (policy, env step with
+    rewards, terminations, resets, domain randomization and adaptive sampling, buffer, episode
+    logging) reads back two index sets, the envs whose segment ran out and the envs that
+    ended (``nonzero``, as mjlab's command resampling and resets do); the logging's values
+    stay on the device until the iteration's summary. Not counted: the CPU backend
+    (`mugen_gym/sim.py`), whose state and models are MuJoCo's host arrays by nature; the Warp
+    backend is counted whole (`tests/test_warp.py`)."""
+    env = make_env(num_envs=8, segment_length=2, max_episode_length=3)
+    assert rollout_step_reads(env, monkeypatch, p_teacher, exempt=("mugen_gym/sim.py",)) == 2

@@ -29,7 +29,7 @@ def test_bins_cover_every_clip():
 def test_without_falls_the_draw_is_uniform_over_frames():
     s = sampler()
     assert torch.allclose(s.probabilities(), torch.full((10,), 0.1, dtype=torch.float64))
-    assert s.entropy() == pytest.approx(1.0)
+    assert float(s.entropy()) == pytest.approx(1.0)
 
 
 def test_fall_counts_follow_the_moving_average():
@@ -48,7 +48,7 @@ def test_probabilities_mix_failures_with_the_uniform_share():
     assert float(p[3]) == pytest.approx(0.8 + 0.2 * 0.1)
     assert float(p[0]) == pytest.approx(0.2 * 0.1)
     assert float(p.sum()) == pytest.approx(1.0)
-    assert s.entropy() < 0.5
+    assert float(s.entropy()) < 0.5
 
 
 def test_kernel_spreads_a_fall_to_earlier_bins_of_the_same_clip_only():

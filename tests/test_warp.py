@@ -14,7 +14,7 @@ import torch
 
 pytest.importorskip("mujoco_warp", reason="the [warp] extra is not installed")
 
-from conftest import assert_model_holds_the_draws  # noqa: E402
+from conftest import assert_model_holds_the_draws, rollout_step_reads  # noqa: E402
 
 from mugen_gym.env import MuGenG1TrackingVecEnv  # noqa: E402
 from mugen_gym.env_config import EnvConfig  # noqa: E402
@@ -71,7 +71,7 @@ def test_env_on_warp_matches_the_mujoco_env(tiny_library):
     obs = [e.reset_tensors(seed=3) for e in envs]
     for e in range(4):
         assert_model_holds_the_draws(envs[1], e)
-    assert np.array_equal(envs[0].randomizer.params["friction"], envs[1].randomizer.params["friction"])
+    assert torch.equal(envs[0].randomizer.params["friction"], envs[1].randomizer.params["friction"])
     gen = torch.Generator().manual_seed(0)
     for _ in range(30):
         for group in ("teacher", "student"):
@@ -83,6 +83,14 @@ def test_env_on_warp_matches_the_mujoco_env(tiny_library):
         assert torch.equal(steps[1][2], steps[0][2])  # terminated
     for e in envs:
         e.close()
+
+
+def test_a_rollout_step_on_warp_reads_back_only_the_env_ids_to_restart(make_env, monkeypatch):
+    """On the Warp backend a control step of the collection loop reads back only the two index
+    sets of envs to restart (segment ran out, episode ended): stepping, blow-up flags and
+    domain randomization stay on Warp's device (`tests/test_runner.py` has the CPU backend)."""
+    env = make_env(num_envs=8, segment_length=2, max_episode_length=3, physics="warp")
+    assert rollout_step_reads(env, monkeypatch) == 2
 
 
 def test_mugen_train_runs_on_warp(tiny_cli):

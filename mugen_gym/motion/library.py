@@ -186,7 +186,7 @@ class MotionLibrary:
         if length is None:
             return clip_ids, torch.zeros_like(clip_ids)
         room = (self.clip_length[clip_ids] - length).clamp_min(0) + 1
-        u = torch.rand(n, generator=generator, dtype=torch.float64).to(self.device)
+        u = torch.rand(n, generator=generator, dtype=torch.float64, device=self.device)
         start = (u * room).long().clamp_max(room - 1)
         return clip_ids, start
 

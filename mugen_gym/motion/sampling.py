@@ -85,9 +85,10 @@ class AdaptiveSampler:
     def record(self, clip: Tensor, frame: Tensor, fell: Tensor) -> None:
         """One control step: count the envs that fell (bool (N,)) at their (clip, frame), then
         update the moving averages of every bin."""
-        falls = torch.bincount(self.bin_of(clip[fell], frame[fell]), minlength=self.num_bins)
+        falls = torch.bincount(self.bin_of(clip, frame), weights=fell.to(self.failures.dtype),
+                               minlength=self.num_bins)  # weights, not a mask: no dynamic shape
         a = self.cfg.alpha
-        self.failures = a * falls.to(self.failures.dtype) + (1 - a) * self.failures
+        self.failures = a * falls + (1 - a) * self.failures
 
     def probabilities(self) -> Tensor:
         """(num_bins,) start probabilities p_b (module docstring)."""
@@ -99,22 +100,24 @@ class AdaptiveSampler:
             same_clip = (idx + k < self.num_bins) & (self.bin_clip[ahead] == self.bin_clip)
             w = w + (c.decay ** k) * torch.where(same_clip, self.failures[ahead], torch.zeros_like(w))
         uniform = self.bin_size.to(w.dtype) / self.bin_size.sum()
-        total = float(w.sum())
-        if total <= 0:
-            return uniform
-        return (1 - c.uniform_ratio) * w / total + c.uniform_ratio * uniform
+        total = w.sum()
+        mixed = (1 - c.uniform_ratio) * w / total.clamp_min(1e-300) + c.uniform_ratio * uniform
+        return torch.where(total > 0, mixed, uniform)  # no falls yet: uniform
 
     def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
         """Clip ids and start frames of `n` segments: a bin by `probabilities`, then a uniform
         frame inside it (at most the clip's second-to-last frame, so a segment has a step)."""
         b = torch.multinomial(self.probabilities(), n, replacement=True, generator=generator)
-        u = torch.rand(n, generator=generator, dtype=torch.float64).to(self.device)
+        u = torch.rand(n, generator=generator, dtype=torch.float64, device=self.device)
         frame = self.bin_start[b] + (u * self.bin_size[b]).long().clamp_max(self.bin_size[b] - 1)
         clip = self.bin_clip[b]
         return clip, torch.minimum(frame, (self.clip_length[clip] - 2).clamp_min(0))
 
-    def entropy(self) -> float:
-        """Entropy of `probabilities` over that of the uniform share (1: uniform over frames)."""
+    def entropy(self) -> Tensor:
+        """Entropy of `probabilities` over that of the uniform share (1: uniform over frames), a
+        0-d tensor."""
         p, q = self.probabilities(), self.bin_size.double() / self.bin_size.sum()
-        h = lambda x: float(-(x[x > 0] * x[x > 0].log()).sum())  # noqa: E731
-        return h(p) / h(q) if self.num_bins > 1 else 1.0
+        h = lambda x: -torch.xlogy(x, x).sum()  # noqa: E731  (0 log 0 = 0)
+        if self.num_bins == 1:
+            return torch.ones((), dtype=p.dtype, device=self.device)
+        return h(p) / h(q)
