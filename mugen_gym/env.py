@@ -180,7 +180,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             self._dr_gen.manual_seed(_domain_seed(seed))
         ids = torch.arange(self.num_envs, device=self.device)
         self._reset_envs(ids, options)
-        self._push_history(self._draw_student_noise(), reset_ids=ids)
+        self._push_history(self._draw_student_noise(), reset_ids=ids, append=False)
         return self.observations()
 
     def step_tensors(self, actions: Tensor):
@@ -196,6 +196,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         targets = self.default_joint_pos + self.action_scale * actions
         ctrl = torch.zeros((self.num_envs, self.sim.nu), device=self.device)
         ctrl[:, self._actuator_ids] = targets
+        ref = self.reference_goal()  # m_{t+1}, the goal of this step's observations: s_{t+1} is measured on it
         blown = self.sim.step(ctrl).to(self.device)
         self._refresh_state()
 
@@ -203,7 +204,6 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.ref_frame += 1
         self._goal = None
         body, jpos, _ = self._robot_state()
-        ref = self._reference(self.ref_frame)
         err, terms, fell = self._measure(body, jpos, ref.body, ref.joint_pos, actions, self.last_action,
                                          self.cfg.reward, self._non_foot, self.cfg.termination_height,
                                          self.cfg.termination_margin)
@@ -238,17 +238,20 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             if len(seg_ids):
                 self._new_segment(seg_ids, align=True)
         noise = self._draw_student_noise()
-        self._push_history(noise)
-        observations = self.observations() if self.cfg.final_obs or not self.autoreset else None
-        if self.autoreset and len(done_ids):
-            # Gymnasium's SAME_STEP autoreset: the ended envs' last observation goes into the
-            # info, the returned one is their new episode's first
-            if self.cfg.final_obs:
-                info["final_obs"], info["_final_obs"] = observations, done
+        if not (self.autoreset and len(done_ids)):
+            self._push_history(noise)
+            return self.observations(), reward, terminated, truncated, info
+        # Gymnasium's SAME_STEP autoreset: the ended envs' last observation goes into the info
+        # (`final_obs`), the returned one is their new episode's first
+        if self.cfg.final_obs:
+            self._push_history(noise)
+            info["final_obs"], info["_final_obs"] = self.observations(), done
+            self._reset_envs(done_ids)
+            self._push_history(noise, reset_ids=done_ids, append=False)
+        else:  # the others' state is as it was: one frame of s_t serves both
             self._reset_envs(done_ids)
             self._push_history(noise, reset_ids=done_ids)
-            observations = None
-        return observations if observations is not None else self.observations(), reward, terminated, truncated, info
+        return self.observations(), reward, terminated, truncated, info
 
     def observations(self) -> dict[str, Tensor]:
         """Current teacher and student observations (N, dim) (history already holds s_t)."""
@@ -364,21 +367,19 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         return obs.student_frame_noise(self.randomizer.noise((self.num_envs, self.num_actions), self._gen,
                                                              self.device))
 
-    def _push_history(self, s_noise: Tensor, reset_ids: Tensor | None = None) -> None:
-        """Append s_t to the teacher and student histories (no `reset_ids`), or give the envs
+    def _push_history(self, s_noise: Tensor, reset_ids: Tensor | None = None, append: bool = True) -> None:
+        """Append s_t to the teacher and student histories (`append`), and give the envs
         `reset_ids`, just reset, their s_0 throughout."""
         body, jpos, jvel = self._robot_state()
         t_frame, s_frame = self._frames(body, jpos, jvel, self.default_joint_pos, s_noise)
-        if reset_ids is None:
-            self._teacher_hist = torch.cat([self._teacher_hist[:, 1:], t_frame.unsqueeze(1)], 1)
-            self._student_hist = torch.cat([self._student_hist[:, 1:], s_frame.unsqueeze(1)], 1)
-            self._student_noise_hist = torch.cat([self._student_noise_hist[:, 1:], s_noise.unsqueeze(1)], 1)
-            return
-        fill = lambda hist, frame: hist.index_put((reset_ids,), frame[reset_ids].unsqueeze(1).expand(  # noqa
-            -1, hist.shape[1], -1))
-        self._teacher_hist = fill(self._teacher_hist, t_frame)
-        self._student_hist = fill(self._student_hist, s_frame)
-        self._student_noise_hist = fill(self._student_noise_hist, s_noise)
+        hists = {"_teacher_hist": t_frame, "_student_hist": s_frame, "_student_noise_hist": s_noise}
+        for name, frame in hists.items():
+            hist = getattr(self, name)
+            if append:
+                hist = torch.cat([hist[:, 1:], frame.unsqueeze(1)], 1)
+            if reset_ids is not None:
+                hist = hist.index_put((reset_ids,), frame[reset_ids].unsqueeze(1).expand(-1, hist.shape[1], -1))
+            setattr(self, name, hist)
 
     def _accumulate(self, values: dict[str, Tensor], exclude: Tensor) -> None:
         for k, v in values.items():
