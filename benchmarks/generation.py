@@ -2,7 +2,8 @@
 code prior alone?
 
     python benchmarks/generation.py [--checkpoint PATH] [--num-envs 64] [--seconds 20] [--seed 0]
-                                    [--greedy] [--motion-dir DIR] [--no-randomization] [--json OUT]
+                                    [--greedy | --command VX,VY,YAW_RATE [--candidates 8]]
+                                    [--motion-dir DIR] [--no-randomization] [--json OUT]
 
 N envs start from frame 0 of the checkpoint's longest training clip (the only use of a
 reference: its goal part of the observation is ignored) and act by the code prior ->
@@ -12,6 +13,12 @@ the reference plays no part) or its simulation blew up; it is not reset. Per env
 fall or the end: distance (straight line in the ground plane between start and end, m), mean
 speed (path length / time, m/s), heading change (summed |yaw rate| dt, rad), distinct codes,
 and steps (changes of the lower foot). The last line is ``survival: X distance_m: Y``.
+
+``--command`` steers the generated motion (`LoadedPolicy.steer`: among the prior's
+``--candidates`` likeliest codes, the one whose world-model prediction best follows the
+command); the report adds, per env averaged over its time up, the root's forward and leftward
+speed in its heading frame and its yaw rate, and ``command_error``: the mean over envs of the
+distance between that average and the command (m/s and rad/s in one norm).
 """
 
 from __future__ import annotations
@@ -42,8 +49,9 @@ def run(args) -> dict:
     import torch
 
     from mugen_gym.env import MuGenG1TrackingVecEnv
+    from mugen_gym.kinematics import BodyState
     from mugen_gym.rotations import quat_to_yaw
-    from mugen_rl.checkpoints import load_policy
+    from mugen_rl.checkpoints import load_policy, root_velocity_command
     from mugen_rl.evaluation import eval_env_config
     from runners.eval import motion_sets
 
@@ -73,14 +81,22 @@ def run(args) -> dict:
             lower = (s["pos"][:, feet[0], 2] < s["pos"][:, feet[1], 2])
             foot_changes = torch.zeros(n, dtype=torch.long)
             seen_codes = torch.zeros(n, int(policy.num_codes), dtype=torch.bool)
+            command = torch.tensor(args.command or (0.0, 0.0, 0.0)).expand(n, 3)
+            achieved = torch.zeros(n, 3)  # sum over time up of (v_x, v_y, yaw rate)
             for _ in range(steps):
                 obs = env.observations()
-                action, k = policy.generate(obs["student"], deterministic=args.greedy)
+                if args.command:
+                    body = BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"])
+                    action, k = policy.steer(obs["student"], body, command, args.candidates)
+                else:
+                    action, k = policy.generate(obs["student"], deterministic=args.greedy)
                 seen_codes[torch.arange(n)[alive], k[alive]] = True
                 _, _, _, _, info = env.step_tensors(action)
                 s = env.sim_state()
                 down = (s["pos"][:, non_foot, 2] < cfg.termination_height).any(-1) | info["sim_reset"]
                 alive &= ~down
+                achieved += torch.where(alive[:, None], root_velocity_command(
+                    BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"])), torch.zeros(n, 3))
                 xy, yaw = s["pos"][:, 0, :2], quat_to_yaw(s["quat"][:, 0])
                 path += torch.where(alive, (xy - last_xy).norm(dim=-1), torch.zeros(n))
                 turn = torch.remainder(yaw - last_yaw + math.pi, 2 * math.pi) - math.pi
@@ -98,6 +114,12 @@ def run(args) -> dict:
     report.update({"checkpoint": os.path.abspath(args.checkpoint), "start_clip": clip, "seed": args.seed,
                    "greedy": args.greedy, "randomization": not args.no_randomization,
                    "distinct_codes": int(seen_codes.any(0).sum())})
+    if args.command:
+        mean = achieved / alive_steps.clamp_min(1)[:, None]
+        report.update({"command": list(args.command), "candidates": args.candidates,
+                       "achieved_vx_mps": float(mean[:, 0].mean()), "achieved_vy_mps": float(mean[:, 1].mean()),
+                       "achieved_yaw_rate": float(mean[:, 2].mean()),
+                       "command_error": float((mean - command).norm(dim=-1).mean())})
     return report
 
 
@@ -109,6 +131,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--greedy", action="store_true", help="the prior's most likely code instead of a sample")
+    from runners.common import parse_command
+
+    p.add_argument("--command", type=parse_command, metavar="VX,VY,YAW_RATE",
+                   help="steer: heading-frame forward / leftward speed (m/s) and yaw rate (rad/s)")
+    p.add_argument("--candidates", type=int, default=8,
+                   help="with --command: the prior's likeliest codes to choose from")
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 checkpoints: the start clip)")
     p.add_argument("--no-randomization", action="store_true")
     p.add_argument("--json", help="write the report as JSON")
@@ -117,8 +145,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.num_envs < 1 or not args.seconds > 0:
-        raise SystemExit("generation.py: error: --num-envs and --seconds must be positive")
+    if args.num_envs < 1 or not args.seconds > 0 or args.candidates < 1:
+        raise SystemExit("generation.py: error: --num-envs, --seconds and --candidates must be positive")
+    if args.command and args.greedy:
+        raise SystemExit("generation.py: error: --greedy and --command exclude each other (--command picks the code)")
     if not os.path.isfile(args.checkpoint):
         raise SystemExit(f"generation.py: error: checkpoint not found: {args.checkpoint}")
     r = run(args)
@@ -127,6 +157,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"generation: time up {r['time_up']:.3f}, mean speed {r['mean_speed_mps']:.2f} m/s, heading change "
           f"{r['heading_change_rad']:.2f} rad, steps {r['steps_per_env']:.1f}, codes per env "
           f"{r['codes_per_env']:.1f} ({r['distinct_codes']} distinct over all envs)")
+    if args.command:
+        print(f"generation: command {r['command']}, achieved ({r['achieved_vx_mps']:.2f} m/s, "
+              f"{r['achieved_vy_mps']:.2f} m/s, {r['achieved_yaw_rate']:.2f} rad/s), "
+              f"command error {r['command_error']:.3f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(r, f, indent=2)

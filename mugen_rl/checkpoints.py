@@ -17,6 +17,7 @@ from torch import Tensor
 
 from mugen_gym.observation_layout import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM, ObservationLayout
 from mugen_gym.robot import JOINT_NAMES
+from mugen_gym.rotations import quat_rotate_inv
 from mugen_rl.config import FORMAT_VERSION
 
 CHECKPOINT_FORMAT = f"mugen-checkpoint-{FORMAT_VERSION}"
@@ -69,6 +70,13 @@ def check_checkpoint(ckpt, path: str) -> dict:
 
 
 #: curves.png panels of a MuGen run: (title, history keys, log scale)
+
+
+def root_velocity_command(state) -> Tensor:
+    """(..., 3) what a velocity command sets, of body states (..., B): the root's forward and
+    leftward speed in its heading frame (m/s) and its yaw rate (rad/s)."""
+    v = quat_rotate_inv(state.heading(), state.lin_vel[..., 0, :])
+    return torch.stack([v[..., 0], v[..., 1], state.ang_vel[..., 0, 2]], dim=-1)
 
 
 # ---------------------------------------------------------------------- policies
@@ -129,13 +137,37 @@ class LoadedPolicy:
     def generate(self, student_obs: Tensor, deterministic: bool = False) -> tuple[Tensor, Tensor]:
         """Reference-free actions: k ~ prior(k | proprioception), zq = codebook[k], student
         decoder; the goal part of the observation is ignored. Returns (actions, k)."""
-        if self.prior is None or self.codebook is None:
-            raise CheckpointError(f"{self.path}: reference-free generation needs a VQ checkpoint with a code "
-                                  f"prior (this one has bottleneck {self.bottleneck!r})")
-        state = student_obs[..., :self.alg.student_dims[0]]
+        state = self._generation_state(student_obs)
         k = self.prior.sample(state, deterministic=deterministic)
         mean, _ = self.alg.student_average.decode(state, self.codebook.lookup(k))
         return mean, k
+
+    @torch.no_grad()
+    def steer(self, student_obs: Tensor, body_state, command: Tensor, candidates: int = 8) -> tuple[Tensor, Tensor]:
+        """Reference-free actions that follow a velocity command (N, 3): forward and leftward
+        root speed in the heading frame (m/s) and yaw rate (rad/s). Among the prior's
+        `candidates` most likely codes for each env, the one whose decoded action the world
+        model predicts to bring the root's next (v_x, v_y, yaw rate) closest to the command
+        (Euclidean; one step of W from the simulator's `body_state`, a
+        `mugen_gym.kinematics.BodyState` (N, B)). Beyond the paper, which generates without a
+        command. Returns (actions, k)."""
+        state = self._generation_state(student_obs)
+        n, k = state.shape[0], min(candidates, self.num_codes)
+        codes = self.prior(state).topk(k, dim=-1).indices  # (N, K)
+        mean, _ = self.alg.student_average.decode(state.unsqueeze(1).expand(-1, k, -1), self.codebook.lookup(codes))
+        flat = body_state.map(lambda x: x.unsqueeze(1).expand(-1, k, *x.shape[1:]).flatten(0, 1))
+        predicted = root_velocity_command(self.alg.world_model(flat, mean.flatten(0, 1))).unflatten(0, (n, k))
+        best = (predicted - command.unsqueeze(1)).norm(dim=-1).argmin(-1)
+        rows = torch.arange(n, device=best.device)
+        return mean[rows, best], codes[rows, best]
+
+    def _generation_state(self, student_obs: Tensor) -> Tensor:
+        """The proprioceptive part of student observations, or a `CheckpointError` for a
+        checkpoint without a code prior."""
+        if self.prior is None or self.codebook is None:
+            raise CheckpointError(f"{self.path}: reference-free generation needs a VQ checkpoint with a code "
+                                  f"prior (this one has bottleneck {self.bottleneck!r})")
+        return student_obs[..., :self.alg.student_dims[0]]
 
     def env_config(self, **overrides):
         """The checkpoint's `EnvConfig` (histories, control rate, ...), with overrides."""
@@ -195,6 +227,9 @@ class RslRlLoadedPolicy:
     def generate(self, student_obs: Tensor, deterministic: bool = False):
         raise CheckpointError(f"{self.path}: reference-free generation needs a VQ checkpoint with a code prior "
                               f"(algo mugen); this one is algo 'ppo'")
+
+    def steer(self, student_obs: Tensor, body_state, command: Tensor, candidates: int = 8):
+        return self.generate(student_obs)  # the same error
 
     env_config = LoadedPolicy.env_config
 

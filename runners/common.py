@@ -8,6 +8,8 @@ mujoco, so ``mugen-deploy`` can use it on a robot computer.
 
 from __future__ import annotations
 
+import argparse
+import math
 import sys
 from collections.abc import Callable
 
@@ -92,6 +94,18 @@ def code_walk(codes: list[int], limit: int = 40) -> str:
     if len(runs) > limit:
         text += f" -> ... ({len(runs) - limit} more runs)"
     return f"{len(runs)} runs over {len(codes)} steps, {len({c for c, _ in runs})} distinct codes: {text}"
+
+
+def parse_command(text: str) -> tuple[float, float, float]:
+    """``"vx,vy,yaw_rate"`` -> three floats, or an argparse error naming what was expected."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected VX,VY,YAW_RATE (three finite numbers: m/s, m/s, rad/s), "
+                                         f"got {text!r}")
+    return values
 
 
 def task_clip(task_name: str, clip: str, motion_dir: str | None = None):

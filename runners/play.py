@@ -2,7 +2,8 @@
 
     mugen-play --checkpoint PATH [--task T | --motion FILE] [--clip NAME]
                [--role student|teacher] [--video out.mp4] [--frames N] [--viewer]
-               [--generate [--greedy]] [--seed S] [--motion-dir DIR] [--no-randomization]
+               [--generate [--greedy | --command VX,VY,YAW_RATE]] [--seed S] [--motion-dir DIR]
+               [--no-randomization]
 
 One env (evaluation settings: the clip from frame 0, no reset noise, Tab. domain
 randomization) tracks the clip; it starts again at frame 0 when it falls or the clip
@@ -12,7 +13,9 @@ of the reference and a follow camera (``MUJOCO_GL=egl`` on a headless machine);
 reference-free policy of the paper's Sec. "Generation Ability": the checkpoint's code
 prior samples a code from the student's proprioception (``--greedy``: its most likely
 code), the codebook gives the latent, the student's decoder the action; no ghost, and
-the codes it walks through are printed. User errors: one line, exit 2.
+the codes it walks through are printed. ``--command`` steers it (beyond the paper): each
+step, among the prior's likeliest codes, the one whose world-model prediction best follows
+the heading-frame velocity command (`LoadedPolicy.steer`). User errors: one line, exit 2.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import os
 import sys
 import time
 
-from runners.common import UserError, check_writable, code_walk, run_cli, task_clip
+from runners.common import UserError, check_writable, code_walk, parse_command, run_cli, task_clip
 
 PROG = "mugen-play"
 
@@ -40,6 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer", action="store_true", help="MuJoCo's interactive viewer, real time (needs a display)")
     p.add_argument("--generate", action="store_true", help="reference-free: code prior -> codebook -> student decoder")
     p.add_argument("--greedy", action="store_true", help="with --generate: the prior's most likely code")
+    p.add_argument("--command", type=parse_command, metavar="VX,VY,YAW_RATE",
+                   help="with --generate: steer to this heading-frame speed (m/s, m/s) and yaw rate (rad/s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
     p.add_argument("--no-randomization", action="store_true", help="no domain randomization")
@@ -86,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from mugen_gym.env import MuGenG1TrackingVecEnv
+    from mugen_gym.kinematics import BodyState
     from mugen_gym.render import render_env
     from mugen_rl.checkpoints import load_policy
     from mugen_rl.evaluation import eval_env_config
@@ -100,6 +106,10 @@ def run(args: argparse.Namespace) -> int:
     if args.viewer and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
                                                                   or os.environ.get("WAYLAND_DISPLAY")):
         raise UserError("--viewer needs a display (DISPLAY is not set); use --video out.mp4 to record offscreen")
+    if args.command and not args.generate:
+        raise UserError("--command steers reference-free generation: add --generate")
+    if args.command and args.greedy:
+        raise UserError("--greedy and --command exclude each other (--command picks the code)")
     policy = load_policy(args.checkpoint, args.role)
     if args.generate:
         if args.role != "student":
@@ -116,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
                                 render_mode="human" if args.viewer else "rgb_array")
     video = None if args.viewer else (args.video or "play.mp4")
     writer, codes, restarts = None, [], 0
+    command = torch.tensor([args.command]) if args.command else None
     try:
         with torch.inference_mode():
             env.reset(seed=args.seed, options={"clip": clip})
@@ -127,12 +138,17 @@ def run(args: argparse.Namespace) -> int:
             if video:
                 writer = _video_writer(video)
                 writer.append_data(first)
-            mode = "generating (code prior)" if args.generate else f"tracking {clip}"
+            mode = f"tracking {clip}" if not args.generate else \
+                f"steering to {args.command}" if args.command else "generating (code prior)"
             with progress(PROG, frames, "frames") as advance:
                 t0 = time.perf_counter()
                 for i in range(frames):
                     obs = env.observations()
-                    if args.generate:
+                    if args.command:
+                        s = env.sim_state()
+                        body = BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"])
+                        action, k = policy.steer(obs["student"], body, command)
+                    elif args.generate:
                         action, k = policy.generate(obs["student"], deterministic=args.greedy)
                     else:
                         action, k = policy.act(obs)

@@ -330,6 +330,63 @@ def test_generation_benchmark_report(ckpt, capsys, tmp_path):
     assert 0.0 <= report["survival"] <= report["time_up"] <= 1.0
 
 
+def test_root_velocity_command_by_hand():
+    from mugen_gym.kinematics import BodyState
+    from mugen_rl.checkpoints import root_velocity_command
+
+    # root yawed +90 deg (facing world +y), moving along world +y at 1 m/s and -x at 0.2, turning at 0.3 rad/s
+    quat = torch.zeros(1, 2, 4)
+    quat[..., 0], quat[..., 3] = math.cos(math.pi / 4), math.sin(math.pi / 4)
+    lin_vel = torch.tensor([[[-0.2, 1.0, 0.0], [5.0, 5.0, 5.0]]])
+    ang_vel = torch.tensor([[[0.0, 0.0, 0.3], [1.0, 1.0, 1.0]]])
+    command = root_velocity_command(BodyState(torch.zeros(1, 2, 3), quat, lin_vel, ang_vel))
+    torch.testing.assert_close(command, torch.tensor([[1.0, 0.2, 0.3]]))
+
+
+def test_steer_takes_the_likely_code_the_world_model_says_follows_the_command(ckpt, make_env):
+    from mugen_gym.kinematics import BodyState
+
+    policy = load_policy(str(ckpt))
+    env = make_env().unwrapped
+    obs, s = env.observations(), env.sim_state()
+    body = BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"])
+
+    def world_model(state, action):  # a stand-in W: the root moves along the world x at a_0 m/s
+        lin_vel = torch.zeros_like(state.lin_vel)
+        lin_vel[..., 0, 0] = action[..., 0]
+        return BodyState(state.pos, torch.zeros_like(state.quat).index_fill(-1, torch.tensor(0), 1.0), lin_vel,
+                         torch.zeros_like(state.ang_vel))
+
+    policy.alg.world_model = world_model
+    state = obs["student"][:, :policy.alg.student_dims[0]]
+    top = policy.prior(state).topk(3, dim=-1).indices
+    first = policy.alg.student_average.decode(state, policy.codebook.lookup(top[:, 0]))[0][:, 0]
+    # by hand: the command asks for the first candidate's a_0, then for more than any: the largest a_0 wins
+    for c in (first, torch.full_like(first, 1e3)):
+        actions, codes = policy.steer(obs["student"], body, torch.stack([c, 0 * c, 0 * c], -1), candidates=3)
+        a0 = torch.stack([policy.alg.student_average.decode(state, policy.codebook.lookup(top[:, j]))[0][:, 0]
+                          for j in range(3)], -1)
+        best = (a0 - c[:, None]).abs().argmin(-1)
+        assert torch.equal(codes, top[torch.arange(len(codes)), best])
+        assert torch.equal(actions[:, 0], a0[torch.arange(len(codes)), best])
+
+
+def test_generation_benchmark_steers_and_reports_the_command_error(ckpt, capsys, tmp_path):
+    generation = benchmark_module("generation")
+    out = tmp_path / "steer.json"
+    assert generation.main(["--checkpoint", str(ckpt), "--num-envs", "2", "--seconds", "0.2", "--command",
+                            "0.5,0,0.1", "--candidates", "4", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "command [0.5, 0.0, 0.1], achieved (" in text
+    r = json.loads(out.read_text())
+    achieved = torch.tensor([r["achieved_vx_mps"], r["achieved_vy_mps"], r["achieved_yaw_rate"]])
+    assert r["command_error"] >= float((achieved - torch.tensor([0.5, 0.0, 0.1])).norm()) - 1e-6  # Jensen
+    for bad in ("0.5,0", "a,b,c", "0.5,0,nan"):
+        with pytest.raises(SystemExit):
+            generation.build_parser().parse_args(["--command", bad])
+    assert "VX,VY,YAW_RATE" in capsys.readouterr().err
+
+
 # ---------------------------------------------------------------------- benchmarks/student_diagnosis.py
 def test_protocol_without_sensor_noise(ckpt):
     from mugen_gym.randomization import SENSOR_NOISE_TERMS

@@ -31,6 +31,20 @@ def test_generate_walks_through_codes(root, gl, tmp_path, capsys):
     assert "over 4 steps" in line
 
 
+def test_generate_steers_to_a_command(root, gl, tmp_path, capsys, monkeypatch):
+    from mugen_rl.checkpoints import LoadedPolicy
+
+    commands = []
+    steer = LoadedPolicy.steer
+    monkeypatch.setattr(LoadedPolicy, "steer", lambda self, obs, body, command, *a: commands.append(
+        (body.pos.shape, command.tolist())) or steer(self, obs, body, command, *a))
+    assert play_main(["--checkpoint", str(tiny_checkpoint(root)), "--generate", "--command", "0.5,0,-0.2",
+                      "--frames", "3", "--video", str(tmp_path / "steer.mp4")]) == 0
+    assert [shape for shape, _ in commands] == [(1, 24, 3)] * 3  # every step, the sim's body states
+    assert all(c[0] == pytest.approx([0.5, 0.0, -0.2]) for _, c in commands)
+    assert "over 3 steps" in capsys.readouterr().out
+
+
 def test_play_errors(root, tmp_path, capsys, monkeypatch):
     def user_error(argv, match):
         assert play_main(argv) == 2
@@ -40,6 +54,9 @@ def test_play_errors(root, tmp_path, capsys, monkeypatch):
     user_error(["--checkpoint", str(tmp_path / "none.pt")], "checkpoint not found")
     user_error(["--checkpoint", str(tiny_checkpoint(root, "mlp", 0)), "--generate"], "needs a VQ checkpoint")
     user_error(["--checkpoint", str(tiny_checkpoint(root)), "--clip", "moonwalk"], "no clip 'moonwalk'")
+    user_error(["--checkpoint", str(tiny_checkpoint(root)), "--command", "0.5,0,0"], "add --generate")
+    user_error(["--checkpoint", str(tiny_checkpoint(root)), "--generate", "--greedy", "--command", "0.5,0,0"],
+               "exclude each other")
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setattr("sys.platform", "linux")
