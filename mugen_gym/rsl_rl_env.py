@@ -6,7 +6,8 @@ config maps them, e.g. ``obs_groups = {"actor": ["student"], "critic": ["teacher
 ended) holds the ended envs' last observations before their reset, as rsl-rl 6's off-policy
 algorithms need (rows of the other envs are their current observations), and
 ``extras["log"]`` carries the env's episode scalars (survival, MJRE, MVE, reward terms,
-termination causes, simulator resets), which rsl-rl's logger averages per iteration. A pure
+termination causes, simulator resets) as 0-d tensors on the env's device, which rsl-rl's
+logger (and MuGen's) averages per iteration, reading them back once. A pure
 adapter: MuGen's trainer reaches the simulator's state through ``unwrapped``.
 """
 
