@@ -18,7 +18,8 @@ and steps (changes of the lower foot). The last line is ``survival: X distance_m
 ``--candidates`` likeliest codes, the one whose world-model prediction best follows the
 command); the report adds, per env averaged over its time up, the root's forward and leftward
 speed in its heading frame and its yaw rate, and ``command_error``: the mean over envs of the
-distance between that average and the command (m/s and rad/s in one norm).
+distance between that average and the command (m/s and rad/s in one norm); envs down at their
+first step are left out of both (``envs_up`` counts the others).
 """
 
 from __future__ import annotations
@@ -115,11 +116,12 @@ def run(args) -> dict:
                    "greedy": args.greedy, "randomization": not args.no_randomization,
                    "distinct_codes": int(seen_codes.any(0).sum())})
     if args.command:
-        mean = achieved / alive_steps.clamp_min(1)[:, None]
-        report.update({"command": list(args.command), "candidates": args.candidates,
+        up = alive_steps > 0  # an env down at its first step has no velocity to report
+        mean = (achieved / alive_steps.clamp_min(1)[:, None])[up]
+        error = (mean - command[up]).norm(dim=-1)
+        report.update({"command": list(args.command), "candidates": args.candidates, "envs_up": int(up.sum()),
                        "achieved_vx_mps": float(mean[:, 0].mean()), "achieved_vy_mps": float(mean[:, 1].mean()),
-                       "achieved_yaw_rate": float(mean[:, 2].mean()),
-                       "command_error": float((mean - command).norm(dim=-1).mean())})
+                       "achieved_yaw_rate": float(mean[:, 2].mean()), "command_error": float(error.mean())})
     return report
 
 

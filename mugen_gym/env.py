@@ -120,6 +120,11 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._teacher_hist = torch.zeros(n, self.cfg.teacher_history + 1, TEACHER_FRAME_DIM, device=dev)
         self._student_hist = torch.zeros(n, self.cfg.student_history + 1, STUDENT_FRAME_DIM, device=dev)
         self._student_noise_hist = torch.zeros_like(self._student_hist)  # the sensor noise in it
+        rn = self.cfg.reset_noise
+        self._reset_scales = (torch.tensor([rn.pos_xy, rn.pos_xy, rn.pos_z], device=dev),
+                              torch.tensor([rn.roll_pitch, rn.roll_pitch, rn.yaw], device=dev))
+        self._joint_limits = (torch.as_tensor(self.robot.joint_lower, dtype=torch.float32, device=dev),
+                              torch.as_tensor(self.robot.joint_upper, dtype=torch.float32, device=dev))
         self._gen = torch.Generator(device=dev)
         self._dr_gen = torch.Generator(device=dev)  # Tab. domain's per-episode draws, a stream of their own
         self._dr_gen.manual_seed(_domain_seed(self._gen.initial_seed()))
@@ -315,7 +320,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
                                                                                  length - 1)
         self.segment_end[ids] = seg
         if not align:
-            self.align_quat[ids] = torch.tensor([1.0, 0, 0, 0], device=self.device)
+            self.align_quat[ids] = 0.0
+            self.align_quat[ids, 0] = 1.0
             self.align_offset[ids] = 0.0
             return
         ref0 = lib.frames(lib.global_index(clip, start)).body
@@ -343,12 +349,11 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         ref = self._reference(self.ref_frame[ids], ids)
         rn = self.cfg.reset_noise
         u = lambda *shape: (torch.rand(*shape, generator=self._gen, device=self.device) * 2 - 1) * rn.scale  # noqa
-        root_pos = ref.body.pos[:, 0] + u(n, 3) * torch.tensor([rn.pos_xy, rn.pos_xy, rn.pos_z], device=self.device)
-        rot = axis_angle_to_quat(u(n, 3) * torch.tensor([rn.roll_pitch, rn.roll_pitch, rn.yaw], device=self.device))
+        pos_scale, rot_scale = self._reset_scales  # on the device since __init__: no copy per reset
+        root_pos = ref.body.pos[:, 0] + u(n, 3) * pos_scale
+        rot = axis_angle_to_quat(u(n, 3) * rot_scale)
         root_quat = quat_mul(rot, ref.body.quat[:, 0])
-        jpos = torch.clamp(ref.joint_pos + u(n, self.num_actions) * rn.joints,
-                           torch.as_tensor(self.robot.joint_lower, dtype=torch.float32, device=self.device),
-                           torch.as_tensor(self.robot.joint_upper, dtype=torch.float32, device=self.device))
+        jpos = torch.clamp(ref.joint_pos + u(n, self.num_actions) * rn.joints, *self._joint_limits)
         qpos = self._default_qpos.repeat(n, 1)
         qvel = torch.zeros((n, self.sim.nv), device=self.device)
         qpos[:, 0:3], qpos[:, 3:7] = root_pos, root_quat

@@ -56,7 +56,8 @@ def teacher_goal(reference: BodyState, robot: BodyState) -> Tensor:
 
 
 def projected_gravity(root_quat: Tensor) -> Tensor:
-    g = torch.tensor(_GRAVITY, dtype=root_quat.dtype, device=root_quat.device).expand(*root_quat.shape[:-1], 3)
+    g = torch.zeros_like(root_quat[..., :3])  # made on the device: no host-to-device copy per step
+    g[..., 2] = _GRAVITY[2]
     return quat_rotate_inv(root_quat, g)
 
 

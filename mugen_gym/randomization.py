@@ -24,10 +24,12 @@ class Range:
     enabled: bool = True
 
     def sample(self, generator: torch.Generator, n: int, neutral: float) -> Tensor:
-        """`n` uniform draws on the generator's device (`neutral` for all when off)."""
+        """`n` uniform float64 draws on the generator's device (`neutral` for all when off):
+        float64 as MuJoCo's model fields, so that a term that is off leaves them exact."""
+        kw = {"dtype": torch.float64, "device": generator.device}
         if not self.enabled:
-            return torch.full((n,), neutral, device=generator.device)
-        return torch.rand(n, generator=generator, device=generator.device) * (self.high - self.low) + self.low
+            return torch.full((n,), neutral, **kw)
+        return torch.rand(n, generator=generator, **kw) * (self.high - self.low) + self.low
 
 
 @dataclass
@@ -75,12 +77,13 @@ class DomainRandomizer:
         self.base_mass = float(base_model.body_mass[self.torso_id])
         self.num_geoms = base_model.ngeom
         self.act_ids = torch.as_tensor(robot.actuator_ids, device=device)
-        t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
+        t = lambda a: torch.as_tensor(a, dtype=torch.float64, device=device)  # noqa: E731
         self.kp = t(base_model.actuator_gainprm[robot.actuator_ids, 0])
         self.kd = -t(base_model.actuator_biasprm[robot.actuator_ids, 2])
         #: current per-env parameters (tensors on the env's device), for logging and tests
-        self.params = {k: torch.ones(num_envs, device=device) for k in ("friction", "kp_scale", "kd_scale")}
-        self.params["torso_payload"] = torch.zeros(num_envs, device=device)
+        f64 = {"dtype": torch.float64, "device": device}
+        self.params = {k: torch.ones(num_envs, **f64) for k in ("friction", "kp_scale", "kd_scale")}
+        self.params["torso_payload"] = torch.zeros(num_envs, **f64)
 
     def randomize(self, sim, env_ids: Tensor, generator: torch.Generator) -> None:
         """Draw new physical parameters for `env_ids` (at their episode start) on the

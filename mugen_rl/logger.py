@@ -156,12 +156,14 @@ class EpisodeLogger:
                 out.setdefault(k if "/" in k else f"Episode/{k}", []).append(
                     torch.as_tensor(v, dtype=torch.float32, device=self.device))
         self.ep_extras.clear()
-        scalars = {k: float(torch.stack(v).mean()) for k, v in out.items()}
+        means = torch.stack([torch.stack(v).mean() for v in out.values()]).tolist() if out else []
+        scalars = dict(zip(out, means))  # one read-back for all keys
         if self._ended:
             dones, rewards, lengths = (torch.stack(x) for x in zip(*self._ended))
             self._ended.clear()
-            self.rewbuffer.extend(rewards[dones].tolist())  # in step order, as they ended
-            self.lenbuffer.extend(lengths[dones].tolist())
+            last = self.rewbuffer.maxlen  # in step order, as they ended; only the newest are kept
+            self.rewbuffer.extend(rewards[dones][-last:].tolist())
+            self.lenbuffer.extend(lengths[dones][-last:].tolist())
         if self.rewbuffer:
             scalars["Training/mean_reward"] = statistics.mean(self.rewbuffer)
             scalars["Training/mean_episode_length"] = statistics.mean(self.lenbuffer)

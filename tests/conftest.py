@@ -177,6 +177,7 @@ def rollout_step_reads(env, monkeypatch, p_teacher: float = 0.5, exempt: tuple[s
     r = MuGenRunner(env, tiny_train_config())
     r.on_iteration = lambda summary: None
     r.collect(4, p_teacher)
+    r.logger.episode_scalars()
     reads = count_host_reads(monkeypatch, exempt)
     found = {}
     for steps in (2, 6):
@@ -184,8 +185,8 @@ def rollout_step_reads(env, monkeypatch, p_teacher: float = 0.5, exempt: tuple[s
         r.collect(steps, p_teacher)
         found[steps] = reads["n"]
     monkeypatch.undo()
-    ended = sum(int(d.sum()) for d, _, _ in r.logger._ended)
-    assert ended > 0 and "Episode/length" in r.logger.episode_scalars()  # the steps counted resets
+    ended = [int(d.sum()) for d, _, _ in r.logger._ended[-4:]]  # the 4 steps the difference counts
+    assert sum(ended) > 0, ended  # ... had resets
     return (found[6] - found[2]) / 4
 
 

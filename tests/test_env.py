@@ -140,6 +140,8 @@ def test_domain_randomization_follows_the_paper_ranges(tiny_library):
     off = MuGenG1TrackingVecEnv(4, motion_lib=tiny_library, cfg=quiet_cfg())
     off.reset(seed=0)
     assert (off.randomizer.params["kp_scale"] == 1).all()
+    for field in ("body_mass", "actuator_gainprm", "actuator_biasprm", "geom_friction"):  # exactly the base model
+        assert np.array_equal(off.sim.model_field(field, 2), getattr(off.sim.base_model, field)), field
     off.close()
 
 

@@ -191,8 +191,11 @@ def test_a_rollout_step_reads_back_only_the_env_ids_to_restart(make_env, monkeyp
     rewards, terminations, resets, domain randomization and adaptive sampling, buffer, episode
     logging) reads back two index sets, the envs whose segment ran out and the envs that
     ended (``nonzero``, as mjlab's command resampling and resets do); the logging's values
-    stay on the device until the iteration's summary. Not counted: the CPU backend
+    stay on the device until the iteration's summary. What this sees: Python-level reads
+    (a CUDA run would check the C++ ones with ``torch.cuda.set_sync_debug_mode``; none is
+    known: the code avoids ``bincount`` and per-step constant copies). Not counted: the CPU backend
     (`mugen_gym/sim.py`), whose state and models are MuJoCo's host arrays by nature; the Warp
     backend is counted whole (`tests/test_warp.py`)."""
-    env = make_env(num_envs=8, segment_length=2, max_episode_length=3)
+    env = make_env(num_envs=8, segment_length=2, max_episode_length=3, adaptive_sampling={"enabled": True})
+    assert env.unwrapped.sampler is not None
     assert rollout_step_reads(env, monkeypatch, p_teacher, exempt=("mugen_gym/sim.py",)) == 2

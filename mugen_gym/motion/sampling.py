@@ -85,8 +85,8 @@ class AdaptiveSampler:
     def record(self, clip: Tensor, frame: Tensor, fell: Tensor) -> None:
         """One control step: count the envs that fell (bool (N,)) at their (clip, frame), then
         update the moving averages of every bin."""
-        falls = torch.bincount(self.bin_of(clip, frame), weights=fell.to(self.failures.dtype),
-                               minlength=self.num_bins)  # weights, not a mask: no dynamic shape
+        # index_add_, not a mask or bincount (which reads its input's range back to the host)
+        falls = torch.zeros_like(self.failures).index_add_(0, self.bin_of(clip, frame), fell.to(self.failures.dtype))
         a = self.cfg.alpha
         self.failures = a * falls + (1 - a) * self.failures
 
@@ -101,7 +101,8 @@ class AdaptiveSampler:
             w = w + (c.decay ** k) * torch.where(same_clip, self.failures[ahead], torch.zeros_like(w))
         uniform = self.bin_size.to(w.dtype) / self.bin_size.sum()
         total = w.sum()
-        mixed = (1 - c.uniform_ratio) * w / total.clamp_min(1e-300) + c.uniform_ratio * uniform
+        mixed = (1 - c.uniform_ratio) * w / torch.where(total > 0, total, torch.ones_like(total)) \
+            + c.uniform_ratio * uniform
         return torch.where(total > 0, mixed, uniform)  # no falls yet: uniform
 
     def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
