@@ -16,11 +16,17 @@ Structure": encoder -> code -> decoder):
 | ``teacher`` | teacher encoder | teacher decoder, privileged state |
 | ``student_decoder_teacher_code`` | teacher encoder | student decoder, proprioception |
 | ``teacher_decoder_student_code`` | student encoder | teacher decoder, privileged state |
+| ``teacher_drift_free`` | teacher encoder, goal without drift | teacher decoder, privileged state |
 
 If the teacher's decoder on the student's codes does as well as the teacher, the student picks
 its codes well and its decoder is what fails; if the student's decoder on the teacher's codes
-fails as the student does, the same. The student is its Polyak average, as deployed. Prints one
-line per variant (set SR, mean fraction of a clip an env stays up, per-clip SR).
+fails as the student does, the same. ``teacher_drift_free`` gives the teacher its goal as if the
+robot had not drifted: the reference moved in the plane onto the robot's root and turned to the
+robot's heading (`drift_free_goal`), so it sees what the student can know of the reference
+(pose, velocities, height) and not where the reference is; if it does as well as the teacher,
+the teacher does not rely on the drift the student cannot see. The student is its Polyak
+average, as deployed. Prints one line per variant (set SR, mean fraction of a clip an env stays
+up, per-clip SR).
 """
 
 from __future__ import annotations
@@ -29,7 +35,29 @@ import argparse
 import os
 import sys
 
-VARIANTS = ("student", "teacher", "student_decoder_teacher_code", "teacher_decoder_student_code")
+import torch
+
+VARIANTS = ("student", "teacher", "student_decoder_teacher_code", "teacher_decoder_student_code",
+            "teacher_drift_free")
+
+
+def drift_free_goal(goal):
+    """A teacher goal (..., TEACHER_FRAME_DIM; the reference in the robot's root heading frame,
+    relative to the robot's root, `mugen_gym.observations.teacher_goal`) with the reference's
+    root moved onto the robot's in the plane and its heading turned onto the robot's: the
+    reference as seen from its own root heading frame, at the robot's root height."""
+    from mugen_gym.kinematics import BodyState
+    from mugen_gym.observation_layout import NUM_BODIES
+    from mugen_gym.observations import heading_frame_features
+    from mugen_gym.rotations import rot6d_to_quat
+
+    n = NUM_BODIES
+    pos, rot6d, lin_vel, ang_vel = goal[..., :-1].unflatten(-1, (n, 15)).split([3, 6, 3, 3], dim=-1)
+    ref = BodyState(pos, rot6d_to_quat(rot6d), lin_vel, ang_vel)
+    origin = pos[..., 0, :].clone()
+    origin[..., 2] = 0.0  # keep the height of the reference above the robot's root
+    feats = heading_frame_features(ref, origin, ref.heading())
+    return torch.cat([feats[..., :-1], goal[..., -1:]], dim=-1)  # the reference root's height above ground
 
 
 class Recombined:
@@ -50,16 +78,16 @@ class Recombined:
         return getattr(self.base, name)
 
     def act(self, obs):
-        import torch
-
         with torch.no_grad():
             s_state, s_goal = self.split_student(obs["student"])
             t_state, t_goal = self.split_teacher(obs["teacher"])
             if self.variant in ("student", "teacher_decoder_student_code"):
                 code = self.student(s_state, s_goal)
+            elif self.variant == "teacher_drift_free":
+                code = self.teacher(t_state, drift_free_goal(t_goal))
             else:
                 code = self.teacher(t_state, t_goal)
-            if self.variant in ("student", "teacher"):
+            if self.variant in ("student", "teacher", "teacher_drift_free"):
                 return code.mean, code.indices
             if self.variant == "student_decoder_teacher_code":
                 return self.student.decode(s_state, code.zq)[0], code.indices

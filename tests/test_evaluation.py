@@ -417,6 +417,10 @@ def test_student_diagnosis_variants(ckpt, capsys, tmp_path):
     assert torch.equal(act["teacher_decoder_student_code"],
                        alg.teacher.decode(alg.split_teacher(obs["teacher"])[0], s_out.zq)[0])
     assert not torch.equal(act["student_decoder_teacher_code"], act["student"])
+    t_state, t_goal = alg.split_teacher(obs["teacher"])
+    assert torch.equal(act["teacher_drift_free"], alg.teacher(t_state, sd.drift_free_goal(t_goal)).mean)
+    # the protocol starts each env on its reference: no drift yet, only the next frame's step (< 5 cm)
+    assert torch.allclose(sd.drift_free_goal(t_goal), t_goal, atol=0.05)
     # the student and teacher variants are the deployed policies: the protocol's numbers exactly
     out = tmp_path / "diag.json"
     assert sd.main([str(ckpt), "--num-envs", "2", "--max-frames", "20", "--variants", "student", "teacher",
@@ -430,3 +434,39 @@ def test_student_diagnosis_variants(ckpt, capsys, tmp_path):
     assert capsys.readouterr().out.splitlines()[0].startswith("student: SR ")
     with pytest.raises(SystemExit, match="unknown variant"):
         sd.Recombined(student, "oracle")
+
+
+def test_drift_free_goal_hides_where_the_reference_is():
+    from mugen_gym.kinematics import BodyState
+    from mugen_gym.observations import teacher_goal
+    from mugen_gym.rotations import axis_angle_to_quat, quat_mul, quat_rotate
+
+    sd = benchmark_module("student_diagnosis")
+    g = torch.Generator().manual_seed(0)
+    n = 24
+
+    def random_state():
+        pos = torch.randn(2, n, 3, generator=g)
+        pos[..., 2] = pos[..., 2].abs() + 0.5
+        quat = torch.nn.functional.normalize(torch.randn(2, n, 4, generator=g), dim=-1)
+        return BodyState(pos, quat, torch.randn(2, n, 3, generator=g), torch.randn(2, n, 3, generator=g))
+
+    robot, ref = random_state(), random_state()
+    # the reference moved in the plane by (1.5, -0.7) and turned by 0.9 rad about world z
+    turn = axis_angle_to_quat(torch.tensor([0.0, 0.0, 0.9])).expand(2, n, 4)
+    shift = torch.tensor([1.5, -0.7, 0.0])
+    moved = BodyState(quat_rotate(turn, ref.pos) + shift, quat_mul(turn, ref.quat),
+                      quat_rotate(turn, ref.lin_vel), quat_rotate(turn, ref.ang_vel))
+    a, b = sd.drift_free_goal(teacher_goal(ref, robot)), sd.drift_free_goal(teacher_goal(moved, robot))
+    assert torch.allclose(a, b, atol=1e-4)
+    assert not torch.allclose(teacher_goal(ref, robot), teacher_goal(moved, robot), atol=1e-2)
+    # a reference whose root is above the robot's with the robot's heading: nothing to hide
+    robot_heading = robot.heading()
+    aligned = ref.in_frame(ref.heading(), ref.pos[:, 0] * torch.tensor([1.0, 1.0, 0.0]))
+    aligned = BodyState(quat_rotate(robot_heading.unsqueeze(1).expand(2, n, 4), aligned.pos)
+                        + robot.pos[:, :1] * torch.tensor([1.0, 1.0, 0.0]),
+                        quat_mul(robot_heading.unsqueeze(1).expand(2, n, 4), aligned.quat),
+                        quat_rotate(robot_heading.unsqueeze(1).expand(2, n, 4), aligned.lin_vel),
+                        quat_rotate(robot_heading.unsqueeze(1).expand(2, n, 4), aligned.ang_vel))
+    goal = teacher_goal(aligned, robot)
+    assert torch.allclose(sd.drift_free_goal(goal), goal, atol=1e-4)
