@@ -470,3 +470,41 @@ def test_drift_free_goal_hides_where_the_reference_is():
                         quat_rotate(robot_heading.unsqueeze(1).expand(2, n, 4), aligned.ang_vel))
     goal = teacher_goal(aligned, robot)
     assert torch.allclose(sd.drift_free_goal(goal), goal, atol=1e-4)
+
+
+# ---------------------------------------------------------------------- benchmarks/offline_bc.py
+def test_offline_bc_keeps_the_steps_before_the_first_tilt():
+    from mugen_gym.observation_layout import STUDENT_FRAME_DIM
+
+    bc = benchmark_module("offline_bc")
+    obs = torch.zeros(2, 5, 2 * STUDENT_FRAME_DIM + 3)
+    gz = STUDENT_FRAME_DIM + 2  # the newest of 2 frames
+    obs[0, :, gz] = torch.tensor([-1.0, -0.9, -0.5, -1.0, -1.0])  # tilted at step 2, upright again later
+    obs[1, :, gz] = -1.0
+    obs[1, :, 2] = 0.0  # the older frame is not looked at
+    assert bc.upright(obs, 2).tolist() == [[True, True, False, False, False], [True] * 5]
+
+
+def test_offline_bc_report(ckpt, tmp_path, capsys):
+    from mugen_rl.evaluation import evaluate_library
+
+    bc = benchmark_module("offline_bc")
+    student = load_policy(str(ckpt), "student")
+    fit = bc.fresh_student(student.alg)
+    assert fit.teacher is student.alg.teacher and fit.student.bottleneck is student.alg.teacher.bottleneck
+    assert fit.a["resample_student_noise"]
+    out = tmp_path / "bc.json"
+    assert bc.main([str(ckpt), "--num-envs", "2", "--max-frames", "12", "--steps", "2", "--batch-size", "8",
+                    "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    r = report["records"]
+    assert r["train"] > 0 and r["held_out"] > 0 and 0 < r["upright_fraction"] <= 1
+    for row in report["students"].values():
+        assert math.isfinite(row["held_out_error_clean"]) and math.isfinite(row["held_out_error_noisy"])
+        assert 0 <= row["SR"] <= 1
+    # the checkpoint's row is the deployed student by the protocol
+    (lib, _), = motion_sets(argparse.Namespace(task=None, motions=None, sets=["seen"], motion_dir=None,
+                                               checkpoint=str(ckpt)), student).values()
+    want = [x.to_dict() for x in evaluate_library(student, lib, 2, 0, 12)]
+    assert report["students"]["checkpoint"]["SR"] == aggregate(want)["SR"]
+    assert capsys.readouterr().out.splitlines()[-1].startswith("checkpoint: held-out action error ")

@@ -1,0 +1,167 @@
+"""Behaviour cloning alone, without DAgger: a student fitted to the teacher's own rollouts.
+
+    python benchmarks/offline_bc.py CHECKPOINT [--set seen] [--num-envs 16] [--steps 6000]
+                                    [--batch-size 1024] [--seed 0] [--max-frames N]
+                                    [--motion-dir DIR] [--json OUT]
+
+The teacher of a MuGen checkpoint tracks every clip of the set by the protocol of
+`mugen_rl.evaluation` (Tab. domain's physical terms; no sensor noise, which only the student
+sees); every control step's observations are recorded up to the first step at which the env's
+pelvis tilts past ~37 degrees (projected gravity z > -0.8: it is falling). A fresh student of
+the checkpoint's architecture, sharing its frozen codebook, is fitted to 80% of the envs by the
+student's own update (Eq. 4 on single records, a fresh draw of the sensor noise each time,
+`MuGen.update_student`); the other 20% are held out. Printed: the held-out action error
+(``||a^S - a^T||_2`` per step, with and without sensor noise) of the fitted student and of the
+checkpoint's (deployed) student, then both students' SR on the set by the protocol. The
+difference between the two is what the paper's Distillation stage (Alg. 1, DAgger-style
+rollouts by the student) is for: the states a student reaches by itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import torch
+
+TILT_GRAVITY_Z = -0.8  # projected gravity z above this: the pelvis is tilted past ~37 degrees
+
+
+class Acting:
+    """A `LoadedPolicy` acting with `act(obs) -> (actions, codes)` of one of its networks."""
+
+    def __init__(self, policy, net, group: str):
+        self.base, self.net, self.group = policy, net.eval(), group
+        self.split = policy.alg.split_student if group == "student" else policy.alg.split_teacher
+
+    def __getattr__(self, name):  # config, num_codes, ... of the checkpoint
+        return getattr(self.base, name)
+
+    def act(self, obs):
+        with torch.no_grad():
+            out = self.net(*self.split(obs[self.group]))
+        return out.mean, out.indices
+
+
+class Recorder(Acting):
+    """The teacher acting, its observations kept (`records`: (N, T, dim) per group)."""
+
+    def __init__(self, policy):
+        super().__init__(policy, policy.alg.teacher, "teacher")
+        self.steps = []
+
+    def act(self, obs):
+        self.steps.append({k: obs[k].clone() for k in ("teacher", "student")})
+        return super().act(obs)
+
+    def records(self) -> dict[str, torch.Tensor]:
+        return {k: torch.stack([s[k] for s in self.steps], 1) for k in ("teacher", "student")}
+
+
+def upright(student_obs: torch.Tensor, frames: int) -> torch.Tensor:
+    """(N, T) bool: steps before an env's first tilted one (the newest frame's projected gravity,
+    `mugen_gym.observation_layout.STUDENT_FRAME`, z above `TILT_GRAVITY_Z`)."""
+    from mugen_gym.observation_layout import STUDENT_FRAME_DIM
+
+    g_z = student_obs[..., (frames - 1) * STUDENT_FRAME_DIM + 2]
+    return (g_z > TILT_GRAVITY_Z).cumsum(1) == 0
+
+
+def fresh_student(alg):
+    """A `MuGen` whose teacher and codebook are `alg`'s and whose student is new (Eq. 4 with a fresh
+    draw of the sensor noise per record, `MuGen.update_student`)."""
+    from mugen_rl.algorithm import MuGen
+
+    cfg = {**alg.cfg, "algorithm": {**alg.cfg["algorithm"], "compile": False, "resample_student_noise": True}}
+    fit = MuGen(alg.teacher_dims, alg.student_dims, alg.action_dim, cfg, alg.device)
+    fit.teacher = alg.teacher
+    fit.student.bottleneck = alg.teacher.bottleneck
+    return fit
+
+
+def action_error(alg, student, records: dict[str, torch.Tensor], noise: bool) -> float:
+    """Mean ||a^S - a^T||_2 over records (B, dim) per group, with a fresh sensor-noise draw or none."""
+    obs_s = records["student"]
+    if noise:
+        zeros = torch.zeros(obs_s.shape[0], 1, alg.student_dims[0], device=obs_s.device)
+        obs_s = alg.resample_student_noise(obs_s.unsqueeze(1), zeros).squeeze(1)
+    with torch.no_grad():
+        a_t = alg.teacher(*alg.split_teacher(records["teacher"])).mean
+        a_s = student(*alg.split_student(obs_s)).mean
+    return float((a_s - a_t).norm(dim=-1).mean())
+
+
+def run(args) -> dict:
+    from mugen_rl.checkpoints import load_policy
+    from mugen_rl.evaluation import SET_SPLITS, aggregate, evaluate_library
+    from runners.eval import motion_sets
+
+    torch.manual_seed(args.seed)
+    policy = load_policy(args.checkpoint, "teacher")
+    alg = policy.alg
+    if policy.codebook is None:
+        raise SystemExit(f"offline_bc.py: error: {args.checkpoint} has no codebook (algo "
+                         f"{policy.config.get('algo')!r}); expected a MuGen (VQ) checkpoint")
+    (lib, source), = motion_sets(argparse.Namespace(task=None, motions=None, sets=[args.set],
+                                                    motion_dir=args.motion_dir, checkpoint=args.checkpoint),
+                                 policy).values()
+    recorder = Recorder(policy)
+    evaluate_library(recorder, lib, args.num_envs, args.seed, args.max_frames, sensor_noise=False)
+    rec = recorder.records()
+    keep = upright(rec["student"], alg.student_frames)
+    envs = torch.randperm(keep.shape[0])
+    held = envs[: max(1, keep.shape[0] // 5)]
+    train_envs = envs[held.numel():]
+    split = {name: {k: v[e][keep[e]] for k, v in rec.items()} for name, e in (("train", train_envs), ("held", held))}
+    n_train = split["train"]["student"].shape[0]
+    if n_train == 0:
+        raise SystemExit("offline_bc.py: error: no upright records to fit (the teacher fell at once)")
+
+    fit = fresh_student(alg)
+    fit.student.fit_normalization(*alg.split_student(split["train"]["student"]), alg.cfg["policy"]["obs_std_floor"])
+    for _ in range(args.steps):
+        idx = torch.randint(0, n_train, (args.batch_size,))
+        batch = {f"obs.{k}": v[idx].unsqueeze(1) for k, v in split["train"].items()}
+        batch["obs.student_noise"] = torch.zeros_like(batch["obs.student"][..., :alg.student_dims[0]])
+        fit.update_student(batch)
+    report = {"checkpoint": args.checkpoint, "set": args.set, "split": SET_SPLITS[args.set], "source": source,
+              "num_envs_per_clip": args.num_envs, "seed": args.seed, "steps": args.steps,
+              "batch_size": args.batch_size, "max_frames": args.max_frames,
+              "records": {"train": n_train, "held_out": int(split["held"]["student"].shape[0]),
+                          "upright_fraction": float(keep.float().mean())}, "students": {}}
+    for name, net in (("offline_bc", fit.student), ("checkpoint", alg.student_average)):
+        clean, noisy = (action_error(alg, net, split["held"], noise) for noise in (False, True))
+        clips = [r.to_dict() for r in evaluate_library(Acting(policy, net, "student"), lib, args.num_envs,
+                                                       args.seed, args.max_frames)]
+        row = {"held_out_error_clean": clean, "held_out_error_noisy": noisy, "SR": aggregate(clips)["SR"],
+               "time_up": sum(c["alive_fraction"] for c in clips) / len(clips)}
+        report["students"][name] = row
+        print(f"{name}: held-out action error {clean:.3f} clean / {noisy:.3f} with sensor noise; "
+              f"SR {row['SR']:.3f} time_up {row['time_up']:.3f}", flush=True)
+    return report
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint", help="a MuGen (VQ) checkpoint")
+    p.add_argument("--set", default="seen", choices=["seen", "unseen", "unseen_disjoint"])
+    p.add_argument("--num-envs", type=int, default=16, help="envs per clip (default 16)")
+    p.add_argument("--steps", type=int, default=6000, help="student updates (default 6000)")
+    p.add_argument("--batch-size", type=int, default=1024, help="records per update (default 1024)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-frames", type=int, help="cut clips to N frames (a quick check)")
+    p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
+    p.add_argument("--json", help="write the report here")
+    args = p.parse_args(argv)
+    report = run(args)
+    if args.json:
+        from mugen_rl.reports import write_json
+
+        write_json(report, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    raise SystemExit(main())
