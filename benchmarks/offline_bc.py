@@ -24,6 +24,7 @@ import os
 import sys
 
 import torch
+from student_diagnosis import diagnostic_parser, write_report
 
 TILT_GRAVITY_Z = -0.8  # projected gravity z above this: the pelvis is tilted past ~37 degrees
 
@@ -143,23 +144,11 @@ def run(args) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("checkpoint", help="a MuGen (VQ) checkpoint")
-    p.add_argument("--set", default="seen", choices=["seen", "unseen", "unseen_disjoint"])
-    p.add_argument("--num-envs", type=int, default=16, help="envs per clip (default 16)")
+    p = diagnostic_parser(__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=6000, help="student updates (default 6000)")
     p.add_argument("--batch-size", type=int, default=1024, help="records per update (default 1024)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-frames", type=int, help="cut clips to N frames (a quick check)")
-    p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
-    p.add_argument("--json", help="write the report here")
     args = p.parse_args(argv)
-    report = run(args)
-    if args.json:
-        from mugen_rl.reports import write_json
-
-        write_json(report, args.json)
-    return 0
+    return write_report(run(args), args)
 
 
 if __name__ == "__main__":

@@ -119,24 +119,34 @@ def run(args) -> dict:
     return report
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def diagnostic_parser(description: str) -> argparse.ArgumentParser:
+    """The arguments of the student diagnostics (this script and `offline_bc.py`): a checkpoint,
+    one evaluation set, envs per clip, seed, a frame cut, the motion folder, a JSON report."""
+    p = argparse.ArgumentParser(description=description)
     p.add_argument("checkpoint", help="a MuGen (VQ) checkpoint")
     p.add_argument("--set", default="seen", choices=["seen", "unseen", "unseen_disjoint"])
     p.add_argument("--num-envs", type=int, default=16, help="envs per clip (default 16: a diagnostic)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
-    p.add_argument("--no-sensor-noise", action="store_true", help="drop Tab. domain's observation noise")
     p.add_argument("--max-frames", type=int, help="cut clips to N frames (a quick check)")
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
     p.add_argument("--json", help="write the report here")
-    args = p.parse_args(argv)
-    report = run(args)
+    return p
+
+
+def write_report(report: dict, args) -> int:
     if args.json:
         from mugen_rl.reports import write_json
 
         write_json(report, args.json)
     return 0
+
+
+def main(argv=None) -> int:
+    p = diagnostic_parser(__doc__.splitlines()[0])
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    p.add_argument("--no-sensor-noise", action="store_true", help="drop Tab. domain's observation noise")
+    args = p.parse_args(argv)
+    return write_report(run(args), args)
 
 
 if __name__ == "__main__":
