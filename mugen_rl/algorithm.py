@@ -27,7 +27,7 @@ from torch import Tensor, nn
 
 from mugen_gym.env_config import EnvConfig
 from mugen_gym.kinematics import BodyState
-from mugen_gym.observation_layout import NUM_JOINTS, STUDENT_FRAME_DIM, TEACHER_FRAME_DIM
+from mugen_gym.observation_layout import NUM_JOINTS, STUDENT_FRAME_DIM, TEACHER_FRAME, TEACHER_FRAME_DIM, slices
 from mugen_gym.observations import student_frame_noise, teacher_goal, teacher_state
 from mugen_gym.randomization import observation_noise
 from mugen_rl import distributed
@@ -65,6 +65,17 @@ def teacher_probability(it: int, milestones, smooth_transition: bool = True) -> 
 
 class NonFiniteGradientError(RuntimeError):
     pass
+
+
+def teacher_state_mask(hidden: list[str], frames: int) -> Tensor | None:
+    """(frames * TEACHER_FRAME_DIM,) 1, 0 on the named `TEACHER_FRAME` segments of every state
+    frame (``policy.teacher_hidden``); None when nothing is hidden."""
+    if not hidden:
+        return None
+    mask, where = torch.ones(TEACHER_FRAME_DIM), slices(TEACHER_FRAME)
+    for name in hidden:
+        mask[slice(*where[name])] = 0.0
+    return mask.repeat(frames)
 
 
 @contextlib.contextmanager
@@ -121,6 +132,7 @@ class MuGen:
         net = dict(emb_dim=p["emb_dim"], encoder_hidden=p["encoder_hidden"], decoder_hidden=p["decoder_hidden"],
                    code_dim=p["code_dim"], num_codes=p["num_codes"], activation=p["activation"])
         self.teacher = LatentPolicy(*teacher_dims, action_dim, bottleneck=kind, bottleneck_kwargs=bkw,
+                                    state_mask=teacher_state_mask(p["teacher_hidden"], self.teacher_frames),
                                     **net).to(self.device)
         # the student shares the teacher's bottleneck module (the codebook) and never moves it
         self.student = LatentPolicy(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,

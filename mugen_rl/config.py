@@ -132,6 +132,13 @@ def _validate(cfg: dict) -> dict:
     if a["student_decoder_init"] not in ("random", "teacher"):
         raise ConfigError(f"algorithm.student_decoder_init must be 'random' or 'teacher', "
                           f"got {a['student_decoder_init']!r}")
+    from mugen_gym.observation_layout import TEACHER_FRAME
+
+    known = [seg.name for seg in TEACHER_FRAME]
+    bad = [n for n in cfg["policy"]["teacher_hidden"] if n not in known]
+    if bad:
+        raise ConfigError(f"policy.teacher_hidden: unknown segment(s) {', '.join(map(repr, bad))}; "
+                          f"the teacher's state frame has {', '.join(known)}")
     if a["teacher_frame"] not in ("own", "target"):
         raise ConfigError(f"algorithm.teacher_frame must be 'own' or 'target', got {a['teacher_frame']!r}")
     try:

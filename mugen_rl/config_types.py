@@ -75,6 +75,11 @@ class PolicyConfig:
     # (as the world model's, ControlVAE / MoConVQ); the raw features mix metres, rad/s and 6-D rotations
     obs_normalization: bool = True
     obs_std_floor: float = 0.1
+    # segments of the teacher's state frames (`mugen_gym.observation_layout.TEACHER_FRAME` names)
+    # the teacher does not see: zero after its input normalization. Not in the paper: e.g.
+    # ["body_lin_vel"] keeps from the teacher the one privileged quantity a student cannot
+    # estimate from its joints and IMU, so what it does stays imitable (its goal is unchanged)
+    teacher_hidden: list[str] = _mutable([])
 
 
 @dataclass

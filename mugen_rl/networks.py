@@ -248,7 +248,8 @@ class LatentPolicy(nn.Module):
     VQ-VAE-scale codebook, large enough for hours of locomotion, small enough to stay used.
     The std is ``exp(clamp(log_std, *log_std_range))``, initialized near ``init_std``
     (0.05, the action noise used for rollouts through the world model). State and goal
-    are normalized first (`FixedNormalizer`, identity until ``fit_normalization``).
+    are normalized first (`FixedNormalizer`, identity until ``fit_normalization``); a
+    ``state_mask`` hides state features from the policy.
     """
 
     def __init__(self, state_dim: int, goal_dim: int, action_dim: int, bottleneck: str | nn.Module = "vq",
@@ -256,8 +257,11 @@ class LatentPolicy(nn.Module):
                  decoder_hidden: Sequence[int] = (512, 512), code_dim: int = 64, num_codes: int = 512,
                  update_codebook: bool = True, activation: str = "elu",
                  log_std_range: tuple[float, float] = (-5.0, 1.0), init_std: float = 0.05,
-                 bottleneck_kwargs: dict | None = None):
+                 bottleneck_kwargs: dict | None = None, state_mask: Tensor | None = None):
         super().__init__()
+        # (state_dim,) 0 / 1: state features the policy does not see (zero after normalization);
+        # rebuilt from the config, not saved in checkpoints
+        self.register_buffer("state_mask", state_mask, persistent=False)
         if isinstance(bottleneck, str):
             kwargs = dict(bottleneck_kwargs or {})
             if bottleneck == "vq":
@@ -283,7 +287,8 @@ class LatentPolicy(nn.Module):
         self.goal_norm.fit(obs_goal, std_floor)
 
     def embed_state(self, obs_state: Tensor) -> Tensor:
-        return self.emb_s(self.state_norm(obs_state))
+        x = self.state_norm(obs_state)
+        return self.emb_s(x if self.state_mask is None else x * self.state_mask)
 
     def encode(self, obs_state: Tensor, obs_goal: Tensor) -> tuple[Tensor, Tensor]:
         """(state embedding, encoder output E(Emb_s(s), Emb_g(g)))."""

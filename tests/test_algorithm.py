@@ -414,3 +414,34 @@ def test_compiled_updates_match_eager(filled_runner):
     assert len(wm_e) == len(wm_c) and len(t_e) == len(t_c) > 0
     for a, b in zip(wm_e + t_e, wm_c + t_c):
         assert torch.allclose(a, b, rtol=1e-3, atol=1e-6 * a.abs().max().item() + 1e-9)
+
+
+# ------------------------------------------------------------------ hidden teacher inputs
+def test_teacher_hidden_segments_do_not_reach_the_teacher():
+    from mugen_gym.observation_layout import TEACHER_FRAME, slices
+
+    torch.manual_seed(0)
+    def config(hidden):
+        policy = {**tiny_train_config()["policy"], "teacher_hidden": hidden}
+        return validate_config(deep_merge(default_config(), tiny_train_config(policy=policy)))
+
+    cfg = config(["body_lin_vel"])
+    frames = 2  # #HT = 1: the mask covers every history frame
+    alg = MuGen((frames * TEACHER_FRAME_DIM, TEACHER_FRAME_DIM), (6 * STUDENT_FRAME_DIM, STUDENT_GOAL_DIM), 23, cfg)
+    state, goal = torch.randn(3, frames * TEACHER_FRAME_DIM), torch.randn(3, TEACHER_FRAME_DIM)
+    lo, hi = slices(TEACHER_FRAME)["body_lin_vel"]
+    for f in range(frames):
+        other = state.clone()
+        other[:, f * TEACHER_FRAME_DIM + lo:f * TEACHER_FRAME_DIM + hi] += 5.0
+        assert torch.equal(alg.teacher(other, goal).mean, alg.teacher(state, goal).mean)
+        seen = state.clone()
+        seen[:, f * TEACHER_FRAME_DIM + hi] += 5.0  # the next segment (body_ang_vel) is seen
+        assert not torch.allclose(alg.teacher(seen, goal).mean, alg.teacher(state, goal).mean)
+    # the goal keeps its velocities, the student and the checkpoint format are untouched
+    moved = goal.clone()
+    moved[:, lo:hi] += 5.0
+    assert not torch.allclose(alg.teacher(state, moved).mean, alg.teacher(state, goal).mean)
+    assert alg.student.state_mask is None and "state_mask" not in alg.teacher.state_dict()
+    assert tiny_alg().teacher.state_mask is None  # the paper's default: the teacher sees everything
+    with pytest.raises(ConfigError, match=r"policy.teacher_hidden: unknown segment\(s\) 'root_speed'.*body_lin_vel"):
+        config(["root_speed"])
