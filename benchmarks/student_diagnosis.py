@@ -17,6 +17,7 @@ Structure": encoder -> code -> decoder):
 | ``student_decoder_teacher_code`` | teacher encoder | student decoder, proprioception |
 | ``teacher_decoder_student_code`` | student encoder | teacher decoder, privileged state |
 | ``teacher_drift_free`` | teacher encoder, goal without drift | teacher decoder, privileged state |
+| ``mixed`` | each step and env: the teacher with probability p, else the student (Alg. 1's TakeOver) | |
 
 If the teacher's decoder on the student's codes does as well as the teacher, the student picks
 its codes well and its decoder is what fails; if the student's decoder on the teacher's codes
@@ -24,7 +25,10 @@ fails as the student does, the same. ``teacher_drift_free`` gives the teacher it
 robot had not drifted: the reference moved in the plane onto the robot's root and turned to the
 robot's heading (`drift_free_goal`), so it sees what the student can know of the reference
 (pose, velocities, height) and not where the reference is; if it does as well as the teacher,
-the teacher does not rely on the drift the student cannot see. The student is its Polyak
+the teacher does not rely on the drift the student cannot see. ``mixed`` (``--teacher-probability
+p``, default 0.5) is the Distillation stage's per-step mixing of the two: how much of the teacher's
+help the student needs, and whether the teacher recovers from the states the student leaves it
+in. The student is its Polyak
 average, as deployed. Prints one line per variant (set SR, mean fraction of a clip an env stays
 up, per-clip SR).
 """
@@ -38,7 +42,7 @@ import sys
 import torch
 
 VARIANTS = ("student", "teacher", "student_decoder_teacher_code", "teacher_decoder_student_code",
-            "teacher_drift_free")
+            "teacher_drift_free", "mixed")
 
 
 def drift_free_goal(goal):
@@ -63,7 +67,7 @@ def drift_free_goal(goal):
 class Recombined:
     """A `LoadedPolicy` (role student) acting as one of `VARIANTS`: `act(obs) -> (actions, codes)`."""
 
-    def __init__(self, policy, variant: str):
+    def __init__(self, policy, variant: str, teacher_probability: float = 0.5, seed: int = 0):
         if policy.codebook is None:
             raise SystemExit(f"student_diagnosis.py: error: {policy.path} has no codebook (algo "
                              f"{policy.config.get('algo')!r}); the variants need a VQ checkpoint")
@@ -73,6 +77,7 @@ class Recombined:
         alg = policy.alg
         self.student, self.teacher = alg.student_average, alg.teacher
         self.split_student, self.split_teacher = alg.split_student, alg.split_teacher
+        self.p, self.gen = teacher_probability, torch.Generator().manual_seed(seed)
 
     def __getattr__(self, name):  # config, num_codes, ... of the checkpoint
         return getattr(self.base, name)
@@ -81,6 +86,11 @@ class Recombined:
         with torch.no_grad():
             s_state, s_goal = self.split_student(obs["student"])
             t_state, t_goal = self.split_teacher(obs["teacher"])
+            if self.variant == "mixed":
+                s, t = self.student(s_state, s_goal), self.teacher(t_state, t_goal)
+                by_teacher = torch.rand(s.mean.shape[0], generator=self.gen) < self.p
+                return (torch.where(by_teacher[:, None], t.mean, s.mean),
+                        torch.where(by_teacher, t.indices, s.indices))
             if self.variant in ("student", "teacher_decoder_student_code"):
                 code = self.student(s_state, s_goal)
             elif self.variant == "teacher_drift_free":
@@ -105,10 +115,11 @@ def run(args) -> dict:
                                  policy).values()
     report = {"checkpoint": args.checkpoint, "set": args.set, "split": SET_SPLITS[args.set], "source": source,
               "num_envs_per_clip": args.num_envs, "seed": args.seed, "sensor_noise": not args.no_sensor_noise,
-              "max_frames": args.max_frames,
+              "max_frames": args.max_frames, "teacher_probability": args.teacher_probability,
               "variants": {}}
     for variant in args.variants:
-        results = evaluate_library(Recombined(policy, variant), lib, args.num_envs, args.seed, args.max_frames,
+        acting = Recombined(policy, variant, args.teacher_probability, args.seed)
+        results = evaluate_library(acting, lib, args.num_envs, args.seed, args.max_frames,
                                    sensor_noise=not args.no_sensor_noise)
         clips = [r.to_dict() for r in results]
         up = sum(c["alive_fraction"] for c in clips) / len(clips)
@@ -145,6 +156,8 @@ def main(argv=None) -> int:
     p = diagnostic_parser(__doc__.splitlines()[0])
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     p.add_argument("--no-sensor-noise", action="store_true", help="drop Tab. domain's observation noise")
+    p.add_argument("--teacher-probability", type=float, default=0.5, metavar="P",
+                   help="the mixed variant's per-step probability of the teacher acting (default 0.5)")
     args = p.parse_args(argv)
     return write_report(run(args), args)
 

@@ -419,6 +419,12 @@ def test_student_diagnosis_variants(ckpt, capsys, tmp_path):
     assert not torch.equal(act["student_decoder_teacher_code"], act["student"])
     t_state, t_goal = alg.split_teacher(obs["teacher"])
     assert torch.equal(act["teacher_drift_free"], alg.teacher(t_state, sd.drift_free_goal(t_goal)).mean)
+    # mixed: each env's action is the teacher's or the student's, the teacher's about p of the time
+    mixed = sd.Recombined(student, "mixed", teacher_probability=0.5, seed=0)
+    picks = torch.stack([mixed.act(obs)[0] for _ in range(40)])  # (40, 3, 23)
+    by_teacher = (picks == t_out.mean).all(-1)
+    assert (by_teacher | (picks == s_out.mean).all(-1)).all() and 0.3 < by_teacher.float().mean() < 0.7
+    assert (torch.stack([sd.Recombined(student, "mixed", teacher_probability=1.0).act(obs)[0]]) == t_out.mean).all()
     # the protocol starts each env on its reference: no drift yet, only the next frame's step (< 5 cm)
     assert torch.allclose(sd.drift_free_goal(t_goal), t_goal, atol=0.05)
     # the student and teacher variants are the deployed policies: the protocol's numbers exactly
