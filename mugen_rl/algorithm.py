@@ -7,7 +7,9 @@ runner (`mugen_rl.runner`) collects data, samples clips and logs.
 Records in a clip (keys of `mugen_rl.buffer.ReplayBuffer` batches, shapes (B, L, ...)):
 ``state.{pos,quat,lin_vel,ang_vel}`` s_t, ``ref.*`` the reference m_{t+1} seen at t,
 ``action`` a_t (applied in the env), ``obs.teacher`` o^T_t, ``obs.student`` o^S_t. The
-next state of record t is record t+1's state (clips never cross an episode boundary).
+next state of record t is record t+1's state (clips never cross an episode boundary). From the
+distillation stage on, the teacher is frozen and its Eq. 4 targets ``target.*``
+(`teacher_targets`) may come with the records instead of being recomputed per update.
 
 The bottleneck is a config choice ("vq": MuGen; "vae" / "none": the paper's VAE and MLP
 baselines), everything else is shared.
@@ -36,6 +38,9 @@ from mugen_rl.state import state_l1
 from mugen_rl.world_model import WorldModel
 
 STAGES = ("pretrain", "warmup", "distill", "post")
+#: stages in which neither the teacher nor the codebook moves (Sec. "Training Stages"): the
+#: `MuGen.teacher_targets` of a stored record stay valid
+FROZEN_TEACHER_STAGES = ("distill", "post")
 
 
 def stage_of(it: int, milestones) -> str:
@@ -193,7 +198,7 @@ class MuGen:
             raise ValueError(f"unknown stage {stage!r}")
         self.stage = stage
         if self.codebook is not None:
-            (self.codebook.freeze if stage in ("distill", "post") else self.codebook.unfreeze)()
+            (self.codebook.freeze if stage in FROZEN_TEACHER_STAGES else self.codebook.unfreeze)()
         if stage != "pretrain" and self.average_updates == 0:
             self.start_student()
 
@@ -377,24 +382,42 @@ class MuGen:
     def update_student(self, batch: dict[str, Tensor]) -> dict[str, float]:
         """Eq. 4 on clips of l_S records: sum_t gamma^t (||a^S_t - a^T_t||_2 + beta_4
         ||E^S(s_t, g_t) - E^T(s^full_t, m_t)||_2) with the teacher frozen (no gradient, eval
-        mode: the codebook does not move) on the recorded obs; a = policy means, E = the
-        encoder outputs before the bottleneck."""
-        obs_t, obs_s = batch["obs.teacher"], batch["obs.student"]
+        mode: the codebook does not move) on the recorded obs, or its targets stored with the
+        records (``target.*``, `teacher_targets`); a = policy means, E = the encoder outputs
+        before the bottleneck."""
+        obs_s = batch["obs.student"]
         if self.a["resample_student_noise"]:
             obs_s = self.resample_student_noise(obs_s, batch["obs.student_noise"])
-        with torch.no_grad(), eval_mode(self.teacher):
-            target = self.teacher(*self.split_teacher(obs_t))
+        target = self._targets_of(batch)
         self.student.train()
         out = self.student(*self.split_student(obs_s))
         discount = self.a["gamma"] ** torch.arange(obs_s.shape[1], device=obs_s.device, dtype=obs_s.dtype)
-        bc = ((out.mean - target.mean).norm(dim=-1).mean(0) * discount).sum()
-        align = ((out.z - target.z).norm(dim=-1).mean(0) * discount).sum()
+        bc = ((out.mean - target["target.mean"]).norm(dim=-1).mean(0) * discount).sum()
+        align = ((out.z - target["target.z"]).norm(dim=-1).mean(0) * discount).sum()
         loss = bc + self.a["beta_align"] * align
         self._step("student", loss)
         result = {"student": loss.detach(), "student_bc": bc.detach(), "student_align": align.detach()}
-        if target.indices is not None:
-            result["student_code_agreement"] = (out.indices == target.indices).float().mean()
+        if "target.indices" in target:
+            result["student_code_agreement"] = (out.indices == target["target.indices"]).float().mean()
         return result
+
+    @torch.no_grad()
+    def teacher_targets(self, obs_teacher: Tensor) -> dict[str, Tensor]:
+        """What Eq. 4 and the code prior take from the teacher on its obs (..., dim): its action
+        mean ``target.mean``, encoder output ``target.z`` and (vq) codes ``target.indices``; in
+        eval mode, so the codebook does not move."""
+        with eval_mode(self.teacher):
+            out = self.teacher(*self.split_teacher(obs_teacher))
+        targets = {"target.mean": out.mean, "target.z": out.z}
+        if out.indices is not None:
+            targets["target.indices"] = out.indices
+        return targets
+
+    def _targets_of(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The batch's stored teacher targets (frozen teacher), else the teacher's on its obs."""
+        if "target.mean" in batch:
+            return {k: v for k, v in batch.items() if k.startswith("target.")}
+        return self.teacher_targets(batch["obs.teacher"])
 
     @torch.no_grad()
     def update_student_average(self) -> None:
@@ -436,8 +459,7 @@ class MuGen:
         cross-entropy against the teacher's code indices (Sec. "Generation Ability")."""
         if self.prior is None:
             return {}
-        with torch.no_grad(), eval_mode(self.teacher):
-            labels = self.teacher(*self.split_teacher(batch["obs.teacher"])).indices
+        labels = self._targets_of(batch)["target.indices"]
         self.prior.train()
         state, _ = self.split_student(batch["obs.student"])
         loss = self.prior.loss(state, labels)

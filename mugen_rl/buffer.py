@@ -2,7 +2,9 @@
 
 Records are arbitrary named tensors, so the global-space data (full states, reference
 motion, teacher obs) and the local-space data (student obs) of App. "Pseudo Code" are
-stored side by side and sampled together or separately via ``keys``.
+stored side by side and sampled together or separately via ``keys``. Fields computed after the
+fact for records already stored (the frozen teacher's targets, `MuGenRunner`) are written with
+`write`.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ class ReplayBuffer:
     def __init__(self, capacity: int, num_envs: int, device: str | torch.device = "cpu"):
         self.capacity, self.num_envs, self.device = capacity, num_envs, torch.device(device)
         self.data: dict[str, Tensor] = {}
+        self.derived: set[str] = set()  # keys of `write`, not of `add`
         self.stamp = torch.full((capacity,), -1, dtype=torch.long, device=self.device)
         self.episode = torch.zeros(capacity, num_envs, dtype=torch.long, device=self.device)
         self._current_episode = torch.arange(num_envs, device=self.device)
@@ -42,8 +45,9 @@ class ReplayBuffer:
         if not self.data:
             for k, v in step.items():
                 self.data[k] = torch.zeros((self.capacity, *v.shape), dtype=v.dtype, device=self.device)
-        if step.keys() != self.data.keys():
-            raise KeyError(f"step keys {sorted(step)} differ from the stored keys {sorted(self.data)}")
+        added = self.data.keys() - self.derived
+        if step.keys() != added:
+            raise KeyError(f"step keys {sorted(step)} differ from the stored keys {sorted(added)}")
         start = episode_start.to(self.device, torch.bool)
         new_ids = self._next_episode + torch.cumsum(start.long(), 0) - 1
         self._current_episode = torch.where(start, new_ids, self._current_episode)
@@ -51,9 +55,28 @@ class ReplayBuffer:
         slot = self._steps % self.capacity
         for k, v in step.items():
             self.data[k][slot] = v.to(self.device)
+        for k in self.derived:  # a new record's derived fields are zero until written
+            self.data[k][slot] = 0
         self.episode[slot] = self._current_episode
         self.stamp[slot] = self._steps
         self._steps += 1
+
+    @property
+    def steps_written(self) -> int:
+        """Steps added since the buffer was made (the newest `capacity` of them are held)."""
+        return self._steps
+
+    def write(self, key: str, slots: Tensor, values: Tensor) -> None:
+        """Set field `key` of the records at ring slots `slots` (S,) to `values` (S, num_envs, ...);
+        the field is made (zeros) at its first write, and is zero for records added after."""
+        if key not in self.data:
+            if not self.data:
+                raise KeyError(f"write {key!r}: nothing stored yet")
+            self.data[key] = torch.zeros((self.capacity, *values.shape[1:]), dtype=values.dtype, device=self.device)
+            self.derived.add(key)
+        elif key not in self.derived:
+            raise KeyError(f"write {key!r}: a field of the added steps, not a derived one")
+        self.data[key][slots] = values
 
     def valid_starts(self, length: int, recent: int | None = None) -> Tensor:
         """(capacity, num_envs) bool: clips of ``length`` steps may start here; with `recent`,

@@ -38,7 +38,7 @@ from mugen_gym.kinematics import BodyState
 from mugen_gym.observation_layout import ObservationLayout
 from mugen_gym.robot import JOINT_NAMES
 from mugen_rl import distributed
-from mugen_rl.algorithm import STAGES, MuGen, eval_mode
+from mugen_rl.algorithm import FROZEN_TEACHER_STAGES, STAGES, MuGen, eval_mode
 from mugen_rl.buffer import ReplayBuffer
 from mugen_rl.checkpoints import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint
 from mugen_rl.config import deep_merge, default_config, env_steps_of, validate_config
@@ -133,6 +133,7 @@ class MuGenRunner:
         self.on_iteration: Callable[[dict], None] | None = None
         self.update_times: dict[str, float] = {}  # seconds per module in the last `update`
         self._restarts_seen = 0
+        self._targets_upto: int | None = None  # buffer steps labelled by the frozen teacher (`_store_teacher_targets`)
         self.sync_timing = False
         self._reset_env(self.cfg["seed"] + self.rank)
 
@@ -231,6 +232,12 @@ class MuGenRunner:
                 "student": ["obs.teacher", "obs.student"], "prior": ["obs.teacher", "obs.student"]}
         if a["resample_student_noise"]:
             keys["student"] = [*keys["student"], "obs.student_noise"]
+        if stage in FROZEN_TEACHER_STAGES:
+            self._store_teacher_targets()
+            targets = sorted(k for k in self.buffer.derived if k.startswith("target."))
+            keys["student"], keys["prior"] = [*keys["student"], *targets], [*keys["prior"], *targets]
+        else:
+            self._targets_upto = None  # the teacher may move: stored targets go stale
         sums: dict[str, list[float]] = {}
         skipped = 0
         self.update_times = {}
@@ -266,6 +273,20 @@ class MuGenRunner:
         out = dict(zip(sums, means))
         out["skipped_updates"] = float(skipped)
         return out
+
+    @torch.no_grad()
+    def _store_teacher_targets(self, chunk: int = 64) -> None:
+        """The frozen teacher's Eq. 4 targets (`MuGen.teacher_targets`) stored with the records
+        it has not labelled yet: all held ones at a run's first frozen iteration, then the newly
+        collected. Once per record instead of once per replay: each record is replayed ~85 times
+        by the student (32 x 128 x 32 records per 64 x 24 new ones); the same values."""
+        written, capacity = self.buffer.steps_written, self.buffer.capacity
+        start = max(written - capacity, 0) if self._targets_upto is None else self._targets_upto
+        for first in range(start, written, chunk):
+            slots = torch.arange(first, min(first + chunk, written), device=self.device) % capacity
+            for k, v in self.alg.teacher_targets(self.buffer.data["obs.teacher"][slots]).items():
+                self.buffer.write(k, slots, v)
+        self._targets_upto = written
 
     def _clock(self) -> float:
         """Wall time for the per-module update times (``Performance/<module>_time``); with

@@ -445,3 +445,25 @@ def test_teacher_hidden_segments_do_not_reach_the_teacher():
     assert tiny_alg().teacher.state_mask is None  # the paper's default: the teacher sees everything
     with pytest.raises(ConfigError, match=r"policy.teacher_hidden: unknown segment\(s\) 'root_speed'.*body_lin_vel"):
         config(["root_speed"])
+
+
+def test_student_update_takes_stored_teacher_targets(filled_runner):
+    """Eq. 4 with the frozen teacher's targets stored with the records (distill / post) is the
+    update that recomputes them: the same losses and the same student after the step."""
+    alg = filled_runner.alg
+    batch = filled_runner.buffer.sample(8, 4, ["obs.teacher", "obs.student"])
+    start = copy.deepcopy(alg.state_dict())
+    recomputed = alg.update_student(batch)
+    after = copy.deepcopy(alg.student.state_dict())
+    alg.load_state_dict(copy.deepcopy(start))
+    targets = alg.teacher_targets(batch["obs.teacher"])
+    assert set(targets) == {"target.mean", "target.z", "target.indices"} and targets["target.mean"].shape == (8, 4, 23)
+    stored = alg.update_student({**batch, **targets})
+    for k in recomputed:
+        torch.testing.assert_close(stored[k], recomputed[k])
+    for k, v in alg.student.state_dict().items():
+        torch.testing.assert_close(v, after[k])
+    alg.load_state_dict(copy.deepcopy(start))
+    prior_stored = alg.update_prior({**batch, **targets})
+    alg.load_state_dict(copy.deepcopy(start))
+    torch.testing.assert_close(prior_stored["prior"], alg.update_prior(batch)["prior"])

@@ -117,3 +117,21 @@ def test_record_sampling_gives_every_record_the_same_chance():
     windows = torch.bincount(buf.sample(4000, 8)["t"].long().flatten(), minlength=40)
     assert windows[:5].sum() == 0 and windows[35:].sum() == 0  # the short episodes: never
     assert windows[34] < windows[20] / 4  # the long episode's last record: rarely
+
+
+def test_derived_fields_are_written_after_the_fact():
+    buf = ReplayBuffer(capacity=8, num_envs=3)
+    with pytest.raises(KeyError, match="nothing stored yet"):
+        buf.write("label", torch.tensor([0]), torch.zeros(1, 3))
+    fill(buf, 10)  # slots hold steps 2..9; step t sits in slot t % 8
+    assert buf.steps_written == 10
+    slots = torch.tensor([1, 2])  # steps 9 and 2
+    buf.write("label", slots, 10.0 * buf.data["t"][slots].float())
+    fill_more = {"t": torch.full((3,), 10), "ep": torch.zeros(3, dtype=torch.long),
+                 "state.pos": torch.zeros(3, 2, 3), "env": torch.arange(3)}
+    buf.add(fill_more, torch.zeros(3, dtype=torch.bool))  # the steps' keys need not carry the derived field
+    assert buf.data["label"][1].tolist() == [90.0] * 3 and buf.data["label"][2].tolist() == [0.0] * 3  # slot 2: step 10
+    with pytest.raises(KeyError, match="not a derived one"):
+        buf.write("t", slots, torch.zeros(2, 3))
+    with pytest.raises(KeyError, match="differ from the stored keys"):
+        buf.add({**fill_more, "label": torch.zeros(3)}, torch.zeros(3, dtype=torch.bool))

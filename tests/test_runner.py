@@ -199,3 +199,25 @@ def test_a_rollout_step_reads_back_only_the_env_ids_to_restart(make_env, monkeyp
     env = make_env(num_envs=8, segment_length=2, max_episode_length=3, adaptive_sampling={"enabled": True})
     assert env.unwrapped.sampler is not None
     assert rollout_step_reads(env, monkeypatch, p_teacher, exempt=("mugen_gym/sim.py",)) == 2
+
+
+def test_frozen_teacher_targets_are_stored_once_per_record(make_env, monkeypatch):
+    """From distill on the student's targets come with the records: every held record labelled
+    by the frozen teacher (the values it gives now), each labelled once; a stage in which the
+    teacher trains makes the next frozen one relabel everything."""
+    r = quiet(MuGenRunner(make_env(), tiny_train_config()))
+    r.learn(2)  # pretrain, warmup: no stored targets
+    assert not r.buffer.derived and r._targets_upto is None
+    labelled = []
+    targets = r.alg.teacher_targets
+    monkeypatch.setattr(r.alg, "teacher_targets", lambda obs: labelled.append(obs.shape[:2]) or targets(obs))
+    r.learn(2)  # distill x 2: the 24 held steps (16 + the 8 just collected), then the 8 new ones
+    assert [s[0] for s in labelled] == [24, 8] and r._targets_upto == r.buffer.steps_written == 32
+    held = r.buffer.data["obs.teacher"][:32]
+    for k, v in targets(held).items():
+        torch.testing.assert_close(r.buffer.data[k][:32], v)
+    r.update("warmup")
+    assert r._targets_upto is None
+    labelled.clear()
+    r.update("post")
+    assert [s[0] for s in labelled] == [32]
