@@ -386,21 +386,24 @@ class MuGenRunner:
 
     def load_teacher(self, path: str) -> dict:
         """Start from a checkpoint's world model, teacher and codebook with this runner's new
-        student and prior (`MuGenAlgorithm.load_teacher_state_dict`), at its iteration. Tab.
-        ablation varies #HS with #HT fixed: such students can share one pretrained teacher. Only a
-        checkpoint of the pretraining stage is taken, since its student has never been trained
-        (Sec. "Training Stages": the student is optimized from the warm-up on)."""
+        student and prior (`MuGenAlgorithm.load_teacher_state_dict`). Tab. ablation varies #HS
+        with #HT fixed: such students can share one pretrained teacher. The run goes on at the
+        checkpoint's iteration, or at this run's first milestone if that comes earlier, so that
+        the new student trains from the warm-up on (Sec. "Training Stages"): a teacher taken
+        after its pretraining (refined in its warm-up, frozen from its distillation on) is
+        distilled into a new student. Its curves are kept up to that iteration."""
         ckpt = self._read_compatible(path, groups=("teacher", "actions", "teacher_history"))
-        it, ms1 = int(ckpt["iter"]), int(ckpt["config"]["schedule"]["milestones"][0])
-        if it > min(ms1, self.cfg["schedule"]["milestones"][0]):
-            raise CheckpointError(f"{path}: iteration {it} is past the pretraining stage (milestone {ms1}, this "
-                                  f"run's {self.cfg['schedule']['milestones'][0]}): its student has been trained")
         try:
             self.alg.load_teacher_state_dict(ckpt["algorithm"])
         except (RuntimeError, ValueError, KeyError) as e:
             first = str(e).strip().splitlines()[0]
             raise CheckpointError(f"{path}: the world model or teacher does not match this config: {first}") from None
         self._restore_progress(ckpt)
+        start = min(self.current_learning_iteration, self.cfg["schedule"]["milestones"][0])
+        if start < self.current_learning_iteration:
+            self.current_learning_iteration = start
+            keep = [i for i, it in enumerate(self.history["iteration"]) if it < start]
+            self.history = {k: [v[i] for i in keep] for k, v in self.history.items()}
         return ckpt
 
     def _read_compatible(self, path: str, groups: tuple[str, ...]) -> dict:

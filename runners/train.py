@@ -20,8 +20,10 @@ are named by the index of their last finished iteration (``model_1.pt`` after 2)
 ``--max-iterations`` is the total the run should reach: ``--resume`` continues a run in
 its own directory (``latest``: the newest checkpoint of the newest run of the task) up to
 that total, with the checkpoint's algorithm and histories. ``--teacher-from`` starts a new
-run from a pretraining-stage checkpoint's world model, teacher and codebook with a fresh
-student (Tab. ablation: ``--student-history`` 0 and 5 distilled from one teacher). ``--config`` merges a JSON file
+run from a checkpoint's world model, teacher and codebook with a fresh student, at the
+checkpoint's iteration or the first milestone if that is earlier (Tab. ablation:
+``--student-history`` 0 and 5 distilled from one teacher; a finished run's teacher distilled
+again). ``--config`` merges a JSON file
 shaped like ``config.json`` (any subset of its keys, ``env`` included) over the task's
 defaults (or the checkpoint's config with ``--resume`` / ``--teacher-from``); then each ``--set KEY=VALUE``
 (``KEY`` dotted, e.g. ``algorithm.num_student_updates``; ``VALUE`` JSON, else a string), then
@@ -69,8 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-name", help="suffix of the run directory name")
     p.add_argument("--resume", metavar="PATH|latest", help="continue from a checkpoint, or the newest one")
     p.add_argument("--teacher-from", metavar="PATH",
-                   help="new run from a pretraining-stage checkpoint's world model, teacher and codebook, "
-                        "with a fresh student (e.g. another --student-history)")
+                   help="new run from a checkpoint's world model, teacher and codebook, with a fresh student "
+                        "(e.g. another --student-history), from its iteration or the first milestone if earlier")
     p.add_argument("--log-dir", default="runs", help="root of run directories (default: runs/)")
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
     p.add_argument("--motion-lib", help="a saved MotionLibrary .npz to train on instead of the task's motions")
@@ -240,9 +242,9 @@ def train_mugen(env, cfg: dict, run_dir: str | None, resume_path: str | None, te
         runner.load(resume_path)
         say(f"mugen-train: resumed {resume_path} at iteration {runner.current_learning_iteration}", flush=True)
     elif teacher_from:
-        runner.load_teacher(teacher_from)
-        say(f"mugen-train: world model, teacher and codebook of {teacher_from} (iteration "
-            f"{runner.current_learning_iteration}), a new student", flush=True)
+        ckpt = runner.load_teacher(teacher_from)
+        say(f"mugen-train: world model, teacher and codebook of {teacher_from} (iteration {ckpt['iter']}), "
+            f"a new student from iteration {runner.current_learning_iteration}", flush=True)
     remaining = cfg["max_iterations"] - runner.current_learning_iteration
     if remaining <= 0:
         say(f"mugen-train: already at iteration {runner.current_learning_iteration} "

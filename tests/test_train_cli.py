@@ -95,7 +95,6 @@ def test_bad_set_is_a_user_error(assignment, message, tiny_cli, capsys):
 def test_teacher_from_branches_a_new_student_off_a_pretrained_teacher(tiny_cli, capsys):
     """Tab. ablation's #HS rows from one teacher: the world model, teacher and codebook of a
     pretraining checkpoint, a new student of another history, the iteration carried on."""
-    from mugen_rl.checkpoints import CheckpointError
     from mugen_rl.runner import MuGenRunner
     from runners.train import make_env
 
@@ -123,8 +122,18 @@ def test_teacher_from_branches_a_new_student_off_a_pretrained_teacher(tiny_cli, 
             assert torch.equal(v, ckpt["algorithm"]["models"]["teacher"][k]), k
         assert runner.current_learning_iteration == 1 and not runner.alg.initialized
         assert runner.alg.teacher_initialized
-        with pytest.raises(CheckpointError, match="past the pretraining stage"):
-            runner.load_teacher(os.path.join(branch, "model_2.pt"))
+        # a checkpoint past its pretraining (its student trained): its teacher, a new student
+        # from this run's first milestone, the curves kept up to there
+        late = torch.load(os.path.join(branch, "model_2.pt"), weights_only=True)
+        runner = MuGenRunner(env, cfg)
+        untrained = {k: v.clone() for k, v in runner.alg.student.state_dict().items()}
+        runner.load_teacher(os.path.join(branch, "model_2.pt"))
+        assert runner.current_learning_iteration == 1 and runner.history["iteration"] == [0.0]
+        assert runner.total_env_steps == late["env_steps"]  # the teacher's cost is counted
+        for k, v in runner.alg.teacher.state_dict().items():
+            assert torch.equal(v, late["algorithm"]["models"]["teacher"][k]), k
+        for k, v in runner.alg.student.state_dict().items():
+            assert k.startswith("bottleneck.") or torch.equal(v, untrained[k]), k  # the codebook is the teacher's
     finally:
         env.close()
     assert main([*args, "--teacher-from", ckpt_path, "--resume", ckpt_path]) == 2
