@@ -8,8 +8,9 @@ Records in a clip (keys of `mugen_rl.buffer.ReplayBuffer` batches, shapes (B, L,
 ``state.{pos,quat,lin_vel,ang_vel}`` s_t, ``ref.*`` the reference m_{t+1} seen at t,
 ``action`` a_t (applied in the env), ``obs.teacher`` o^T_t, ``obs.student`` o^S_t. The
 next state of record t is record t+1's state (clips never cross an episode boundary). From the
-distillation stage on, the teacher is frozen and its Eq. 4 targets ``target.*``
-(`teacher_targets`) may come with the records instead of being recomputed per update.
+distillation stage on (or with no teacher updates configured), the teacher does not move and its
+Eq. 4 targets ``target.*`` (`teacher_targets`) may come with the records instead of being
+recomputed per update.
 
 The bottleneck is a config choice ("vq": MuGen; "vae" / "none": the paper's VAE and MLP
 baselines), everything else is shared.
@@ -38,8 +39,7 @@ from mugen_rl.state import state_l1
 from mugen_rl.world_model import WorldModel
 
 STAGES = ("pretrain", "warmup", "distill", "post")
-#: stages in which neither the teacher nor the codebook moves (Sec. "Training Stages"): the
-#: `MuGen.teacher_targets` of a stored record stay valid
+#: stages in which the codebook is frozen (Sec. "Skill Embeddings") and the teacher not updated
 FROZEN_TEACHER_STAGES = ("distill", "post")
 
 

@@ -38,7 +38,7 @@ from mugen_gym.kinematics import BodyState
 from mugen_gym.observation_layout import ObservationLayout
 from mugen_gym.robot import JOINT_NAMES
 from mugen_rl import distributed
-from mugen_rl.algorithm import FROZEN_TEACHER_STAGES, STAGES, MuGen, eval_mode
+from mugen_rl.algorithm import STAGES, MuGen, eval_mode
 from mugen_rl.buffer import ReplayBuffer
 from mugen_rl.checkpoints import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint
 from mugen_rl.config import deep_merge, default_config, env_steps_of, validate_config
@@ -232,7 +232,8 @@ class MuGenRunner:
                 "student": ["obs.teacher", "obs.student"], "prior": ["obs.teacher", "obs.student"]}
         if a["resample_student_noise"]:
             keys["student"] = [*keys["student"], "obs.student_noise"]
-        if stage in FROZEN_TEACHER_STAGES:
+        todo = self.alg.updates_of(stage)
+        if not todo["teacher"]:  # the teacher does not move (distill, post; or no teacher updates configured)
             self._store_teacher_targets()
             targets = sorted(k for k in self.buffer.derived if k.startswith("target."))
             keys["student"], keys["prior"] = [*keys["student"], *targets], [*keys["prior"], *targets]
@@ -241,7 +242,6 @@ class MuGenRunner:
         sums: dict[str, list[float]] = {}
         skipped = 0
         self.update_times = {}
-        todo = self.alg.updates_of(stage)
         # no clip of that length yet (episodes too short); distributed: on any rank, so that all
         # ranks take the same updates (and collectives)
         short = {name: bool(n) and self.buffer.num_valid_starts(plan[name][2], plan[name][3]) == 0
@@ -277,9 +277,10 @@ class MuGenRunner:
     @torch.no_grad()
     def _store_teacher_targets(self, chunk: int = 64) -> None:
         """The frozen teacher's Eq. 4 targets (`MuGen.teacher_targets`) stored with the records
-        it has not labelled yet: all held ones at a run's first frozen iteration, then the newly
-        collected. Once per record instead of once per replay: each record is replayed ~85 times
-        by the student (32 x 128 x 32 records per 64 x 24 new ones); the same values."""
+        it has not labelled yet: all held ones at the first iteration without teacher updates
+        (since the start or since the teacher last moved), then the newly collected. Once per
+        record instead of once per replay: each record is replayed ~85 times by the student
+        (32 x 128 x 32 records per 64 x 24 new ones); the same values."""
         written, capacity = self.buffer.steps_written, self.buffer.capacity
         start = max(written - capacity, 0) if self._targets_upto is None else self._targets_upto
         for first in range(start, written, chunk):

@@ -202,9 +202,9 @@ def test_a_rollout_step_reads_back_only_the_env_ids_to_restart(make_env, monkeyp
 
 
 def test_frozen_teacher_targets_are_stored_once_per_record(make_env, monkeypatch):
-    """From distill on the student's targets come with the records: every held record labelled
-    by the frozen teacher (the values it gives now), each labelled once; a stage in which the
-    teacher trains makes the next frozen one relabel everything."""
+    """Without teacher updates (distill on) the student's targets come with the records: every
+    held record labelled by the frozen teacher (the values it gives now), each labelled once; a
+    stage in which the teacher trains makes the next frozen one relabel everything."""
     r = quiet(MuGenRunner(make_env(), tiny_train_config()))
     r.learn(2)  # pretrain, warmup: no stored targets
     assert not r.buffer.derived and r._targets_upto is None
@@ -221,3 +221,6 @@ def test_frozen_teacher_targets_are_stored_once_per_record(make_env, monkeypatch
     labelled.clear()
     r.update("post")
     assert [s[0] for s in labelled] == [32]
+    r.cfg["algorithm"]["num_teacher_updates"] = 0  # a warm-up that keeps the teacher (--teacher-from a finished run)
+    r.update("warmup")
+    assert r._targets_upto == 32 and len(labelled) == 1  # nothing new to label, nothing made stale
