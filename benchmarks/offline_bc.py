@@ -2,7 +2,8 @@
 
     python benchmarks/offline_bc.py CHECKPOINT [--set seen] [--num-envs 16] [--steps 6000]
                                     [--batch-size 1024] [--seed 0] [--max-frames N]
-                                    [--motion-dir DIR] [--json OUT]
+                                    [--student-set KEY=VALUE ...] [--inputs student|teacher]
+                                    [--no-rollouts] [--motion-dir DIR] [--json OUT]
 
 The teacher of a MuGen checkpoint tracks every clip of the set by the protocol of
 `mugen_rl.evaluation` (Tab. domain's physical terms; no sensor noise, which only the student
@@ -15,6 +16,13 @@ student's own update (Eq. 4 on single records, a fresh draw of the sensor noise 
 checkpoint's (deployed) student, then both students' SR on the set by the protocol. The
 difference between the two is what the paper's Distillation stage (Alg. 1, DAgger-style
 rollouts by the student) is for: the states a student reaches by itself.
+
+Capacity or information? ``--student-set policy.student_encoder_hidden=[512,512]`` (any config
+override, as `mugen-train --set`) changes the fresh student; ``--inputs teacher`` fits a fresh
+network of the student's sizes to the teacher's own (privileged, noise-free) observations: its
+held-out error is what behaviour cloning reaches on these records with everything the teacher
+knows, so the student's excess over it is what its observations lack. ``--no-rollouts``
+skips the SR evaluation of both students (the held-out errors only).
 """
 
 from __future__ import annotations
@@ -69,27 +77,36 @@ def upright(student_obs: torch.Tensor, frames: int) -> torch.Tensor:
     return (g_z > TILT_GRAVITY_Z).cumsum(1) == 0
 
 
-def fresh_student(alg):
-    """A `MuGen` whose teacher and codebook are `alg`'s and whose student is new (Eq. 4 with a fresh
-    draw of the sensor noise per record, `MuGen.update_student`)."""
+def fresh_student(alg, overrides: list[dict], inputs: str = "student"):
+    """A `MuGen` whose teacher and codebook are `alg`'s and whose student is new (Eq. 4,
+    `MuGen.update_student`): on the student's obs with a fresh draw of the sensor noise per
+    record, or (`inputs` "teacher") on the teacher's obs, noise-free. `overrides`: config
+    overrides of the new student (``--student-set``)."""
     from mugen_rl.algorithm import MuGen
+    from mugen_rl.config import deep_merge, validate_config
 
-    cfg = {**alg.cfg, "algorithm": {**alg.cfg["algorithm"], "compile": False, "resample_student_noise": True}}
-    fit = MuGen(alg.teacher_dims, alg.student_dims, alg.action_dim, cfg, alg.device)
+    cfg = {**alg.cfg, "algorithm": {**alg.cfg["algorithm"], "compile": False,
+                                    "resample_student_noise": inputs == "student"}}
+    for o in overrides:
+        cfg = deep_merge(cfg, o)
+    cfg = validate_config(cfg)
+    student_dims = alg.student_dims if inputs == "student" else alg.teacher_dims
+    fit = MuGen(alg.teacher_dims, student_dims, alg.action_dim, cfg, alg.device)
     fit.teacher = alg.teacher
     fit.student.bottleneck = alg.teacher.bottleneck
     return fit
 
 
-def action_error(alg, student, records: dict[str, torch.Tensor], noise: bool) -> float:
-    """Mean ||a^S - a^T||_2 over records (B, dim) per group, with a fresh sensor-noise draw or none."""
-    obs_s = records["student"]
+def action_error(alg, fit, student, records: dict[str, torch.Tensor], group: str, noise: bool) -> float:
+    """Mean ||a^S - a^T||_2 over records (B, dim) per group of `student` (of `fit`'s dims) on
+    the `group` obs, with a fresh sensor-noise draw (student obs only) or none."""
+    obs_s = records[group]
     if noise:
         zeros = torch.zeros(obs_s.shape[0], 1, alg.student_dims[0], device=obs_s.device)
         obs_s = alg.resample_student_noise(obs_s.unsqueeze(1), zeros).squeeze(1)
     with torch.no_grad():
         a_t = alg.teacher(*alg.split_teacher(records["teacher"])).mean
-        a_s = student(*alg.split_student(obs_s)).mean
+        a_s = student(*fit.split_student(obs_s)).mean
     return float((a_s - a_t).norm(dim=-1).mean())
 
 
@@ -97,6 +114,7 @@ def run(args) -> dict:
     from mugen_rl.checkpoints import load_policy
     from mugen_rl.evaluation import SET_SPLITS, aggregate, evaluate_library
     from runners.eval import motion_sets
+    from runners.train import parse_assignment
 
     torch.manual_seed(args.seed)
     policy = load_policy(args.checkpoint, "teacher")
@@ -119,27 +137,37 @@ def run(args) -> dict:
     if n_train == 0:
         raise SystemExit("offline_bc.py: error: no upright records to fit (the teacher fell at once)")
 
-    fit = fresh_student(alg)
-    fit.student.fit_normalization(*alg.split_student(split["train"]["student"]), alg.cfg["policy"]["obs_std_floor"])
+    fit = fresh_student(alg, [parse_assignment(a) for a in args.student_set], args.inputs)
+    train = split["train"]
+    fit.student.fit_normalization(*fit.split_student(train[args.inputs]), alg.cfg["policy"]["obs_std_floor"])
     for _ in range(args.steps):
         idx = torch.randint(0, n_train, (args.batch_size,))
-        batch = {f"obs.{k}": v[idx].unsqueeze(1) for k, v in split["train"].items()}
+        batch = {"obs.teacher": train["teacher"][idx].unsqueeze(1), "obs.student": train[args.inputs][idx].unsqueeze(1)}
         batch["obs.student_noise"] = torch.zeros_like(batch["obs.student"][..., :alg.student_dims[0]])
         fit.update_student(batch)
     report = {"checkpoint": args.checkpoint, "set": args.set, "split": SET_SPLITS[args.set], "source": source,
               "num_envs_per_clip": args.num_envs, "seed": args.seed, "steps": args.steps,
-              "batch_size": args.batch_size, "max_frames": args.max_frames,
+              "batch_size": args.batch_size, "max_frames": args.max_frames, "inputs": args.inputs,
+              "student_set": args.student_set,
               "records": {"train": n_train, "held_out": int(split["held"]["student"].shape[0]),
                           "upright_fraction": float(keep.float().mean())}, "students": {}}
-    for name, net in (("offline_bc", fit.student), ("checkpoint", alg.student_average)):
-        clean, noisy = (action_error(alg, net, split["held"], noise) for noise in (False, True))
-        clips = [r.to_dict() for r in evaluate_library(Acting(policy, net, "student"), lib, args.num_envs,
-                                                       args.seed, args.max_frames)]
-        row = {"held_out_error_clean": clean, "held_out_error_noisy": noisy, "SR": aggregate(clips)["SR"],
-               "time_up": sum(c["alive_fraction"] for c in clips) / len(clips)}
+    for name, owner, net, group in (("offline_bc", fit, fit.student, args.inputs),
+                                     ("checkpoint", alg, alg.student_average, "student")):
+        noises = (False, True) if group == "student" else (False,)
+        errors = [action_error(alg, owner, net, split["held"], group, noise) for noise in noises]
+        row = {"inputs": group, "held_out_error_clean": errors[0], "held_out_error_noisy": errors[-1] if
+               group == "student" else None}
+        line = f"{name} ({group} obs): held-out action error {errors[0]:.3f} clean"
+        if group == "student":
+            line += f" / {errors[1]:.3f} with sensor noise"
+        if not args.no_rollouts:
+            acting = Acting(policy, net, group)
+            acting.split = owner.split_student
+            clips = [r.to_dict() for r in evaluate_library(acting, lib, args.num_envs, args.seed, args.max_frames)]
+            row.update(SR=aggregate(clips)["SR"], time_up=sum(c["alive_fraction"] for c in clips) / len(clips))
+            line += f"; SR {row['SR']:.3f} time_up {row['time_up']:.3f}"
         report["students"][name] = row
-        print(f"{name}: held-out action error {clean:.3f} clean / {noisy:.3f} with sensor noise; "
-              f"SR {row['SR']:.3f} time_up {row['time_up']:.3f}", flush=True)
+        print(line, flush=True)
     return report
 
 
@@ -147,6 +175,12 @@ def main(argv=None) -> int:
     p = diagnostic_parser(__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=6000, help="student updates (default 6000)")
     p.add_argument("--batch-size", type=int, default=1024, help="records per update (default 1024)")
+    p.add_argument("--student-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a config override of the fresh student, as mugen-train --set (repeatable), "
+                        "e.g. policy.student_encoder_hidden=[512,512]")
+    p.add_argument("--inputs", choices=["student", "teacher"], default="student",
+                   help="the fresh student's observations: its own (noisy) or the teacher's (privileged)")
+    p.add_argument("--no-rollouts", action="store_true", help="skip the SR evaluation of both students")
     args = p.parse_args(argv)
     return write_report(run(args), args)
 

@@ -139,12 +139,15 @@ class MuGen:
         self.teacher = LatentPolicy(*teacher_dims, action_dim, bottleneck=kind, bottleneck_kwargs=bkw,
                                     state_mask=teacher_state_mask(p["teacher_hidden"], self.teacher_frames),
                                     **net).to(self.device)
-        # the student shares the teacher's bottleneck module (the codebook) and never moves it
+        # the student: the teacher's sizes unless ``policy.student_*`` says otherwise; it shares
+        # the teacher's bottleneck module (the codebook) and never moves it
+        net_s = {**net, **{k: p[f"student_{k}"] for k in ("emb_dim", "encoder_hidden", "decoder_hidden")
+                           if p[f"student_{k}"] is not None}}
         self.student = LatentPolicy(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,
-                                    update_codebook=False, **net).to(self.device)
+                                    update_codebook=False, **net_s).to(self.device)
         # the deployed student: a Polyak average of the trained one's weights (`update_student_average`)
         self.student_average = LatentPolicy(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,
-                                            update_codebook=False, **net).to(self.device).requires_grad_(False).eval()
+                                            update_codebook=False, **net_s).to(self.device).requires_grad_(False).eval()
         self.student_average.load_state_dict(self.student.state_dict())
         self.average_updates = 0
         w = cfg["world_model"]

@@ -139,6 +139,18 @@ def _validate(cfg: dict) -> dict:
     if bad:
         raise ConfigError(f"policy.teacher_hidden: unknown segment(s) {', '.join(map(repr, bad))}; "
                           f"the teacher's state frame has {', '.join(known)}")
+    pol = cfg["policy"]
+    for k in ("student_encoder_hidden", "student_decoder_hidden"):
+        v = pol[k]
+        if v is not None and not (isinstance(v, list) and v and all(isinstance(n, int) and n > 0 for n in v)):
+            raise ConfigError(f"policy.{k} must be None or a non-empty list of positive integers, got {v!r}")
+    e = pol["student_emb_dim"]
+    if e is not None and not (isinstance(e, int) and e > 0):
+        raise ConfigError(f"policy.student_emb_dim must be None or a positive integer, got {e!r}")
+    if a["student_decoder_init"] == "teacher" and any(
+            pol[f"student_{k}"] not in (None, pol[k]) for k in ("emb_dim", "decoder_hidden")):
+        raise ConfigError("algorithm.student_decoder_init 'teacher' copies the teacher's decoder: it needs "
+                          "policy.student_emb_dim and policy.student_decoder_hidden equal to the teacher's (or None)")
     if a["teacher_frame"] not in ("own", "target"):
         raise ConfigError(f"algorithm.teacher_frame must be 'own' or 'target', got {a['teacher_frame']!r}")
     try:

@@ -80,6 +80,12 @@ class PolicyConfig:
     # ["body_lin_vel"] keeps from the teacher the one privileged quantity a student cannot
     # estimate from its joints and IMU, so what it does stays imitable (its goal is unchanged)
     teacher_hidden: list[str] = _mutable([])
+    # the student's own sizes (None: the teacher's above). Not in the paper, whose two policies
+    # share one architecture (App. "Network Structure"): the student infers from 6 noisy
+    # proprioceptive frames what the teacher is given, so it may need more capacity than it
+    student_emb_dim: int | None = None
+    student_encoder_hidden: list[int] | None = None
+    student_decoder_hidden: list[int] | None = None
 
 
 @dataclass

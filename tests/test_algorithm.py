@@ -187,6 +187,32 @@ def test_student_decoder_starts_as_the_teachers_once():
         tiny_alg(student_decoder_init="copy")
 
 
+def test_student_sizes_of_its_own_and_their_checks():
+    """policy.student_*: the student (and its average) get their own widths; the teacher keeps its
+    own; a checkpoint round trip keeps them; a decoder copied from the teacher needs its shape."""
+    cfg = validate_config(deep_merge(default_config(), tiny_train_config(policy={
+        **tiny_train_config()["policy"], "student_emb_dim": 24, "student_encoder_hidden": [40, 40],
+        "student_decoder_hidden": [48, 48]})))
+    dims = ((TEACHER_FRAME_DIM, TEACHER_FRAME_DIM), (6 * STUDENT_FRAME_DIM, STUDENT_GOAL_DIM), 23)
+    alg = MuGen(*dims, cfg)
+    teacher_widths = [m.out_features for m in alg.teacher.encoder.modules() if isinstance(m, torch.nn.Linear)]
+    for net in (alg.student, alg.student_average):
+        assert net.emb_s[0].out_features == 24
+        widths = [m.out_features for m in net.encoder.modules() if isinstance(m, torch.nn.Linear)]
+        assert widths[:-1] == [40, 40] and widths[-1] == teacher_widths[-1]  # into the shared codebook
+        assert net.mean_head.in_features == 48
+    assert teacher_widths[:-1] == tiny_train_config()["policy"]["encoder_hidden"]
+    obs_s = torch.randn(5, sum(dims[1]))
+    assert alg.student(*alg.split_student(obs_s)).mean.shape == (5, 23)
+    again = MuGen(*dims, cfg)
+    again.load_state_dict(alg.state_dict())
+    assert torch.equal(again.student.mean_head.weight, alg.student.mean_head.weight)
+    with pytest.raises(ConfigError, match="student_decoder_init"):
+        validate_config(deep_merge(cfg, {"algorithm": {"student_decoder_init": "teacher"}}))
+    with pytest.raises(ConfigError, match="student_encoder_hidden"):
+        validate_config(deep_merge(cfg, {"policy": {"student_encoder_hidden": [0]}}))
+
+
 def test_student_average_off_is_the_student_and_loads_from_old_checkpoints():
     alg = tiny_alg(student_average_decay=0.0)
     with torch.no_grad():

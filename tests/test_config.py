@@ -37,6 +37,8 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     # keys added since, at their defaults (which keep the behaviour of that code)
     assert cfg["algorithm"].pop("student_decoder_init") == "random"
     assert cfg["policy"].pop("teacher_hidden") == []
+    for k in ("student_emb_dim", "student_encoder_hidden", "student_decoder_hidden"):
+        assert cfg["policy"].pop(k) is None
     for term in ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel"):
         assert cfg["env"]["reward"].pop(f"weight_{term}") == 1.0
     assert cfg["env"].pop("physics") == "mujoco"

@@ -496,9 +496,13 @@ def test_offline_bc_report(ckpt, tmp_path, capsys):
 
     bc = benchmark_module("offline_bc")
     student = load_policy(str(ckpt), "student")
-    fit = bc.fresh_student(student.alg)
+    fit = bc.fresh_student(student.alg, [])
     assert fit.teacher is student.alg.teacher and fit.student.bottleneck is student.alg.teacher.bottleneck
     assert fit.a["resample_student_noise"]
+    wide = bc.fresh_student(student.alg, [{"policy": {"student_encoder_hidden": [40, 40]}}])
+    assert [m.out_features for m in wide.student.encoder if isinstance(m, torch.nn.Linear)][:-1] == [40, 40]
+    privileged = bc.fresh_student(student.alg, [], "teacher")
+    assert privileged.student_dims == student.alg.teacher_dims and not privileged.a["resample_student_noise"]
     out = tmp_path / "bc.json"
     assert bc.main([str(ckpt), "--num-envs", "2", "--max-frames", "12", "--steps", "2", "--batch-size", "8",
                     "--json", str(out)]) == 0
@@ -513,4 +517,12 @@ def test_offline_bc_report(ckpt, tmp_path, capsys):
                                                checkpoint=str(ckpt)), student).values()
     want = [x.to_dict() for x in evaluate_library(student, lib, 2, 0, 12)]
     assert report["students"]["checkpoint"]["SR"] == aggregate(want)["SR"]
-    assert capsys.readouterr().out.splitlines()[-1].startswith("checkpoint: held-out action error ")
+    assert capsys.readouterr().out.splitlines()[-1].startswith("checkpoint (student obs): held-out action error ")
+    # the privileged control, held-out errors only
+    assert bc.main([str(ckpt), "--num-envs", "2", "--max-frames", "12", "--steps", "2", "--batch-size", "8",
+                    "--inputs", "teacher", "--no-rollouts", "--student-set", "policy.student_emb_dim=8",
+                    "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["students"]
+    assert rows["offline_bc"]["inputs"] == "teacher" and rows["offline_bc"]["held_out_error_noisy"] is None
+    assert math.isfinite(rows["offline_bc"]["held_out_error_clean"]) and "SR" not in rows["offline_bc"]
+    assert rows["checkpoint"]["held_out_error_clean"] == report["students"]["checkpoint"]["held_out_error_clean"]
