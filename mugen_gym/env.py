@@ -272,6 +272,14 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         the student observation minus it is the noise-free one (the trainer redraws the noise)."""
         return self._student_noise_hist.flatten(1)
 
+    def set_adaptive_sampling(self, active: bool) -> None:
+        """New segments start by the adaptive sampler (True) or uniformly (False); its fall
+        statistics count either way (a trainer's schedule, e.g. `schedule.adaptive_sampling_from`)."""
+        if self.sampler is None:
+            raise ValueError("set_adaptive_sampling: this env has no adaptive sampler "
+                             "(EnvConfig.adaptive_sampling.enabled is False)")
+        self.sampler.active = bool(active)
+
     def sim_state(self) -> dict[str, Tensor]:
         """Raw state s_t of every env: world-frame body states and joint positions / velocities."""
         body, jpos, jvel = self._robot_state()
@@ -310,7 +318,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
     def _new_segment(self, ids: Tensor, align: bool) -> None:
         self._goal = None
         lib = self.motion_lib
-        if self.sampler is not None:
+        if self.sampler is not None and self.sampler.active:
             clip, start = self.sampler.sample(len(ids), self._gen)
         else:
             clip, start = lib.sample_segments(len(ids), self.cfg.segment_length, self._gen)
@@ -403,7 +411,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
                "Episode/sim_resets_total": self.sim_resets_total.float(),
                "Episode/nonfinite_actions": count(causes["nonfinite_action"])}
         log.update({f"Episode_Termination/{k}": count(v) for k, v in causes.items() if k != "nonfinite_action"})
-        if self.sampler is not None:
+        if self.sampler is not None and self.sampler.active:
             log["Episode/sampling_entropy"] = self.sampler.entropy()
         if len(done_ids):
             length = self.episode_length[done_ids].clamp_min(1).float()

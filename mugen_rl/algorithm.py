@@ -34,7 +34,7 @@ from mugen_gym.observation_layout import NUM_JOINTS, STUDENT_FRAME_DIM, TEACHER_
 from mugen_gym.observations import student_frame_noise, teacher_goal, teacher_state
 from mugen_gym.randomization import observation_noise
 from mugen_rl import distributed
-from mugen_rl.networks import LatentPolicy, PriorEncoder, VectorQuantizer
+from mugen_rl.networks import EstimatingPolicy, LatentPolicy, PriorEncoder, VectorQuantizer
 from mugen_rl.state import state_l1
 from mugen_rl.world_model import WorldModel
 
@@ -143,11 +143,16 @@ class MuGen:
         # the teacher's bottleneck module (the codebook) and never moves it
         net_s = {**net, **{k: p[f"student_{k}"] for k in ("emb_dim", "encoder_hidden", "decoder_hidden")
                            if p[f"student_{k}"] is not None}}
-        self.student = LatentPolicy(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,
-                                    update_codebook=False, **net_s).to(self.device)
+        # (with ``policy.student_estimator_hidden``: an `EstimatingPolicy` of the teacher's state)
+        if p["student_estimator_hidden"] is not None:
+            net_s = {**net_s, "estimate_dim": teacher_dims[0], "estimator_hidden": p["student_estimator_hidden"]}
+        student_class = EstimatingPolicy if p["student_estimator_hidden"] is not None else LatentPolicy
+        self.student = student_class(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,
+                                     update_codebook=False, **net_s).to(self.device)
         # the deployed student: a Polyak average of the trained one's weights (`update_student_average`)
-        self.student_average = LatentPolicy(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,
-                                            update_codebook=False, **net_s).to(self.device).requires_grad_(False).eval()
+        self.student_average = student_class(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,
+                                             update_codebook=False, **net_s).to(self.device)
+        self.student_average.requires_grad_(False).eval()
         self.student_average.load_state_dict(self.student.state_dict())
         self.average_updates = 0
         w = cfg["world_model"]
@@ -210,11 +215,14 @@ class MuGen:
         """Before the student's first update (also after a resume or `load_teacher_state_dict`
         that left it untrained): with ``algorithm.student_decoder_init`` "teacher", its decoder
         and action heads become copies of the teacher's (same shapes: App. "Network Structure");
-        its embeddings and encoder stay its own. The average restarts from the student."""
+        its embeddings and encoder stay its own (an `EstimatingPolicy`'s decoder state embedding
+        becomes the teacher's state embedding). The average restarts from the student."""
         if self.a["student_decoder_init"] != "teacher":
             return
         for name in ("decoder", "mean_head", "log_std_head"):
             getattr(self.student, name).load_state_dict(getattr(self.teacher, name).state_dict())
+        if isinstance(self.student, EstimatingPolicy):
+            self.student.emb_d.load_state_dict(self.teacher.emb_s.state_dict())
         self.student_average.load_state_dict(self.student.state_dict())
 
     def updates_of(self, stage: str) -> dict[str, int]:
@@ -398,8 +406,16 @@ class MuGen:
         bc = ((out.mean - target["target.mean"]).norm(dim=-1).mean(0) * discount).sum()
         align = ((out.z - target["target.z"]).norm(dim=-1).mean(0) * discount).sum()
         loss = bc + self.a["beta_align"] * align
+        result = {"student_bc": bc.detach(), "student_align": align.detach()}
+        if isinstance(self.student, EstimatingPolicy):  # its estimate of the teacher's (normalized) state
+            with torch.no_grad():
+                truth = self.teacher.state_norm(self.split_teacher(batch["obs.teacher"])[0])
+            error = (self.student.estimate(self.split_student(obs_s)[0]) - truth).square().mean(-1)
+            estimate = (error.mean(0) * discount).sum()
+            loss = loss + self.a["beta_estimate"] * estimate
+            result["student_estimate"] = estimate.detach()
         self._step("student", loss)
-        result = {"student": loss.detach(), "student_bc": bc.detach(), "student_align": align.detach()}
+        result["student"] = loss.detach()
         if "target.indices" in target:
             result["student_code_agreement"] = (out.indices == target["target.indices"]).float().mean()
         return result

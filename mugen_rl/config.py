@@ -107,6 +107,9 @@ def _validate(cfg: dict) -> dict:
     ms = cfg["schedule"]["milestones"]
     if len(ms) != 3 or not all(isinstance(m, int) for m in ms) or not 0 <= ms[0] <= ms[1] < ms[2]:
         raise ConfigError(f"schedule.milestones must be 3 integers 0 <= ms1 <= ms2 < ms3, got {ms}")
+    if cfg["schedule"]["adaptive_sampling_from"] < 0:
+        raise ConfigError(f"schedule.adaptive_sampling_from must be an iteration >= 0, "
+                          f"got {cfg['schedule']['adaptive_sampling_from']}")
     for k in ("num_envs", "num_steps_per_env", "save_interval", "buffer_steps"):
         if not isinstance(cfg[k], int) or cfg[k] < 1:
             raise ConfigError(f"{k} must be a positive integer, got {cfg[k]!r}")
@@ -140,7 +143,7 @@ def _validate(cfg: dict) -> dict:
         raise ConfigError(f"policy.teacher_hidden: unknown segment(s) {', '.join(map(repr, bad))}; "
                           f"the teacher's state frame has {', '.join(known)}")
     pol = cfg["policy"]
-    for k in ("student_encoder_hidden", "student_decoder_hidden"):
+    for k in ("student_encoder_hidden", "student_decoder_hidden", "student_estimator_hidden"):
         v = pol[k]
         if v is not None and not (isinstance(v, list) and v and all(isinstance(n, int) and n > 0 for n in v)):
             raise ConfigError(f"policy.{k} must be None or a non-empty list of positive integers, got {v!r}")
@@ -151,6 +154,11 @@ def _validate(cfg: dict) -> dict:
             pol[f"student_{k}"] not in (None, pol[k]) for k in ("emb_dim", "decoder_hidden")):
         raise ConfigError("algorithm.student_decoder_init 'teacher' copies the teacher's decoder: it needs "
                           "policy.student_emb_dim and policy.student_decoder_hidden equal to the teacher's (or None)")
+    if pol["student_estimator_hidden"] is not None and pol["teacher_hidden"]:
+        raise ConfigError("policy.student_estimator_hidden estimates the teacher's whole state: it needs "
+                          f"policy.teacher_hidden empty, got {pol['teacher_hidden']}")
+    if a["beta_estimate"] < 0:
+        raise ConfigError(f"algorithm.beta_estimate must be >= 0, got {a['beta_estimate']}")
     if a["teacher_frame"] not in ("own", "target"):
         raise ConfigError(f"algorithm.teacher_frame must be 'own' or 'target', got {a['teacher_frame']!r}")
     try:

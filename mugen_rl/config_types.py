@@ -48,6 +48,11 @@ class ScheduleConfig:
     # beats a constant-velocity guess), so most of the budget goes to the first two stages.
     milestones: list[int] = _mutable([100, 300, 400])
     smooth_transition: bool = True  # False: teacher probability jumps to 0 at ms2 (paper's ablation)
+    # the first iteration whose new segments start by the env's adaptive sampler (when
+    # env.adaptive_sampling.enabled); before it they start uniformly (Alg. 1's RSI), while the
+    # sampler already counts the falls. 0: from the start; e.g. ms2 keeps the teacher's own
+    # stages uniform, as the shipped g1_walk teacher was trained (models/g1_walk/README.md)
+    adaptive_sampling_from: int = 0
 
 
 @dataclass
@@ -86,6 +91,13 @@ class PolicyConfig:
     student_emb_dim: int | None = None
     student_encoder_hidden: list[int] | None = None
     student_decoder_hidden: list[int] | None = None
+    # hidden sizes of the student's state estimator (None: none, the paper's student). Not in
+    # the paper: the student's decoder then conditions on its estimate of the teacher's state
+    # (`networks.EstimatingPolicy`), learnt from the teacher's obs of each record (weight
+    # algorithm.beta_estimate); with algorithm.student_decoder_init "teacher" the decoder and
+    # its state embedding start as the teacher's, which on the student's codes keeps ~0.9 of
+    # the teacher's SR given the true state (models/g1_lafan1_ablation/README.md)
+    student_estimator_hidden: list[int] | None = None
 
 
 @dataclass
@@ -148,6 +160,9 @@ class AlgorithmConfig:
     student_batch_size: int = 64  # x 32 steps = 2048 samples per minibatch (~40 ms per update)
     num_student_updates: int = 16  # cheap: distill / post iterations are mostly env stepping
     beta_align: float = 1.0
+    # the student's state-estimation loss (policy.student_estimator_hidden; mean squared error
+    # in the teacher's normalized units, per step as Eq. 4's terms)
+    beta_estimate: float = 1.0
     # the student's l_S records per sample: "uniform", drawn one by one from the whole buffer
     # (every stored record equally likely; Eq. 4 is per step), or "clips", l_S consecutive
     # records of one episode (Alg. 2's clips); "clips" is needed for gamma < 1

@@ -1,4 +1,5 @@
-"""Policy networks: MLP, latent bottlenecks (VQ / VAE / none), latent policy, code prior.
+"""Policy networks: MLP, latent bottlenecks (VQ / VAE / none), latent policy (and its variant
+with a state estimator), code prior.
 
 Paper App. "Network Structure": pi = {Emb_s, Emb_g, E, bottleneck, D}; teacher and student
 are the same class with different input sizes and share one codebook (Sec. "Policy
@@ -295,10 +296,13 @@ class LatentPolicy(nn.Module):
         e_s = self.embed_state(obs_state)
         return e_s, self.encoder(torch.cat([e_s, self.emb_g(self.goal_norm(obs_goal))], dim=-1))
 
+    def decoder_state(self, obs_state: Tensor, state_emb: Tensor | None = None) -> Tensor:
+        """The decoder's state input: the state embedding (``state_emb`` if the encoder made it)."""
+        return self.embed_state(obs_state) if state_emb is None else state_emb
+
     def decode(self, obs_state: Tensor, zq: Tensor, state_emb: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Action (mean, std) from a latent; used alone with a code prior for generation."""
-        e_s = self.embed_state(obs_state) if state_emb is None else state_emb
-        h = self.decoder(torch.cat([zq, e_s], dim=-1))
+        h = self.decoder(torch.cat([zq, self.decoder_state(obs_state, state_emb)], dim=-1))
         return self.mean_head(h), self.log_std_head(h).clamp(*self.log_std_range).exp()
 
     def forward(self, obs_state: Tensor, obs_goal: Tensor) -> PolicyOutput:
@@ -313,6 +317,32 @@ class LatentPolicy(nn.Module):
         out = self(obs_state, obs_goal)
         action = out.mean if deterministic else out.mean + out.std * torch.randn_like(out.std)
         return action, out
+
+
+class EstimatingPolicy(LatentPolicy):
+    """A student whose decoder conditions on an estimate of the teacher's state (not in the paper).
+
+    pi(a | o, g) = D(B(E(Emb_s(o), Emb_g(g))), Emb_d(X(o))): X estimates, from the student's
+    proprioception o (its history frames), the teacher's state s^T in the teacher's normalized
+    units; Emb_d and D have the shapes of the teacher's Emb_s and D^T, so they can start as
+    copies of them (`MuGen.start_student`). The code still comes from the student's own
+    encoder; only the decoder's view of the state changes. Motivation: the teacher's decoder
+    on the student's codes keeps most of the teacher's SR given the true state, the student's
+    own decoder does not (models/g1_lafan1_ablation/README.md, "Known weaknesses").
+    """
+
+    def __init__(self, state_dim: int, goal_dim: int, action_dim: int, estimate_dim: int,
+                 estimator_hidden: Sequence[int], emb_dim: int = 256, activation: str = "elu", **kwargs):
+        super().__init__(state_dim, goal_dim, action_dim, emb_dim=emb_dim, activation=activation, **kwargs)
+        self.estimator = mlp(state_dim, estimator_hidden, estimate_dim, activation)
+        self.emb_d = mlp(estimate_dim, [], emb_dim, activation, last_activation=True)
+
+    def estimate(self, obs_state: Tensor) -> Tensor:
+        """X(o): the teacher's normalized state, estimated from the student's state obs."""
+        return self.estimator(self.state_norm(obs_state))
+
+    def decoder_state(self, obs_state: Tensor, state_emb: Tensor | None = None) -> Tensor:
+        return self.emb_d(self.estimate(obs_state))
 
 
 class PriorEncoder(nn.Module):

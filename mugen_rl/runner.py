@@ -153,6 +153,8 @@ class MuGenRunner:
                 stage = self.alg.stage_of(it)
                 self.alg.set_stage(stage)
                 p = self.alg.teacher_probability(it)
+                if self.env.unwrapped.sampler is not None:
+                    self.env.unwrapped.set_adaptive_sampling(it >= self.cfg["schedule"]["adaptive_sampling_from"])
                 t0 = time.time()
                 steps = self.cfg["num_steps_per_env"]
                 held = len(self.buffer) // self.num_envs

@@ -187,6 +187,55 @@ def test_student_decoder_starts_as_the_teachers_once():
         tiny_alg(student_decoder_init="copy")
 
 
+def estimating_alg(**algorithm) -> MuGen:
+    policy = {**tiny_train_config()["policy"], "student_estimator_hidden": [32, 32]}
+    cfg = validate_config(deep_merge(default_config(), tiny_train_config(policy=policy, algorithm={
+        **tiny_train_config()["algorithm"], **algorithm})))
+    return MuGen((TEACHER_FRAME_DIM, TEACHER_FRAME_DIM), (6 * STUDENT_FRAME_DIM, STUDENT_GOAL_DIM), 23, cfg)
+
+
+def test_a_perfect_state_estimate_makes_the_students_decoder_the_teachers():
+    """policy.student_estimator_hidden + student_decoder_init "teacher": the student's decoder
+    starts as D^T on Emb_s^T, so with the estimator replaced by the truth (the teacher's
+    normalized state) it decodes any code exactly as the teacher does; the student's own
+    state embedding plays no part in it."""
+    from mugen_rl.networks import EstimatingPolicy
+
+    alg = estimating_alg(student_decoder_init="teacher")
+    assert isinstance(alg.student, EstimatingPolicy) and isinstance(alg.student_average, EstimatingPolicy)
+    with torch.no_grad():
+        for p in alg.teacher.parameters():  # a "trained" teacher: no longer its init
+            p.add_(0.1 * torch.randn_like(p))
+        alg.teacher.state_norm.mean.normal_()
+    alg.set_stage("warmup")
+    assert torch.equal(alg.student.emb_d[0].weight, alg.teacher.emb_s[0].weight)
+    obs_t, obs_s = torch.randn(7, 2 * TEACHER_FRAME_DIM), torch.randn(7, 6 * STUDENT_FRAME_DIM + STUDENT_GOAL_DIM)
+    t_state = alg.split_teacher(obs_t)[0]
+    zq = alg.codebook.lookup(torch.arange(7))
+    alg.student.estimate = lambda obs_state: alg.teacher.state_norm(t_state)
+    with torch.no_grad():
+        student = alg.student.decode(alg.split_student(obs_s)[0], zq, state_emb=torch.randn(7, 16))
+        teacher = alg.teacher.decode(t_state, zq)
+    torch.testing.assert_close(student, teacher)
+
+
+def test_the_student_learns_to_estimate_the_teachers_state():
+    """Eq. 4 plus the estimation loss: on one batch, repeated updates lower the estimate's error
+    (logged as student_estimate), and its gradient reaches the estimator."""
+    alg = estimating_alg(learning_rate=3e-3)
+    torch.manual_seed(0)
+    batch = {"obs.teacher": torch.randn(8, 1, 2 * TEACHER_FRAME_DIM),
+             "obs.student": torch.randn(8, 1, 6 * STUDENT_FRAME_DIM + STUDENT_GOAL_DIM)}
+    alg.set_stage("warmup")
+    before = snapshot(alg.student.estimator)
+    errors = [alg.update_student(batch)["student_estimate"] for _ in range(30)]
+    assert {k.split(".")[0] for k in changed(before, alg.student.estimator)} == {"0", "2", "4"}
+    assert float(errors[-1]) < 0.5 * float(errors[0])
+    with pytest.raises(ConfigError, match="teacher_hidden empty"):
+        validate_config(deep_merge(default_config(), {"policy": {"student_estimator_hidden": [8],
+                                                                 "teacher_hidden": ["body_lin_vel"]}}))
+
+
 def test_student_sizes_of_its_own_and_their_checks():
     """policy.student_*: the student (and its average) get their own widths; the teacher keeps its
     own; a checkpoint round trip keeps them; a decoder copied from the teacher needs its shape."""

@@ -37,6 +37,9 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     # keys added since, at their defaults (which keep the behaviour of that code)
     assert cfg["algorithm"].pop("student_decoder_init") == "random"
     assert cfg["policy"].pop("teacher_hidden") == []
+    assert cfg["schedule"].pop("adaptive_sampling_from") == 0
+    assert cfg["policy"].pop("student_estimator_hidden") is None
+    assert cfg["algorithm"].pop("beta_estimate") == 1.0
     for k in ("student_emb_dim", "student_encoder_hidden", "student_decoder_hidden"):
         assert cfg["policy"].pop(k) is None
     for term in ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel"):
@@ -47,7 +50,7 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     walk = resolve_config("g1_walk")
     assert walk == {**resolve_config("g1_lafan1_ablation"), "task": "g1_walk"}
     assert (walk["max_iterations"], walk["buffer_steps"], walk["model_buffer_steps"]) == (1400, 1024, 256)
-    assert walk["schedule"] == {"milestones": [500, 800, 1100], "smooth_transition": True}
+    assert walk["schedule"] == {"milestones": [500, 800, 1100], "smooth_transition": True, "adaptive_sampling_from": 0}
     a = walk["algorithm"]
     assert (a["learning_rate"], a["wm_horizon"], a["teacher_horizon"], a["student_horizon"]) == (5e-4, 8, 24, 32)
     assert a["teacher_weights"] == [0.2, 0.1, 0.5 / 30, 0.5 / 30] and walk["policy"]["bottleneck"] == "vq"
@@ -76,5 +79,7 @@ def test_overrides_stay_strict():
         resolve_config("g1_walk", {"ppo": {"actor": {"hidden_dim": [8]}}})
     with pytest.raises(ConfigError, match="config key 'schedule.smooth_transition' must be a bool"):
         resolve_config("g1_walk", {"schedule": {"smooth_transition": "yes"}})
+    with pytest.raises(ConfigError, match="schedule.adaptive_sampling_from must be an iteration >= 0, got -1"):
+        resolve_config("g1_walk", {"schedule": {"adaptive_sampling_from": -1}})
     cfg = resolve_config("g1_walk", {"ppo": {"actor": {"distribution_cfg": {"init_std": 1}}}})
     assert cfg["ppo"]["actor"]["distribution_cfg"]["init_std"] == 1

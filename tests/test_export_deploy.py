@@ -58,6 +58,10 @@ def test_onnx_without_history_or_codebook(root):
     _parity(tiny_checkpoint(root, "mlp", 0), tiny_onnx(root, "mlp", 0), 0)
 
 
+def test_onnx_of_a_student_with_a_state_estimator(root):
+    _parity(tiny_checkpoint(root, estimator=True), tiny_onnx(root, estimator=True), 5)
+
+
 def test_metadata_embedded_and_sidecar(onnx_file):
     raw = ort.InferenceSession(str(onnx_file)).get_modelmeta().custom_metadata_map
     meta = {k: json.loads(v) for k, v in raw.items()}

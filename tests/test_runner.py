@@ -185,6 +185,15 @@ def test_updates_read_nothing_back_per_update(make_env, monkeypatch):
         assert found[1] == found[3], (stage, found)
 
 
+def test_adaptive_sampling_starts_at_its_scheduled_iteration(make_env):
+    env = make_env(adaptive_sampling={"enabled": True})
+    runner = MuGenRunner(env, tiny_train_config(schedule={"milestones": [1, 2, 4], "adaptive_sampling_from": 2}))
+    active = []
+    runner.on_iteration = lambda summary: active.append(env.unwrapped.sampler.active)
+    runner.learn(4)
+    assert active == [False, False, True, True]
+
+
 @pytest.mark.parametrize("p_teacher", [1.0, 0.5, 0.0])
 def test_a_rollout_step_reads_back_only_the_env_ids_to_restart(make_env, monkeypatch, p_teacher):
     """GPU readiness of the env and the collection loop: a control step (policy, env step with

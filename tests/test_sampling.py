@@ -99,6 +99,41 @@ def test_env_starts_segments_where_the_robot_falls(tiny_library):
     env.close()
 
 
+def test_an_inactive_sampler_counts_falls_but_starts_uniformly(tiny_library):
+    cfg = EnvConfig.from_dict({"adaptive_sampling": {"enabled": True, "alpha": 1.0, "uniform_ratio": 0.0}})
+    env = MuGenG1TrackingVecEnv(16, motion_lib=tiny_library, cfg=cfg)
+    env.reset(seed=0)
+    env.set_adaptive_sampling(False)
+    glide = tiny_library.clip_id("glide")
+
+    def everyone_falls_at_glide_100():
+        env.sim.qpos[:, 2] = 0.12
+        env.ref_clip[:] = glide
+        env.ref_frame[:] = 100
+        env._refresh_state()
+        _, _, term, _, info = env.step_tensors(torch.zeros(16, 23))
+        assert bool(term.all())
+        return info
+
+    info = everyone_falls_at_glide_100()
+    bin_ = env.sampler.bin_of(torch.tensor([glide]), torch.tensor([101]))
+    assert float(env.sampler.failures[bin_]) == pytest.approx(16.0)  # counted
+    in_bin = (env.ref_clip == glide) & (env.ref_frame >= 90) & (env.ref_frame < 120)
+    assert not bool(in_bin.all())  # but the 16 resets were drawn uniformly, not all from that bin
+    assert "Episode/sampling_entropy" not in info["log"]
+    env.set_adaptive_sampling(True)  # the statistics of the inactive steps now decide
+    everyone_falls_at_glide_100()
+    assert bool(((env.ref_clip == glide) & (env.ref_frame >= 90) & (env.ref_frame < 120)).all())
+    env.close()
+
+
+def test_switching_a_missing_sampler_is_an_error(tiny_library):
+    env = MuGenG1TrackingVecEnv(2, motion_lib=tiny_library)
+    with pytest.raises(ValueError, match="adaptive_sampling.enabled"):
+        env.set_adaptive_sampling(True)
+    env.close()
+
+
 def test_off_by_default_and_off_in_evaluation(tiny_library):
     from mugen_rl.evaluation import eval_env_config
 

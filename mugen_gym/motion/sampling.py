@@ -72,6 +72,8 @@ class AdaptiveSampler:
                                       torch.full_like(self.bin_start, self.bin_frames))
         self.clip_length = lengths
         self.failures = torch.zeros(self.num_bins, dtype=torch.float64, device=self.device)  # f_b
+        #: whether its env starts segments by `sample` (False: uniformly, the statistics still count)
+        self.active = True
 
     @property
     def num_bins(self) -> int:
