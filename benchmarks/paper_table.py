@@ -40,7 +40,8 @@ class Row:
 
 
 _TRAIN = f"mugen-train --task {TASK} --motion-dir DIR"
-#: Tab. baseline's rows (App. "Ablation Baselines"), then the teacher and rsl-rl's PPO beyond the paper
+#: Tab. baseline's rows (App. "Ablation Baselines"), then the teacher, rsl-rl's PPO and our
+#: state-estimating student beyond the paper
 ROWS = (
     Row("MLP w/o history", "mlp_hs0.pt", paper=(0.9082, 0.0759, 0.3581, 0.6070, 0.0996, 0.4832),
         command=f"{_TRAIN} --algo mlp --student-history 0"),
@@ -51,6 +52,10 @@ ROWS = (
     Row("MuGen", "mugen.pt", paper=(0.8820, 0.0791, 0.3404, 0.9535, 0.0927, 0.3652), command=_TRAIN),
     Row("MuGen teacher (privileged obs., not deployable)", "mugen.pt", role="teacher", command=_TRAIN),
     Row("PPO (rsl-rl, beyond the paper)", "ppo/model.pt", command=f"{_TRAIN} --algo ppo --num-envs 256"),
+    Row("MuGen + state estimator (beyond the paper)", "mugen_estimator.pt",
+        command=f"{_TRAIN} --teacher-from models/{TASK}/mugen.pt --set algorithm.num_wm_updates=0 "
+                "--set algorithm.num_teacher_updates=0 --set 'policy.student_estimator_hidden=[256,256]' "
+                "--set algorithm.student_decoder_init=teacher"),
 )
 
 

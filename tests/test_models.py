@@ -22,7 +22,8 @@ LAFAN1_CHECKPOINT = MODELS / "g1_lafan1_ablation" / "mugen.pt"
 #: each shipped checkpoint and the folder of its model card and config.json
 CARDS = {CHECKPOINT: MODEL_DIR, LAFAN1_CHECKPOINT: LAFAN1_CHECKPOINT.parent,
          LAFAN1_CHECKPOINT.parent / "mugen_hs0.pt": LAFAN1_CHECKPOINT.parent / "vq_hs0",
-         LAFAN1_CHECKPOINT.parent / "mlp_hs0.pt": LAFAN1_CHECKPOINT.parent / "mlp_hs0"}
+         LAFAN1_CHECKPOINT.parent / "mlp_hs0.pt": LAFAN1_CHECKPOINT.parent / "mlp_hs0",
+         LAFAN1_CHECKPOINT.parent / "mugen_estimator.pt": LAFAN1_CHECKPOINT.parent / "estimator"}
 
 
 @pytest.mark.parametrize("path", [p for p in CARDS if p.exists()], ids=lambda p: p.name)
@@ -40,7 +41,7 @@ def test_model_card_matches_the_checkpoint(path):
 
 
 @pytest.mark.parametrize("card_dir", [LAFAN1_CHECKPOINT.parent, LAFAN1_CHECKPOINT.parent / "vq_hs0",
-                                      LAFAN1_CHECKPOINT.parent / "mlp_hs0"],
+                                      LAFAN1_CHECKPOINT.parent / "mlp_hs0", LAFAN1_CHECKPOINT.parent / "estimator"],
                          ids=lambda p: p.name)
 def test_lafan1_model_card_numbers_come_from_its_report(card_dir):
     """The card's headline SRs are the means over the two eval seeds in the report beside it."""
