@@ -51,7 +51,10 @@ ROWS = (
         command=f"{_TRAIN} --student-history 0 --teacher-from <MuGen run>/model_500.pt"),
     Row("MuGen", "mugen.pt", paper=(0.8820, 0.0791, 0.3404, 0.9535, 0.0927, 0.3652), command=_TRAIN),
     Row("MuGen teacher (privileged obs., not deployable)", "mugen.pt", role="teacher", command=_TRAIN),
-    Row("PPO (rsl-rl, beyond the paper)", "ppo/model.pt", command=f"{_TRAIN} --algo ppo --num-envs 256"),
+    Row("PPO (rsl-rl, same env steps, beyond the paper)", "ppo/model.pt",
+        command=f"{_TRAIN} --algo ppo --num-envs 256 --max-iterations 351"),
+    Row("PPO (rsl-rl, same minutes, beyond the paper)", "ppo_wall/model.pt",
+        command=f"{_TRAIN} --algo ppo --num-envs 256 --max-iterations 3936"),
     Row("MuGen + state estimator (beyond the paper)", "mugen_estimator.pt",
         command=f"{_TRAIN} --teacher-from models/{TASK}/mugen.pt --set algorithm.num_wm_updates=0 "
                 "--set algorithm.num_teacher_updates=0 --set 'policy.student_estimator_hidden=[256,256]' "

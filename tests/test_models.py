@@ -95,24 +95,28 @@ def test_lafan1_teacher_walks_a_lafan1_clip(shared_dir):
     env.close()
 
 
-PPO_DIR = LAFAN1_CHECKPOINT.parent / "ppo"
+#: the PPO rows: at MuGen's env steps, and at its minutes (run with a larger --max-iterations, stopped by time)
+PPO_DIRS = [LAFAN1_CHECKPOINT.parent / name for name in ("ppo", "ppo_wall")]
 
 
-@pytest.mark.skipif(not (PPO_DIR / "model.pt").exists(), reason="no shipped PPO row")
-def test_ppo_row_matches_its_card_and_report():
+@pytest.mark.parametrize("ppo_dir", PPO_DIRS, ids=lambda d: d.name)
+def test_ppo_row_matches_its_card_and_report(ppo_dir):
     """rsl-rl's checkpoint (iter = last finished index), its config, the card's command and env
     steps, and the card's headline SRs against the report beside it."""
-    ckpt = torch.load(PPO_DIR / "model.pt", weights_only=True)
-    config = json.loads((PPO_DIR / "config.json").read_text())
-    card = (PPO_DIR / "README.md").read_text()
-    assert config["algo"] == "ppo" and ckpt["iter"] == config["max_iterations"] - 1
-    assert f"iteration {config['max_iterations']}" in card
+    if not (ppo_dir / "model.pt").exists():
+        pytest.skip(f"no shipped PPO row {ppo_dir.name}")
+    ckpt = torch.load(ppo_dir / "model.pt", weights_only=True)
+    config = json.loads((ppo_dir / "config.json").read_text())
+    card = (ppo_dir / "README.md").read_text()
+    iterations = ckpt["iter"] + 1
+    assert config["algo"] == "ppo" and iterations <= config["max_iterations"]
+    assert f"iteration {iterations}" in card
     for flag in (f"--task {config['task']}", "--algo ppo", f"--num-envs {config['num_envs']}",
-                 f"--max-iterations {config['max_iterations']}"):
+                 f"--max-iterations {iterations}"):
         assert flag in card, flag
-    steps = config["max_iterations"] * config["num_envs"] * config["num_steps_per_env"]
+    steps = iterations * config["num_envs"] * config["num_steps_per_env"]
     assert f"{steps:,} env steps" in card
-    report = json.loads((PPO_DIR / "eval_paper_table.json").read_text())["rows"][0]["reports"]
+    report = json.loads((ppo_dir / "eval_paper_table.json").read_text())["rows"][0]["reports"]
     assert [r["model"]["rsl_rl_iter"] for r in report] == [ckpt["iter"]] * 2
     for key in ("seen", "unseen", "unseen_disjoint"):
         assert f"**{sum(r[key]['SR'] for r in report) / 2:.3f}**" in card, key
