@@ -39,10 +39,10 @@ def checkpoints(run_dir: str, every: int) -> list[tuple[int, str]]:
     found.sort()
     # rsl-rl names a checkpoint by its last finished iteration's index
     shift = 1 if is_rsl_rl_checkpoint(read_checkpoint_file(found[-1][1])) else 0
-    done = [(n + shift, p) for n, p in found]
-    picked = [(n, p) for n, p in done if n % every == 0]
-    if not picked or picked[-1] != done[-1]:
-        picked.append(done[-1])
+    # (and saves every save_interval-th index): pick by the name, report finished iterations
+    picked = [(n + shift, p) for n, p in found if n % every == 0]
+    if not picked or picked[-1][1] != found[-1][1]:
+        picked.append((found[-1][0] + shift, found[-1][1]))
     return picked
 
 

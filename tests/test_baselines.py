@@ -319,6 +319,17 @@ def test_learning_curve_training_cost_by_hand():
     assert lc.first_reaching(rows, 1.1, "SR_seen") is None
 
 
+def test_learning_curve_picks_rsl_rl_checkpoints_by_their_names(tmp_path):
+    """rsl-rl saves model_<index>.pt every save_interval-th index (0, 50, 100, ..., and the
+    last): `--every 100` picks model_0/100/200 and the last, reported as finished iterations."""
+    lc = _learning_curve()
+    for index in (0, 50, 100, 150, 200, 234):
+        torch.save({"actor_state_dict": {}, "critic_state_dict": {}, "iter": index}, tmp_path / f"model_{index}.pt")
+    picked = lc.checkpoints(str(tmp_path), 100)
+    assert [(n, os.path.basename(p)) for n, p in picked] == [
+        (1, "model_0.pt"), (101, "model_100.pt"), (201, "model_200.pt"), (235, "model_234.pt")]
+
+
 def test_learning_curve_of_a_tiny_run(files, tmp_path, capsys):
     lc = _learning_curve()
     root, lib, cfg = files
