@@ -40,6 +40,7 @@ class Row:
 
 
 _TRAIN = f"mugen-train --task {TASK} --motion-dir DIR"
+_ESTIMATOR = f"{_TRAIN} --set 'policy.student_estimator_hidden=[256,256]' --set algorithm.student_decoder_init=teacher"
 #: Tab. baseline's rows (App. "Ablation Baselines"), then the teacher, rsl-rl's PPO and our
 #: state-estimating student beyond the paper
 ROWS = (
@@ -56,9 +57,9 @@ ROWS = (
     Row("PPO (rsl-rl, same minutes, beyond the paper)", "ppo_wall/model.pt",
         command=f"{_TRAIN} --algo ppo --num-envs 256 --max-iterations 3936"),
     Row("MuGen + state estimator (beyond the paper)", "mugen_estimator.pt",
-        command=f"{_TRAIN} --teacher-from models/{TASK}/mugen.pt --set algorithm.num_wm_updates=0 "
-                "--set algorithm.num_teacher_updates=0 --set 'policy.student_estimator_hidden=[256,256]' "
-                "--set algorithm.student_decoder_init=teacher"),
+        command=_ESTIMATOR),
+    Row("MuGen + state estimator: its teacher (privileged obs.)", "mugen_estimator.pt", role="teacher",
+        command=_ESTIMATOR),
 )
 
 
