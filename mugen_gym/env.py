@@ -45,7 +45,7 @@ from mugen_gym.robot import Robot
 from mugen_gym.rotations import axis_angle_to_quat, quat_conj, quat_mul, quat_rotate, quat_rotate_inv, yaw_quat
 from mugen_gym.sim import make_sim
 from mugen_gym.termination import fallen
-from mugen_gym.tracking import REWARD_TERMS, RewardConfig, reward_terms, tracking_errors
+from mugen_gym.tracking import REWARD_TERMS, reward_terms, tracking_errors
 
 
 class MuGenG1TrackingVecEnv(VectorEnv):
@@ -91,11 +91,17 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         # the trainer's inference mode must not convert numpy indices there
         qa = torch.as_tensor(self._qpos_adr, dtype=torch.long, device=self.device)
         da = torch.as_tensor(self._dof_adr, dtype=torch.long, device=self.device)
-        self._fk_all = jit(lambda qpos, qvel: self.fk.from_qpos_qvel(qpos, qvel, qa, da))
-        self._measure = jit(_measure)
-        self._frames = jit(_frames)
+        fk, c, non_foot = self.fk, self.cfg, self._non_foot
+        state_of = lambda qpos, qvel: (fk.from_qpos_qvel(qpos, qvel, qa, da), qpos[:, qa], qvel[:, da])  # noqa: E731
+        # a control step's tensor work is three calls (fewer calls: a compiled call costs ~0.1-0.3 ms
+        # at 64 envs on the CPU whatever its size): `_sense` after the physics, `_state_of` after
+        # resets, `_observe` for the next observations
+        self._state_of = jit(state_of)
+        self._sense = jit(lambda qpos, qvel, ref, action, last_action, blown, nonfinite, episode_length, frames_left:
+                          _sense(state_of(qpos, qvel), ref, action, last_action, blown, nonfinite,
+                                 episode_length >= c.max_episode_length, frames_left <= 0, c, non_foot))
+        self._observe = jit(_observe)
         self._goals = jit(_goals)
-        self._align_all = jit(align_to)  # the per-step placement of all envs' references
 
         self.layout = ObservationLayout(self.cfg.teacher_history, self.cfg.student_history)
         self.teacher_dim, self.student_dim = self.layout.teacher_dim, self.layout.student_dim
@@ -128,12 +134,12 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._gen = torch.Generator(device=dev)
         self._dr_gen = torch.Generator(device=dev)  # Tab. domain's per-episode draws, a stream of their own
         self._dr_gen.manual_seed(_domain_seed(self._gen.initial_seed()))
-        self._episode_sums = {k: torch.zeros(n, device=dev) for k in ("reward", "mjre", "mve")}
-        self._episode_sums.update({f"reward/{k}": torch.zeros(n, device=dev) for k in REWARD_TERMS})
+        self._episode_sums = torch.zeros(len(_EPISODE_TAGS), n, device=dev)  # rows: _EPISODE_TAGS
         self._renderer = None
         self._viewer = None
         self.sim_resets_total = torch.zeros((), dtype=torch.long, device=dev)
-        self._goal: RefFrames | None = None
+        self._goal: RefFrames | None = None  # m_{t+1} placed in the world, computed once per state
+        self._goal_obs: tuple[Tensor, Tensor] | None = None  # its teacher and student goal features
         self._refresh_state()
 
     # ------------------------------------------------------------ gymnasium API
@@ -185,7 +191,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             self._dr_gen.manual_seed(_domain_seed(seed))
         ids = torch.arange(self.num_envs, device=self.device)
         self._reset_envs(ids, options)
-        self._push_history(self._draw_student_noise(), reset_ids=ids, append=False)
+        # every env's history is s_0 throughout (appending first changes nothing: one compiled variant)
+        self._push_history(self._draw_student_noise(), reset=torch.ones_like(self.episode_length, dtype=torch.bool))
         return self.observations()
 
     def step_tensors(self, actions: Tensor):
@@ -203,38 +210,26 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         ctrl[:, self._actuator_ids] = targets
         ref = self.reference_goal()  # m_{t+1}, the goal of this step's observations: s_{t+1} is measured on it
         blown = self.sim.step(ctrl).to(self.device)
-        self._refresh_state()
 
         self.episode_length += 1
         self.ref_frame += 1
-        self._goal = None
-        body, jpos, _ = self._robot_state()
-        err, terms, fell = self._measure(body, jpos, ref.body, ref.joint_pos, actions, self.last_action,
-                                         self.cfg.reward, self._non_foot, self.cfg.termination_height,
-                                         self.cfg.termination_margin)
-        reward = torch.stack(list(terms.values())).sum(0)
+        qpos, qvel = self._sim_qpos_qvel()
+        frames_left = self.motion_lib.clip_length[self.ref_clip] - 1 - self.ref_frame
+        state, s = self._sense(qpos, qvel, ref, actions, self.last_action, blown, nonfinite, self.episode_length,
+                               frames_left)
+        self._set_state(*state)
         self.last_action.copy_(actions)
-        deviated = termination.deviated(err, self.cfg.deviation) & ~fell
-
-        terminated = (fell | deviated) & ~blown
+        terminated, truncated = s["terminated"], s["truncated"]
         if self.sampler is not None:
             self.sampler.record(self.ref_clip, self.ref_frame, terminated)
-        clip_end = self.ref_frame >= self.motion_lib.clip_length[self.ref_clip] - 1
-        truncated = (self.episode_length >= self.cfg.max_episode_length) | blown
-        if self.cfg.segment_length is None:
-            truncated |= clip_end
-        truncated &= ~terminated
         done = terminated | truncated
         done_ids = done.nonzero().squeeze(-1)  # read back, as mjlab's and Isaac Lab's resets do
-        reward = torch.where(blown, torch.zeros_like(reward), reward)
-
-        self._accumulate({"reward": reward, "mjre": err["joint_rot"], "mve": err["root_vel"],
-                          **{f"reward/{k}": v for k, v in terms.items()}}, blown)
+        self._episode_sums += s["episode_values"]
+        err = s["errors"]
         info = {"mjre": err["joint_rot"], "mve": err["root_vel"], "errors": err, "sim_reset": blown,
-                "time_outs": truncated, "nonfinite_action": nonfinite}
-        causes = {"fell": fell & ~blown, "deviation": deviated & ~blown, "sim_reset": blown,
-                  "time_out": truncated & ~blown}
-        info["log"] = self._episode_log(done_ids, terminated, deviated, {**causes, "nonfinite_action": nonfinite})
+                "time_outs": truncated, "nonfinite_action": nonfinite,
+                "log": self._episode_log(done_ids, terminated, s["deviated"], s["cause_counts"])}
+        reward = s["reward"]
 
         # segments that ran out continue with a new one where the robot stands (paper Alg. 1)
         if self.cfg.segment_length is not None:
@@ -242,27 +237,28 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             seg_ids = seg_over.nonzero().squeeze(-1)  # read back, as mjlab's command resampling does
             if len(seg_ids):
                 self._new_segment(seg_ids, align=True)
-        noise = self._draw_student_noise()
+        noise, kept = self._draw_student_noise(), torch.zeros_like(done)
         if not (self.autoreset and len(done_ids)):
-            self._push_history(noise)
+            self._push_history(noise, reset=kept)
             return self.observations(), reward, terminated, truncated, info
         # Gymnasium's SAME_STEP autoreset: the ended envs' last observation goes into the info
         # (`final_obs`), the returned one is their new episode's first
         if self.cfg.final_obs:
-            self._push_history(noise)
+            self._push_history(noise, reset=kept)
             info["final_obs"], info["_final_obs"] = self.observations(), done
             self._reset_envs(done_ids)
-            self._push_history(noise, reset_ids=done_ids, append=False)
+            self._push_history(noise, reset=done, append=False)
         else:  # the others' state is as it was: one frame of s_t serves both
             self._reset_envs(done_ids)
-            self._push_history(noise, reset_ids=done_ids)
+            self._push_history(noise, reset=done)
         return self.observations(), reward, terminated, truncated, info
 
     def observations(self) -> dict[str, Tensor]:
         """Current teacher and student observations (N, dim) (history already holds s_t)."""
-        body, _, _ = self._robot_state()
-        goal = self.reference_goal()
-        t_goal, s_goal = self._goals(goal.body, goal.joint_pos, goal.joint_vel, body, self.default_joint_pos)
+        if self._goal_obs is None:
+            goal, (body, _, _) = self.reference_goal(), self._robot_state()
+            self._goal_obs = self._goals(goal.body, goal.joint_pos, goal.joint_vel, body, self.default_joint_pos)
+        t_goal, s_goal = self._goal_obs
         teacher = torch.cat([self._teacher_hist.flatten(1), t_goal], -1)
         student = torch.cat([self._student_hist.flatten(1), s_goal], -1)
         return {"teacher": teacher, "student": student}
@@ -298,25 +294,31 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         """Body states and joint states of s_t (kept up to date by `_refresh_state`)."""
         return self._body, self._joint_pos, self._joint_vel
 
+    def _sim_qpos_qvel(self) -> tuple[Tensor, Tensor]:
+        return self.sim.qpos.to(self.device, torch.float32), self.sim.qvel.to(self.device, torch.float32)
+
+    def _set_state(self, body: BodyState, joint_pos: Tensor, joint_vel: Tensor) -> None:
+        """s_t changed: its body and joint states, and no goal computed for it yet."""
+        self._body, self._joint_pos, self._joint_vel = body, joint_pos, joint_vel
+        self._forget_goal()
+
+    def _forget_goal(self) -> None:
+        self._goal, self._goal_obs = None, None
+
     def _refresh_state(self) -> None:
         """Recompute body states by batched FK of all envs after the sim state changed, after
         resets too: at CPU batch sizes FK costs per call, not per env (profiled at 64 envs:
         ~1.8 ms a call either way), and it is the same, possibly compiled, function every time."""
-        self._goal = None
-        qpos = self.sim.qpos.to(self.device, torch.float32)
-        qvel = self.sim.qvel.to(self.device, torch.float32)
-        self._body = self._fk_all(qpos, qvel)
-        self._joint_pos, self._joint_vel = qpos[:, self._qpos_adr], qvel[:, self._dof_adr]
+        self._set_state(*self._state_of(*self._sim_qpos_qvel()))
 
     def _reference(self, frame: Tensor, ids: Tensor | slice = slice(None)) -> RefFrames:
         """Reference frames at `frame` of the envs `ids`, placed like their segments."""
         ref = self.motion_lib.frames(self.motion_lib.global_index(self.ref_clip[ids], frame))
-        align = self._align_all if isinstance(ids, slice) else align_to  # resets: eager (their sizes vary)
-        return RefFrames(align(ref.body, self.align_quat[ids], self.align_offset[ids]), ref.joint_pos,
+        return RefFrames(align_to(ref.body, self.align_quat[ids], self.align_offset[ids]), ref.joint_pos,
                          ref.joint_vel)
 
     def _new_segment(self, ids: Tensor, align: bool) -> None:
-        self._goal = None
+        self._forget_goal()
         lib = self.motion_lib
         if self.sampler is not None and self.sampler.active:
             clip, start = self.sampler.sample(len(ids), self._gen)
@@ -380,37 +382,30 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         return obs.student_frame_noise(self.randomizer.noise((self.num_envs, self.num_actions), self._gen,
                                                              self.device))
 
-    def _push_history(self, s_noise: Tensor, reset_ids: Tensor | None = None, append: bool = True) -> None:
-        """Append s_t to the teacher and student histories (`append`), and give the envs
-        `reset_ids`, just reset, their s_0 throughout."""
+    def _push_history(self, s_noise: Tensor, reset: Tensor, append: bool = True) -> None:
+        """Append s_t to the teacher and student histories (`append`), and give the envs of the
+        mask `reset`, just reset, their s_0 throughout; the goal m_{t+1} and its features are
+        computed in the same call (`_observe`)."""
         body, jpos, jvel = self._robot_state()
-        t_frame, s_frame = self._frames(body, jpos, jvel, self.default_joint_pos, s_noise)
-        hists = {"_teacher_hist": t_frame, "_student_hist": s_frame, "_student_noise_hist": s_noise}
-        for name, frame in hists.items():
-            hist = getattr(self, name)
-            if append:
-                hist = torch.cat([hist[:, 1:], frame.unsqueeze(1)], 1)
-            if reset_ids is not None:
-                hist = hist.index_put((reset_ids,), frame[reset_ids].unsqueeze(1).expand(-1, hist.shape[1], -1))
-            setattr(self, name, hist)
-
-    def _accumulate(self, values: dict[str, Tensor], exclude: Tensor) -> None:
-        for k, v in values.items():
-            self._episode_sums[k] += torch.where(exclude, torch.zeros_like(v), v)
+        ref = self.motion_lib.frames(self.motion_lib.global_index(self.ref_clip, self.ref_frame + 1))
+        hists = (self._teacher_hist, self._student_hist, self._student_noise_hist)
+        goal, hists, self._goal_obs = self._observe(body, jpos, jvel, self.default_joint_pos, s_noise, ref,
+                                                    self.align_quat, self.align_offset, hists, reset, append)
+        self._teacher_hist, self._student_hist, self._student_noise_hist = hists
+        self._goal = RefFrames(goal, ref.joint_pos, ref.joint_vel)
 
     def _episode_log(self, done_ids: Tensor, terminated: Tensor, deviated: Tensor,
-                     causes: dict[str, Tensor]) -> dict[str, Tensor]:
+                     cause_counts: Tensor) -> dict[str, Tensor]:
         """Scalars (0-d tensors, read by the loggers once per iteration) for `extras["log"]`:
         every step, the number of envs that ended by each cause (``Episode_Termination/<cause>``,
-        as mjlab logs them) and the simulator resets; when episodes ended this step (`done_ids`),
-        averaged over them, their length, survival, per-step means of the reward, MJRE and MVE,
-        and of each reward term (``Episode_Reward/<term>``)."""
-        count = lambda mask: mask.sum().float()  # noqa: E731
-        self.sim_resets_total += causes["sim_reset"].sum()
-        log = {"Episode/sim_resets": count(causes["sim_reset"]),
-               "Episode/sim_resets_total": self.sim_resets_total.float(),
-               "Episode/nonfinite_actions": count(causes["nonfinite_action"])}
-        log.update({f"Episode_Termination/{k}": count(v) for k, v in causes.items() if k != "nonfinite_action"})
+        as mjlab logs them; `cause_counts` in `_CAUSES` order) and the simulator resets; when
+        episodes ended this step (`done_ids`), averaged over them, their length, survival, per-step
+        means of the reward, MJRE and MVE, and of each reward term (``Episode_Reward/<term>``)."""
+        counts = dict(zip(_CAUSES, cause_counts.unbind()))
+        self.sim_resets_total += counts["sim_reset"].long()
+        log = {"Episode/sim_resets": counts["sim_reset"], "Episode/sim_resets_total": self.sim_resets_total.float(),
+               "Episode/nonfinite_actions": counts["nonfinite_action"]}
+        log.update({f"Episode_Termination/{k}": v for k, v in counts.items() if k != "nonfinite_action"})
         if self.sampler is not None and self.sampler.active:
             log["Episode/sampling_entropy"] = self.sampler.entropy()
         if len(done_ids):
@@ -418,10 +413,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             log["Episode/length"] = length.mean()
             log["Episode/survival"] = (~terminated[done_ids]).float().mean()
             log["Episode/deviation_terminations"] = deviated[done_ids].float().mean()
-            for k, v in self._episode_sums.items():
-                tag = f"Episode_Reward/{k[7:]}" if k.startswith("reward/") else f"Episode/{k}"
-                log[tag] = (v[done_ids] / length).mean()
-                v[done_ids] = 0.0
+            log.update(zip(_EPISODE_TAGS, (self._episode_sums[:, done_ids] / length).mean(-1).unbind()))
+            self._episode_sums[:, done_ids] = 0.0
         return log
 
     @staticmethod
@@ -449,19 +442,55 @@ def _numpy_info(info: dict, mask: np.ndarray) -> dict:
 
 # ---------------------------------------------------------------- per-step tensor work
 # Pure functions of tensors, so that `EnvConfig.compile` can hand them to torch.compile.
-def _measure(body: BodyState, joint_pos: Tensor, ref: BodyState, ref_joint_pos: Tensor, action: Tensor,
-             last_action: Tensor, reward_cfg: RewardConfig, non_foot: Tensor, height: float, margin: float):
-    """Tracking errors, the reward's terms and the fall test of s_{t+1} (`fallen`)."""
-    err = tracking_errors(body, joint_pos, ref, ref_joint_pos, reward_cfg.anchor_body)
-    terms = reward_terms(err, action, last_action, reward_cfg)
-    return err, terms, fallen(body, ref, non_foot, height, margin)
+
+#: episode-end causes, in the order of `_sense`'s ``cause_counts``
+_CAUSES = ("fell", "deviation", "sim_reset", "time_out", "nonfinite_action")
+#: the per-step values summed over an episode (rows of `_sense`'s ``episode_values``), by their log tags
+_EPISODE_TAGS = ("Episode/reward", "Episode/mjre", "Episode/mve", *(f"Episode_Reward/{k}" for k in REWARD_TERMS))
 
 
-def _frames(body: BodyState, joint_pos: Tensor, joint_vel: Tensor, default_joint_pos: Tensor,
-            noise: Tensor) -> tuple[Tensor, Tensor]:
-    """One teacher and one (noisy) student state frame of s_t."""
-    return (obs.teacher_state(body), obs.student_state(joint_pos, joint_vel, body.quat[:, 0], body.ang_vel[:, 0],
-                                                       default_joint_pos, noise))
+def _sense(state: tuple[BodyState, Tensor, Tensor], ref: RefFrames, action: Tensor, last_action: Tensor,
+           blown: Tensor, nonfinite: Tensor, time_up: Tensor, clip_end: Tensor, cfg: EnvConfig, non_foot: Tensor):
+    """Everything a control step measures on s_{t+1} = `state` (body states, joint positions and
+    velocities) against m_{t+1} = `ref`: tracking errors, the reward and its terms, the episode's
+    end (terminated: fallen or deviated; truncated: time up, a simulator blow-up, or the clip's
+    end without segments), the per-step values summed over episodes and the per-cause counts.
+    An env that blew up (`blown`) gets no reward and counts as a sim reset only."""
+    body, joint_pos, _ = state
+    err = tracking_errors(body, joint_pos, ref.body, ref.joint_pos, cfg.reward.anchor_body)
+    terms = reward_terms(err, action, last_action, cfg.reward)
+    fell = fallen(body, ref.body, non_foot, cfg.termination_height, cfg.termination_margin)
+    deviated = termination.deviated(err, cfg.deviation) & ~fell
+    terminated = (fell | deviated) & ~blown
+    truncated = time_up | blown
+    if cfg.segment_length is None:
+        truncated = truncated | clip_end
+    truncated = truncated & ~terminated
+    reward = torch.where(blown, 0.0, torch.stack([terms[k] for k in REWARD_TERMS]).sum(0))
+    values = torch.stack([reward, err["joint_rot"], err["root_vel"], *(terms[k] for k in REWARD_TERMS)])
+    causes = torch.stack([fell & ~blown, deviated & ~blown, blown, truncated & ~blown, nonfinite])
+    return state, {"errors": err, "reward": reward, "terminated": terminated, "truncated": truncated,
+                   "deviated": deviated, "episode_values": torch.where(blown, 0.0, values),
+                   "cause_counts": causes.sum(-1).float()}
+
+
+def _observe(body: BodyState, joint_pos: Tensor, joint_vel: Tensor, default_joint_pos: Tensor, noise: Tensor,
+             ref: RefFrames, align_quat: Tensor, align_offset: Tensor, hists: tuple[Tensor, Tensor, Tensor],
+             reset: Tensor, append: bool):
+    """The teacher's and the (noisy) student's state frames of s_t pushed into their histories
+    (`hists`: teacher, student, the student's noise; `append`: shift them by one frame; envs of
+    the mask `reset` get s_t throughout), the reference's next frame m_{t+1} placed like the
+    segments (`align_to`), and its teacher and student goal features."""
+    goal = align_to(ref.body, align_quat, align_offset)
+    t_frame = obs.teacher_state(body)
+    s_frame = obs.student_state(joint_pos, joint_vel, body.quat[:, 0], body.ang_vel[:, 0], default_joint_pos, noise)
+    new = []
+    for hist, frame in zip(hists, (t_frame, s_frame, noise)):
+        frame = frame.unsqueeze(1)
+        if append:
+            hist = torch.cat([hist[:, 1:], frame], 1)
+        new.append(torch.where(reset[:, None, None], frame, hist))
+    return goal, tuple(new), _goals(goal, ref.joint_pos, ref.joint_vel, body, default_joint_pos)
 
 
 def _goals(goal: BodyState, goal_joint_pos: Tensor, goal_joint_vel: Tensor, body: BodyState,

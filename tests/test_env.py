@@ -152,7 +152,7 @@ def test_noise_reaches_only_the_student(tiny_library):
     env.reset(seed=0)
     clean = copy.deepcopy(env.sim.state)
     o1 = env.observations()
-    env._push_history(env._draw_student_noise(), reset_ids=torch.arange(2))  # new noise, same state
+    env._push_history(env._draw_student_noise(), reset=torch.tensor([True, True]))  # new noise, same state
     o2 = env.observations()
     assert np.array_equal(clean, env.sim.state)
     assert torch.allclose(o1["teacher"], o2["teacher"]) and not torch.allclose(o1["student"], o2["student"])
