@@ -225,6 +225,12 @@ class MuGen:
             self.student.emb_d.load_state_dict(self.teacher.emb_s.state_dict())
         self.student_average.load_state_dict(self.student.state_dict())
 
+    def beta_smooth(self) -> float:
+        """beta_2 of Eq. 3 in the current stage: ``algorithm.beta_smooth_warmup`` in the Warm-up
+        stage when set, else ``algorithm.beta_smooth`` (Tab. hyper)."""
+        warmup = self.a["beta_smooth_warmup"]
+        return warmup if self.stage == "warmup" and warmup is not None else self.a["beta_smooth"]
+
     def updates_of(self, stage: str) -> dict[str, int]:
         """Minibatch updates per iteration by stage (Alg. 1): W and pi^T before ms2, pi^S from ms1."""
         a = self.a
@@ -356,6 +362,7 @@ class MuGen:
         # history frames of s_0 as recorded (#HT + 1 frames; the last one is teacher_state(s_0))
         hist = batch["obs.teacher"][:, 0, :self.teacher_dims[0]].unflatten(-1, (self.teacher_frames, -1))
         noise, frame = a["action_noise_std"], a["teacher_frame"]
+        beta_smooth = self.beta_smooth()
         # Tab. hyper: beta_2 = 0.01 weighs the smoothness term and beta_3 = 0.001 the L2 term (Eq. 3 swaps them)
         terms = {k: torch.zeros((), device=self.device) for k in ("rec", "latent", "smooth", "l2")}
         indices, prev_action = [], None
@@ -375,7 +382,7 @@ class MuGen:
                 terms["l2"] = terms["l2"] + g * a["beta_l2"] * action.norm(dim=-1).mean()
                 if prev_action is not None:
                     smooth = (action - prev_action).norm(dim=-1).mean()
-                    terms["smooth"] = terms["smooth"] + g * a["beta_smooth"] * smooth
+                    terms["smooth"] = terms["smooth"] + g * beta_smooth * smooth
                 prev_action = action
                 if out.indices is not None:
                     indices.append(out.indices)

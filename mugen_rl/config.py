@@ -125,6 +125,9 @@ def _validate(cfg: dict) -> dict:
 
     if cfg["logger"] not in LOGGERS:
         raise ConfigError(f"logger must be one of {', '.join(LOGGERS)}, got {cfg['logger']!r}")
+    if a["beta_smooth_warmup"] is not None and (not isinstance(a["beta_smooth_warmup"], (int, float))
+                                                or a["beta_smooth_warmup"] < 0):
+        raise ConfigError(f"algorithm.beta_smooth_warmup must be None or a weight >= 0, got {a['beta_smooth_warmup']!r}")
     if a["optimizer"] not in ("adam", "radam"):
         raise ConfigError(f"algorithm.optimizer must be 'adam' or 'radam', got {a['optimizer']!r}")
     if a["student_records"] not in ("uniform", "clips"):

@@ -151,6 +151,9 @@ class AlgorithmConfig:
     num_teacher_updates: int = 4
     beta_commit: float = 0.05  # beta_1
     beta_smooth: float = 0.01  # beta_2 of Tab. hyper (smoothness ||a_t - a_{t-1}||)
+    # beta_2 in the Warm-up stage (the teacher's last updates, while the student starts to imitate
+    # it); None: beta_smooth throughout. Not in the paper: smooths a teacher that already tracks
+    beta_smooth_warmup: float | None = None
     beta_l2: float = 0.001  # beta_3 of Tab. hyper (||a_t||)
     # a = mean + N(0, 0.05) in world-model rollouts and in the env (ControlVAE); 0 in rollouts
     # samples from the policy's own std instead (the env then gets the mean)

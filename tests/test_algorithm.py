@@ -360,6 +360,29 @@ def test_teacher_loss_flows_through_frozen_world_model(filled_runner):
     assert all(p.requires_grad for p in alg.world_model.parameters())  # restored after the step
 
 
+def test_warmup_smoothness_weight_applies_in_the_warmup_stage_only(filled_runner):
+    """algorithm.beta_smooth_warmup replaces beta_2 of Eq. 3 in the Warm-up stage only."""
+    base = copy.deepcopy(filled_runner.alg)
+    base.a = {**base.a, "beta_smooth": 0.01, "beta_smooth_warmup": 0.05}
+    batch = filled_runner.buffer.sample(8, base.a["teacher_horizon"])
+    smooth = {}
+    for stage in ("pretrain", "warmup"):
+        alg = copy.deepcopy(base)
+        alg.set_stage(stage)
+        torch.manual_seed(3)  # the same action noise in both stages
+        smooth[stage] = float(alg.update_teacher(batch)["teacher_smooth"])
+    assert smooth["pretrain"] > 0
+    assert smooth["warmup"] == pytest.approx(5 * smooth["pretrain"], rel=1e-4)
+    for stage, beta in {"pretrain": 0.01, "warmup": 0.05, "distill": 0.01, "post": 0.01}.items():
+        base.set_stage(stage)
+        assert base.beta_smooth() == beta, stage
+    base.a = {**base.a, "beta_smooth_warmup": None}
+    base.set_stage("warmup")
+    assert base.beta_smooth() == 0.01
+    with pytest.raises(ConfigError, match="beta_smooth_warmup"):
+        validate_config(deep_merge(default_config(), {"algorithm": {"beta_smooth_warmup": -1.0}}))
+
+
 def test_teacher_update_moves_codebook_by_ema(filled_runner):
     alg = copy.deepcopy(filled_runner.alg)
     before = alg.codebook.codebook.clone()
