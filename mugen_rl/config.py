@@ -125,9 +125,10 @@ def _validate(cfg: dict) -> dict:
 
     if cfg["logger"] not in LOGGERS:
         raise ConfigError(f"logger must be one of {', '.join(LOGGERS)}, got {cfg['logger']!r}")
-    if a["beta_smooth_warmup"] is not None and (not isinstance(a["beta_smooth_warmup"], (int, float))
-                                                or a["beta_smooth_warmup"] < 0):
-        raise ConfigError(f"algorithm.beta_smooth_warmup must be None or a weight >= 0, got {a['beta_smooth_warmup']!r}")
+    warmup_smooth = a["beta_smooth_warmup"]
+    if warmup_smooth is not None and (isinstance(warmup_smooth, bool) or not isinstance(warmup_smooth, (int, float))
+                                      or warmup_smooth < 0):
+        raise ConfigError(f"algorithm.beta_smooth_warmup must be None or a weight >= 0, got {warmup_smooth!r}")
     if a["optimizer"] not in ("adam", "radam"):
         raise ConfigError(f"algorithm.optimizer must be 'adam' or 'radam', got {a['optimizer']!r}")
     if a["student_records"] not in ("uniform", "clips"):
