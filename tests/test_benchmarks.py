@@ -3,6 +3,7 @@
 import re
 
 import pytest
+import torch
 from conftest import benchmark_module, tiny_run_files
 
 
@@ -17,3 +18,20 @@ def test_scale_prints_a_row_per_size_and_the_largest(tmp_path, tiny_library, cap
         cells = [float(c) for c in r.strip("|").split("|")[1:]]
         assert cells[1] == pytest.approx(6 * cells[0], rel=0.01) and min(cells) > 0
     assert re.fullmatch(r"largest: 3 envs, [0-9]+ env steps/s", out[-1])
+
+
+def test_mve_breakdown_separates_heading_drift_from_tracking():
+    """A robot turned 90 deg from its reference, walking 1 m/s forward as the reference does:
+    the protocol's world-frame error is sqrt(2) m/s, the heading-frame one 0."""
+    errors = benchmark_module("mve_breakdown").velocity_errors
+    half = 2 ** -0.5
+    quat = torch.tensor([[half, 0.0, 0.0, half]])  # yaw +90 deg: forward is world +y
+    ref_quat = torch.tensor([[1.0, 0.0, 0.0, 0.0]])
+    v, v_ref = torch.tensor([[0.0, 1.0, 0.0]]), torch.tensor([[1.0, 0.0, 0.0]])
+    e = {k: float(x) for k, x in errors(v, v + torch.tensor([[0.0, 0.0, 0.3]]), quat, v_ref, ref_quat).items()}
+    assert e["world_3d"] == pytest.approx(2 ** 0.5) and e["world_planar"] == pytest.approx(2 ** 0.5)
+    assert e["world_per_axis"] == pytest.approx(2 / 3)
+    assert e["own_heading_3d"] == pytest.approx(0.0, abs=1e-6)
+    assert e["own_heading_fd_per_axis"] == pytest.approx(0.1, abs=1e-6)  # the finite difference's 0.3 m/s up
+    assert e["robot_fd_world_3d"] == pytest.approx((2 + 0.09) ** 0.5)
+    assert e["ref_speed"] == pytest.approx(1.0) and e["robot_speed"] == pytest.approx(1.0)
