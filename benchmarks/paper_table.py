@@ -120,6 +120,24 @@ def cell(values: list[float], digits: int) -> str:
     return f"{mean:.{digits}f} ({min(vals):.{digits}f}-{max(vals):.{digits}f})"
 
 
+def heading_mve_table(rows: list[Row], reports: dict[str, list[dict] | None]) -> list[str]:
+    """Our rows' MVE with each root velocity in its own heading frame (`mugen_rl.evaluation`'s
+    MVE_heading), the gait's velocity error without the heading drift the protocol's MVE
+    charges; no rows when no report has it (reports from before it was measured)."""
+    got = [(row, reports.get(f"{row.name} [{row.role}]")) for row in rows]
+    got = [(row, r) for row, r in got if r and any("MVE_heading" in (x.get(s) or {}) for x in r for s in SETS)]
+    if not got:
+        return []
+    lines = ["", "MVE (m/s) in each root's own heading frame (not in the paper; the paper's MVE definition, "
+                 "\"the average deviation of root velocity from the reference\", fits either):", "",
+             "| Model | " + " | ".join(f"MVE heading {s.replace('_', ' ')}" for s in SETS) + " |",
+             "|---|" + "---|" * len(SETS)]
+    for row, r in got:
+        cells = [cell([(x.get(s) or {}).get("MVE_heading") for x in r], 4) for s in SETS]
+        lines.append(f"| {row.name} ({row.role}) | " + " | ".join(cells) + " |")
+    return lines
+
+
 def markdown(rows: list[Row], reports: dict[str, list[dict] | None], args) -> str:
     cols = [f"{m} {s.replace('_', ' ')}" for s in SETS for m in METRICS]
     lines = ["| Model | source | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]
@@ -135,6 +153,7 @@ def markdown(rows: list[Row], reports: dict[str, list[dict] | None], args) -> st
         cells = [cell([(r.get(s) or {}).get(m) for r in got], 3 if m == "SR" else 4) for s in SETS for m in METRICS]
         lines.append(f"| {row.name} | ours ({os.path.basename(row.checkpoint)}, {row.role}) | " + " | ".join(cells)
                      + " |")
+    lines += heading_mve_table(rows, reports)
     lines += ["", f"Ours: `python benchmarks/paper_table.py --num-envs {args.num_envs} --seeds "
                   f"{' '.join(map(str, args.seeds))}`"
               + (f" --max-frames {args.max_frames} (clips cut: not the paper's protocol)" if args.max_frames else "")

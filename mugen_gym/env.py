@@ -17,7 +17,8 @@ Observations (a dict of groups, see `observations.py` for the layouts):
 | ``teacher`` | #HT + 1 global state frames, then the goal: next reference frame, robot-relative | (0 + 1) * 361 + 361 |
 | ``student`` | #HS + 1 local state frames (with sensor noise), then the local goal | (5 + 1) * 52 + 55 |
 
-Step info holds the paper's per-env metrics (``mjre``, ``mve``), the tracking errors, and
+Step info holds the paper's per-env metrics (``mjre``, ``mve``; ``mve_heading`` the heading-frame
+MVE, `tracking.tracking_errors`), the tracking errors, and
 ``sim_reset`` (envs reset after a simulator blow-up). Autoreset is Gymnasium's SAME_STEP: an
 env that ends is reset inside the same `step`, which returns its new first observation and
 puts the last one in ``info["final_obs"]`` (mask ``_final_obs``); the torch-level API (`step_tensors`,
@@ -226,7 +227,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         done_ids = done.nonzero().squeeze(-1)  # read back, as mjlab's and Isaac Lab's resets do
         self._episode_sums += s["episode_values"]
         err = s["errors"]
-        info = {"mjre": err["joint_rot"], "mve": err["root_vel"], "errors": err, "sim_reset": blown,
+        info = {"mjre": err["joint_rot"], "mve": err["root_vel"], "mve_heading": err["root_vel_heading"],
+                "errors": err, "sim_reset": blown,
                 "time_outs": truncated, "nonfinite_action": nonfinite,
                 "log": self._episode_log(done_ids, terminated, s["deviated"], s["cause_counts"])}
         reward = s["reward"]

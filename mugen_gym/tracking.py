@@ -2,8 +2,9 @@
 
 Metrics (paper Sec. ablation study): MJRE, the mean absolute joint angle error (for hinge
 joints the local rotation error between a joint and its reference joint is the angle
-difference), and MVE, the norm of the root linear velocity error. SR is decided per
-episode by the env (no fall before the end).
+difference), and MVE, the norm of the root linear velocity error (world frame; also in each
+root's own heading frame, ``root_vel_heading``, which does not charge a drifted heading). SR
+is decided per episode by the env (no fall before the end).
 
 The reward (for PPO-style baselines; the MuGen teacher is trained on the differentiable
 Eq. 3 instead) follows BeyondMimic's terms (HybridRobotics/whole_body_tracking): ``exp(-err^2 / sigma^2)`` for the
@@ -55,6 +56,8 @@ def tracking_errors(body: BodyState, joint_pos: Tensor, ref: BodyState, ref_join
     return {
         "joint_rot": (joint_pos - ref_joint_pos).abs().mean(-1),  # MJRE per step (rad)
         "root_vel": (body.lin_vel[..., 0, :] - ref.lin_vel[..., 0, :]).norm(dim=-1),  # MVE per step (m/s)
+        # the same with each root velocity in its own heading frame: no charge for heading drift
+        "root_vel_heading": (lb.lin_vel[..., 0, :] - lr.lin_vel[..., 0, :]).norm(dim=-1),
         "global_body_pos": (body.pos - ref.pos).norm(dim=-1).mean(-1),  # drift included (m)
         "anchor_pos": (body.pos[..., anchor_body, :] - ref.pos[..., anchor_body, :]).norm(dim=-1),
         "anchor_ori": quat_angle(body.quat[..., anchor_body, :], ref.quat[..., anchor_body, :]),

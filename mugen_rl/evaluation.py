@@ -13,7 +13,13 @@ Metrics (pure functions on tensors, `summarize`):
   over the *successful* envs (paper: "over successful rollouts").
 - **MVE**, mean root linear velocity error (m/s): likewise per step ``root_vel``, time
   average per env, mean over the successful envs (the paper does not say; we use the
-  same rollouts as MJRE). NaN when no env succeeded.
+  same rollouts as MJRE). NaN when no env succeeded. World frame, the reference placed
+  once at frame 0, so a robot whose heading drifts off the reference's path is charged for
+  the drift at every step.
+- **MVE_heading** (not in the paper): the same with each root velocity in its own root's
+  heading frame (``root_vel_heading``), the error of the gait without the heading drift;
+  reported beside MVE, since the paper's definition ("the average deviation of root velocity
+  from the reference") fits either.
 
 A set's numbers (`aggregate`) pool all its envs: SR weights each clip by its env count,
 MJRE and MVE by its number of successful envs (all clips have the same env count, so SR
@@ -49,15 +55,18 @@ SET_SPLITS = {"seen": "train", "unseen": "test", "unseen_disjoint": "disjoint"}
 
 
 # ---------------------------------------------------------------------- metrics
-def summarize(fell: Tensor, mjre_sum: Tensor, mve_sum: Tensor, steps: Tensor) -> dict:
-    """SR, MJRE, MVE of N rollouts of one clip (module docstring).
+def summarize(fell: Tensor, mjre_sum: Tensor, mve_sum: Tensor, steps: Tensor,
+              mve_heading_sum: Tensor | None = None) -> dict:
+    """SR, MJRE, MVE (and MVE_heading) of N rollouts of one clip (module docstring).
 
     Args:
         fell: (N,) bool, the env fell (or blew up) before the clip's end.
-        mjre_sum, mve_sum: (N,) sums over each env's steps of the per-step MJRE / MVE.
+        mjre_sum, mve_sum, mve_heading_sum: (N,) sums over each env's steps of the per-step
+            MJRE / MVE / heading-frame MVE (the last optional).
         steps: (N,) number of steps summed (the clip's steps for a successful env).
     Returns:
-        dict with SR, MJRE, MVE (floats, NaN when no env succeeded), num_envs, num_success.
+        dict with SR, MJRE, MVE (and MVE_heading when its sums are given; floats, NaN when no
+        env succeeded), num_envs, num_success.
     """
     fell = torch.as_tensor(fell, dtype=torch.bool)
     ok = ~fell
@@ -65,15 +74,21 @@ def summarize(fell: Tensor, mjre_sum: Tensor, mve_sum: Tensor, steps: Tensor) ->
     if n == 0:
         raise ValueError("summarize: no rollouts")
     steps = torch.as_tensor(steps, dtype=torch.float64).clamp_min(1)
-    mjre = torch.as_tensor(mjre_sum, dtype=torch.float64) / steps
-    mve = torch.as_tensor(mve_sum, dtype=torch.float64) / steps
-    return {"SR": k / n, "MJRE": float(mjre[ok].mean()) if k else math.nan,
-            "MVE": float(mve[ok].mean()) if k else math.nan, "num_envs": n, "num_success": k}
+
+    def over_successes(per_env_sum: Tensor) -> float:
+        per_step = torch.as_tensor(per_env_sum, dtype=torch.float64) / steps
+        return float(per_step[ok].mean()) if k else math.nan
+
+    out = {"SR": k / n, "MJRE": over_successes(mjre_sum), "MVE": over_successes(mve_sum)}
+    if mve_heading_sum is not None:
+        out["MVE_heading"] = over_successes(mve_heading_sum)
+    return {**out, "num_envs": n, "num_success": k}
 
 
 def aggregate(clips: list[dict]) -> dict:
-    """A set's SR, MJRE, MVE from its clips' `summarize` dicts: SR weighted by env count,
-    MJRE / MVE by successful env count (the same as `summarize` over all the set's envs)."""
+    """A set's SR, MJRE, MVE (MVE_heading where every clip has it) from its clips' `summarize`
+    dicts: SR weighted by env count, the errors by successful env count (the same as
+    `summarize` over all the set's envs)."""
     if not clips:
         raise ValueError("aggregate: no clips")
     n = sum(c["num_envs"] for c in clips)
@@ -82,7 +97,8 @@ def aggregate(clips: list[dict]) -> dict:
     def pooled(key):
         return sum(c[key] * c["num_success"] for c in clips if c["num_success"]) / k if k else math.nan
 
-    return {"SR": sum(c["SR"] * c["num_envs"] for c in clips) / n, "MJRE": pooled("MJRE"), "MVE": pooled("MVE"),
+    errors = ("MJRE", "MVE", "MVE_heading") if all("MVE_heading" in c for c in clips) else ("MJRE", "MVE")
+    return {"SR": sum(c["SR"] * c["num_envs"] for c in clips) / n, **{e: pooled(e) for e in errors},
             "num_envs": n, "num_success": k}
 
 
@@ -136,6 +152,7 @@ class ClipResult:
     MVE: float
     num_envs: int
     num_success: int
+    MVE_heading: float = math.nan  # MVE with each root velocity in its own heading frame
     joint_mae: list[float] = field(default_factory=list)  # (23,) over successful envs' steps
     code_counts: list[int] | None = None  # (K,) codes chosen by envs still standing (VQ only)
     alive_fraction: float = math.nan  # mean fraction of the clip's steps the envs stayed up
@@ -223,7 +240,7 @@ def _rollout(env, policy: LoadedPolicy, names: list[str], frames: list[int], num
     steps = torch.tensor([f - 1 for f in frames])  # frame 0 is the initial state; a step reaches the next frame
     env.reset(seed=seed, options={"clip": [names[c] for c in clip_of.tolist()]})
     alive = torch.ones(n, dtype=torch.bool)
-    mjre, mve = torch.zeros(n, dtype=torch.float64), torch.zeros(n, dtype=torch.float64)
+    mjre, mve, mve_heading = (torch.zeros(n, dtype=torch.float64) for _ in range(3))
     joint_err = torch.zeros(n, nj, dtype=torch.float64)
     codes = torch.zeros(len(names), k, dtype=torch.long) if k else None
     alive_steps = torch.zeros(n, dtype=torch.float64)
@@ -243,6 +260,7 @@ def _rollout(env, policy: LoadedPolicy, names: list[str], frames: list[int], num
         alive_steps += (alive & running).double()
         mjre += info["mjre"].double() * w
         mve += info["mve"].double() * w
+        mve_heading += info["mve_heading"].double() * w
         ref = lib.joint_pos[lib.global_index(env.ref_clip, env.ref_frame)]
         joint_err += (env.sim_state()["joint_pos"] - ref).abs().double() * w[:, None]
         done_now = (steps > t).sum()
@@ -256,11 +274,11 @@ def _rollout(env, policy: LoadedPolicy, names: list[str], frames: list[int], num
     for c, name in enumerate(names):
         e = clip_of == c
         total = max(int(steps[c]), 1)
-        s = summarize(~alive[e], mjre[e], mve[e], torch.full((num_envs,), total))
+        s = summarize(~alive[e], mjre[e], mve[e], torch.full((num_envs,), total), mve_heading[e])
         ok = alive[e]
         jm = (joint_err[e][ok] / total).mean(0) if ok.any() else torch.full((nj,), math.nan)
-        out.append(ClipResult(name, frames[c], s["SR"], s["MJRE"], s["MVE"], num_envs, s["num_success"], jm.tolist(),
-                              codes[c].tolist() if codes is not None else None,
+        out.append(ClipResult(name, frames[c], s["SR"], s["MJRE"], s["MVE"], num_envs, s["num_success"],
+                              s["MVE_heading"], jm.tolist(), codes[c].tolist() if codes is not None else None,
                               float(alive_steps[e].mean()) / total, int(nonfinite[e].sum())))
     return out
 

@@ -56,6 +56,11 @@ def markdown_table(report: dict, name: str) -> str:
             + (f", clips cut at {p['max_frames']} frames" if p["max_frames"] else "")
             + ". SR: envs that finish without falling; MJRE, MVE: over successful rollouts; a set pools its "
               "clips (SR weighted by env count, MJRE/MVE by successful env count).")
+    heading = [f"{key.replace('_', ' ')} {_fmt(report[key]['MVE_heading'])}" for key in sets
+               if "MVE_heading" in (report.get(key) or {})]
+    if heading:
+        note += (" MVE (m/s) with each root velocity in its own heading frame (no charge for heading drift; "
+                 "not in the paper): " + ", ".join(heading) + ".")
     lines = [*markdown_header(sets), f"| {name} | " + " | ".join(markdown_cells(report, sets)) + " |", "", note]
     return "\n".join(lines) + "\n"
 
@@ -67,14 +72,15 @@ def rich_table(report: dict):
     t = Table(title=f"{m['algo']} {m['role']} (iteration {m['iteration']}), "
                     f"{report['protocol']['num_envs_per_clip']} envs per clip")
     for col, just in (("set", "left"), ("clip", "left"), ("frames", "right"), ("envs", "right"), ("SR", "right"),
-                      ("MJRE (rad)", "right"), ("MVE (m/s)", "right"), ("time up", "right")):
+                      ("MJRE (rad)", "right"), ("MVE (m/s)", "right"), ("MVE heading", "right"), ("time up", "right")):
         t.add_column(col, justify=just, overflow="fold")
     for key in report_sets(report):
         s = report[key]
         for c in s["clips"]:
             t.add_row(key, c["name"], str(c["frames"]), str(c["num_envs"]), _fmt(c["SR"], 3), _fmt(c["MJRE"]),
-                      _fmt(c["MVE"]), _fmt(c["alive_fraction"], 3))
+                      _fmt(c["MVE"]), _fmt(c.get("MVE_heading")), _fmt(c["alive_fraction"], 3))
         t.add_row(f"[bold]{key}[/]", "[bold]all[/]", str(sum(c["frames"] for c in s["clips"])), str(s["num_envs"]),
                   f"[bold]{_fmt(s['SR'], 3)}[/]", f"[bold]{_fmt(s['MJRE'])}[/]", f"[bold]{_fmt(s['MVE'])}[/]",
+                  f"[bold]{_fmt(s.get('MVE_heading'))}[/]",
                   f"[bold]{_fmt(s['alive_fraction'], 3)}[/]", end_section=True)
     return t

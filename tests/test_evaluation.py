@@ -61,6 +61,35 @@ def test_aggregate_pools_envs_of_all_clips():
     assert math.isnan(aggregate([summarize(torch.tensor([True]), torch.ones(1), torch.ones(1), torch.ones(1))])["MJRE"])
 
 
+def test_heading_frame_mve_does_not_charge_heading_drift():
+    """A robot turned 90 deg from its reference, walking 1 m/s forward as the reference does:
+    the protocol's world-frame MVE is sqrt(2) m/s per step, the heading-frame one 0; a robot
+    as fast sideways in its own frame is charged in both."""
+    from mugen_gym.kinematics import BodyState
+    from mugen_gym.tracking import tracking_errors
+
+    half = 2 ** -0.5
+    quat = torch.tensor([[[half, 0.0, 0.0, half]], [[half, 0.0, 0.0, half]]])  # yaw +90 deg: forward is +y
+    ref_quat = torch.tensor([[[1.0, 0.0, 0.0, 0.0]]] * 2)
+    v = torch.tensor([[[0.0, 1.0, 0.0]], [[-1.0, 0.0, 0.0]]])  # env 0 forward, env 1 to its left
+    robot = BodyState(torch.zeros(2, 1, 3), quat, v, torch.zeros(2, 1, 3))
+    ref = BodyState(torch.tensor([[[3.0, 1.0, 0.8]]] * 2), ref_quat, torch.tensor([[[1.0, 0.0, 0.0]]] * 2),
+                    torch.zeros(2, 1, 3))
+    err = tracking_errors(robot, torch.zeros(2, 23), ref, torch.zeros(2, 23), anchor_body=0)
+    assert err["root_vel"].tolist() == pytest.approx([2 ** 0.5, 2.0])
+    assert err["root_vel_heading"].tolist() == pytest.approx([0.0, 2 ** 0.5], abs=1e-6)
+
+
+def test_summarize_and_aggregate_carry_the_heading_frame_mve():
+    fell, steps = torch.tensor([False, True, False]), torch.tensor([4, 2, 4])
+    s = summarize(fell, torch.ones(3), torch.ones(3), steps, torch.tensor([0.4, 9.0, 1.2]))
+    assert s["MVE_heading"] == pytest.approx(0.2)  # (0.1 + 0.3) / 2 over the successful envs
+    other = summarize(torch.tensor([False]), torch.ones(1), torch.ones(1), torch.tensor([2]), torch.tensor([1.0]))
+    assert aggregate([s, other])["MVE_heading"] == pytest.approx((0.2 * 2 + 0.5) / 3)
+    assert "MVE_heading" not in summarize(fell, torch.ones(3), torch.ones(3), steps)
+    assert "MVE_heading" not in aggregate([s, summarize(fell, torch.ones(3), torch.ones(3), steps)])
+
+
 # ---------------------------------------------------------------------- the protocol
 def test_protocol_env_config(ckpt):
     policy = load_policy(str(ckpt))
@@ -122,13 +151,14 @@ def test_eval_cli_writes_json_markdown_and_plots(ckpt, root, tmp_path, capsys):
     report = json.loads((out / "r.json").read_text())
     for key in ("seen", "unseen"):
         s = report[key]
-        assert {"SR", "MJRE", "MVE", "num_envs", "clips"} <= set(s) and s["num_envs"] == 4
+        assert {"SR", "MJRE", "MVE", "MVE_heading", "num_envs", "clips"} <= set(s) and s["num_envs"] == 4
         for c in s["clips"]:
-            assert {"name", "SR", "MJRE", "MVE", "frames"} <= set(c)
+            assert {"name", "SR", "MJRE", "MVE", "MVE_heading", "frames"} <= set(c)
     assert report["seen"]["source"].startswith("training motion library")
     md = (out / "r.md").read_text().splitlines()
     assert md[0].startswith("| Model | SR$_{seen}$ | MJRE$_{seen}$ (rad) | MVE$_{seen}$ (m/s) | SR$_{unseen}$")
     assert md[2].startswith("| tiny | ") and md[2].count("|") == 8
+    assert "own heading frame (no charge for heading drift; not in the paper): seen " in md[4]
     assert sorted(p.name for p in (out / "plots").iterdir()) == ["codebook_usage.png", "joint_error_heatmap.png",
                                                                  "sr_mjre.png"]
     assert "seen" in capsys.readouterr().out
@@ -306,6 +336,10 @@ def test_paper_table_beside_the_papers_rows(ckpt, shared_dir, tmp_path, capsys):
     # the shipped rows: absent files are listed as not trained, with the command that makes them
     rows = pt.parse_rows(None)
     assert [r.name for r in rows][:4] == ["MLP w/o history", "VAE w/o history", "VQ w/o history", "MuGen"]
+    heading = text.split("MVE (m/s) in each root's own heading frame")[1]
+    assert heading.count("| MuGen (student) | ") == 1 and "| VQ w/o history (teacher) | " in heading
+    seen_heading = pt.cell([r["seen"]["MVE_heading"] for r in mugen["reports"]], 4)
+    assert next(line for line in heading.splitlines() if line.startswith("| MuGen")).split(" | ")[1] == seen_heading
     missing = pt.markdown(rows[:1], {}, pt.build_parser().parse_args([]))
     assert "| MLP w/o history | ours: not trained (`mugen-train --task g1_lafan1_ablation" in missing
     with pytest.raises(SystemExit, match="checkpoint not found"):
