@@ -231,6 +231,15 @@ class MuGen:
         warmup = self.a["beta_smooth_warmup"]
         return warmup if self.stage == "warmup" and warmup is not None else self.a["beta_smooth"]
 
+    def rollout_noise_std(self) -> float:
+        """The std of the N(0, sigma) added to the env's actions in the current stage:
+        ``algorithm.student_stages_noise_std`` from the Warm-up stage on when set, else
+        ``algorithm.action_noise_std``."""
+        student_stages = self.a["student_stages_noise_std"]
+        if self.stage != "pretrain" and student_stages is not None:
+            return student_stages
+        return self.a["action_noise_std"]
+
     def updates_of(self, stage: str) -> dict[str, int]:
         """Minibatch updates per iteration by stage (Alg. 1): W and pi^T before ms2, pi^S from ms1."""
         a = self.a
@@ -253,10 +262,10 @@ class MuGen:
     def act(self, obs_teacher: Tensor, obs_student: Tensor, p_teacher: float,
             noise_std: float | None = None) -> tuple[Tensor, Tensor]:
         """Actions for all envs: per env, the teacher with probability `p_teacher`, else the
-        student (Alg. 1, TakeOver); the policy mean plus N(0, noise_std) (config's
-        ``action_noise_std`` by default). Returns (actions (N, A), teacher_acted (N,) bool)."""
+        student (Alg. 1, TakeOver); the policy mean plus N(0, noise_std) (the stage's
+        `rollout_noise_std` by default). Returns (actions (N, A), teacher_acted (N,) bool)."""
         n = obs_teacher.shape[0]
-        noise_std = self.a["action_noise_std"] if noise_std is None else noise_std
+        noise_std = self.rollout_noise_std() if noise_std is None else noise_std
         use_teacher = torch.rand(n, device=obs_teacher.device) < p_teacher
         with eval_mode(self.teacher, self.student):  # branch on p, not on the draws: no read-back
             if p_teacher >= 1:

@@ -125,10 +125,10 @@ def _validate(cfg: dict) -> dict:
 
     if cfg["logger"] not in LOGGERS:
         raise ConfigError(f"logger must be one of {', '.join(LOGGERS)}, got {cfg['logger']!r}")
-    warmup_smooth = a["beta_smooth_warmup"]
-    if warmup_smooth is not None and (isinstance(warmup_smooth, bool) or not isinstance(warmup_smooth, (int, float))
-                                      or warmup_smooth < 0):
-        raise ConfigError(f"algorithm.beta_smooth_warmup must be None or a weight >= 0, got {warmup_smooth!r}")
+    for key in ("beta_smooth_warmup", "student_stages_noise_std"):
+        v = a[key]
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0):
+            raise ConfigError(f"algorithm.{key} must be None or a number >= 0, got {v!r}")
     if a["optimizer"] not in ("adam", "radam"):
         raise ConfigError(f"algorithm.optimizer must be 'adam' or 'radam', got {a['optimizer']!r}")
     if a["student_records"] not in ("uniform", "clips"):

@@ -158,6 +158,10 @@ class AlgorithmConfig:
     # a = mean + N(0, 0.05) in world-model rollouts and in the env (ControlVAE); 0 in rollouts
     # samples from the policy's own std instead (the env then gets the mean)
     action_noise_std: float = 0.05
+    # the env's action noise from the Warm-up stage on, while the student learns from the rollouts;
+    # None: action_noise_std throughout. Not in the paper: noise injected into the rollouts the
+    # student imitates (DART, Laskey et al. 2017) shows it the teacher's recoveries from nearby states
+    student_stages_noise_std: float | None = None
     # Eq. 4: l_S = 32, beta_4 = 1
     student_horizon: int = 32
     student_batch_size: int = 64  # x 32 steps = 2048 samples per minibatch (~40 ms per update)

@@ -10,7 +10,7 @@ from mugen_gym.kinematics import BodyState
 from mugen_gym.observation_layout import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM
 from mugen_gym.observations import teacher_goal, teacher_state
 from mugen_gym.randomization import RandomizationConfig
-from mugen_rl.algorithm import MuGen, NonFiniteGradientError, stage_of, teacher_probability
+from mugen_rl.algorithm import MuGen, NonFiniteGradientError, eval_mode, stage_of, teacher_probability
 from mugen_rl.config import ConfigError, deep_merge, default_config, resolve_config, validate_config
 from mugen_rl.runner import MuGenRunner
 
@@ -381,6 +381,27 @@ def test_warmup_smoothness_weight_applies_in_the_warmup_stage_only(filled_runner
     assert base.beta_smooth() == 0.01
     with pytest.raises(ConfigError, match="beta_smooth_warmup"):
         validate_config(deep_merge(default_config(), {"algorithm": {"beta_smooth_warmup": -1.0}}))
+
+
+def test_student_stages_rollout_noise(filled_runner):
+    """algorithm.student_stages_noise_std is the env's action noise from the Warm-up stage on;
+    pretraining keeps action_noise_std."""
+    alg = copy.deepcopy(filled_runner.alg)
+    alg.a = {**alg.a, "action_noise_std": 0.05, "student_stages_noise_std": 0.3}
+    batch = filled_runner.buffer.sample(512, 1)
+    ot, os_ = batch["obs.teacher"][:, 0], batch["obs.student"][:, 0]
+    with torch.no_grad(), eval_mode(alg.teacher):
+        mean = alg.teacher(*alg.split_teacher(ot)).mean
+    for stage, std in {"pretrain": 0.05, "warmup": 0.3, "distill": 0.3, "post": 0.3}.items():
+        alg.set_stage(stage)
+        assert alg.rollout_noise_std() == std, stage
+        actions, acted = alg.act(ot, os_, p_teacher=1.0)
+        assert bool(acted.all())
+        assert float((actions - mean).std()) == pytest.approx(std, rel=0.05), stage
+    alg.a = {**alg.a, "student_stages_noise_std": None}
+    assert alg.rollout_noise_std() == 0.05
+    with pytest.raises(ConfigError, match="student_stages_noise_std"):
+        validate_config(deep_merge(default_config(), {"algorithm": {"student_stages_noise_std": "loud"}}))
 
 
 def test_teacher_update_moves_codebook_by_ema(filled_runner):
