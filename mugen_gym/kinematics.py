@@ -129,6 +129,13 @@ class ForwardKinematics:
                 "axis": torch.tensor(axes[bodies], **kw),
             })
         self.unorder = torch.tensor([where[k] for k in range(len(ids))], device=device)
+        # per joint column: its body, that body's parent, fixed offset rotation and hinge axis (`joint_state`)
+        by_col = sorted((col, k) for k, col in enumerate(self.joint_col) if col >= 0)
+        bodies = [k for _, k in by_col]
+        self._joint_body = torch.tensor(bodies, device=device)
+        self._joint_parent = torch.tensor([self.parent[k] for k in bodies], device=device)
+        self._joint_offset_quat = torch.tensor(m.body_quat[[ids[k] for k in bodies]], **kw)
+        self._joint_axis = torch.tensor(axes[bodies], **kw)
 
     def __call__(self, root_pos: Tensor, root_quat: Tensor, joint_pos: Tensor,
                  root_lin_vel: Tensor | None = None, root_ang_vel_world: Tensor | None = None,
@@ -160,6 +167,24 @@ class ForwardKinematics:
             lin, ang = torch.cat([lin, v_k], -2), torch.cat([ang, w_k], -2)
         u = self.unorder
         return BodyState(pos[..., u, :], quat[..., u, :], lin[..., u, :], ang[..., u, :])
+
+    def joint_state(self, body: BodyState) -> tuple[Tensor, Tensor]:
+        """The inverse of the joint part of FK: joint positions and velocities (..., 23) of body
+        states, e.g. the world model's predictions (which carry no joint coordinates). Per hinge,
+        the child's rotation relative to its parent's offset frame is a turn about the axis by
+        the angle, q_rel = (cos a/2, sin a/2 axis), so a = 2 atan2(<v, axis>, w) (the sign of the
+        double cover chosen with w >= 0, a in (-pi, pi]); the joint velocity is the child's
+        angular velocity relative to its parent's along the axis in world coordinates.
+        Differentiable; exact (to float error) on FK's own output."""
+        q_child, q_parent = body.quat[..., self._joint_body, :], body.quat[..., self._joint_parent, :]
+        q_fixed = quat_mul(q_parent, self._joint_offset_quat.expand_as(q_parent))
+        q_rel = quat_mul(quat_conj(q_fixed), q_child)
+        sign = torch.where(q_rel[..., :1] < 0, -1.0, 1.0)
+        along = (q_rel[..., 1:] * self._joint_axis).sum(-1, keepdim=True)
+        joint_pos = 2.0 * torch.atan2(sign * along, sign * q_rel[..., :1]).squeeze(-1)
+        relative = body.ang_vel[..., self._joint_body, :] - body.ang_vel[..., self._joint_parent, :]
+        axis_world = quat_rotate(q_fixed, self._joint_axis.expand_as(relative))
+        return joint_pos, (relative * axis_world).sum(-1)
 
     def from_qpos_qvel(self, qpos: Tensor, qvel: Tensor, qpos_adr, dof_adr) -> BodyState:
         """Body states from MuJoCo's generalized coordinates (..., nq) and velocities (..., nv)."""

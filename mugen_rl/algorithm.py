@@ -29,10 +29,11 @@ import torch
 from torch import Tensor, nn
 
 from mugen_gym.env_config import EnvConfig
-from mugen_gym.kinematics import BodyState
+from mugen_gym.kinematics import BodyState, ForwardKinematics
 from mugen_gym.observation_layout import NUM_JOINTS, STUDENT_FRAME_DIM, TEACHER_FRAME, TEACHER_FRAME_DIM, slices
-from mugen_gym.observations import student_frame_noise, teacher_goal, teacher_state
+from mugen_gym.observations import student_frame_noise, student_state, teacher_goal, teacher_state
 from mugen_gym.randomization import observation_noise
+from mugen_gym.robot import Robot
 from mugen_rl import distributed
 from mugen_rl.networks import EstimatingPolicy, LatentPolicy, PriorEncoder, VectorQuantizer
 from mugen_rl.state import state_l1
@@ -162,6 +163,11 @@ class MuGen:
         # like its step (``algorithm.compile``): the same functions, fused
         jit = (lambda f: torch.compile(f, dynamic=False)) if self.a["compile"] else (lambda f: f)
         self._teacher_state, self._teacher_goal, self._state_l1 = jit(teacher_state), jit(teacher_goal), jit(state_l1)
+        if self.a["num_student_wm_updates"]:  # the student's proprioception of predicted states
+            robot = Robot.default()
+            self.kinematics = ForwardKinematics(robot, device=self.device)
+            self.default_joint_pos = torch.as_tensor(robot.default_joint_pos, dtype=torch.float32, device=self.device)
+            self._student_frame = jit(self._student_frame_clean)
         self.prior = None
         if self.codebook is not None:
             self.prior = PriorEncoder(student_dims[0], p["num_codes"], cfg["prior"]["hidden"],
@@ -243,11 +249,12 @@ class MuGen:
     def updates_of(self, stage: str) -> dict[str, int]:
         """Minibatch updates per iteration by stage (Alg. 1): W and pi^T before ms2, pi^S from ms1."""
         a = self.a
-        n = {"world_model": 0, "teacher": 0, "student": 0, "prior": 0}
+        n = {"world_model": 0, "teacher": 0, "student": 0, "student_wm": 0, "prior": 0}
         if stage in ("pretrain", "warmup"):
             n["world_model"], n["teacher"] = a["num_wm_updates"], a["num_teacher_updates"]
         if stage != "pretrain":
             n["student"] = a["num_student_updates"]
+            n["student_wm"] = a["num_student_wm_updates"]
             n["prior"] = a["num_prior_updates"] if self.prior is not None else 0
         return n
 
@@ -364,24 +371,63 @@ class MuGen:
         predicted state, a_t = mean + N(0, sigma), s_{t+1} = W(s_t, a_t); loss
         ||W_T (s_{t+1} - m_{t+1})||_1 + latent (beta_1 commitment / KL) + beta_2 ||a_t - a_{t-1}||
         + beta_3 ||a_t||. The codebook follows the encoder outputs by EMA (training mode)."""
-        a = self.a
-        s = BodyState.from_dict(batch, "state")[:, 0]
-        refs = BodyState.from_dict(batch, "ref")
-        horizon = refs.pos.shape[1]
         # history frames of s_0 as recorded (#HT + 1 frames; the last one is teacher_state(s_0))
         hist = batch["obs.teacher"][:, 0, :self.teacher_dims[0]].unflatten(-1, (self.teacher_frames, -1))
+        self.teacher.train()
+        loss, result, indices = self._track_through_world_model(
+            "teacher", batch, hist, self._teacher_state, lambda t, ref, s: self._teacher_goal(ref, s))
+        if indices and self.codebook is not None:
+            m = self.codebook.metrics(torch.stack(indices))
+            result["codebook_perplexity"], result["codebook_dead_codes"] = m["perplexity"], m["dead_codes"]
+        return result
+
+    def update_student_world_model(self, batch: dict[str, Tensor]) -> dict[str, float]:
+        """Not in the paper: Eq. 3 for the student, beside its Eq. 4 (``num_student_wm_updates``
+        per iteration, weight ``beta_student_wm``). From a replayed s_0 (the student's own states
+        once it acts) l_T steps through the frozen world model, as the teacher's rollouts, with
+        the student's obs recomputed from each predicted state: its proprioception (joint
+        coordinates by `ForwardKinematics.joint_state`) plus a fresh Tab. domain sensor-noise
+        draw, after s_0's recorded history; the goal is the recorded one (it depends on the
+        reference only). So the student learns to track, and to recover, from the states it
+        drives itself into, where Eq. 4's labels stop helping (models/g1_lafan1_ablation)."""
+        state, goal = self.split_student(batch["obs.student"])
+        hist = state[:, 0].unflatten(-1, (self.student_frames, -1))
+        self.student.train()
+        _, result, _ = self._track_through_world_model(
+            "student", batch, hist, self._noisy_student_frame, lambda t, ref, s: goal[:, t],
+            weight=self.a["beta_student_wm"], log_name="student_wm")
+        return result
+
+    def _noisy_student_frame(self, s: BodyState) -> Tensor:
+        """The student's state frame of a (predicted) state with a fresh sensor-noise draw."""
+        noise = observation_noise(self.noise_cfg, (*s.batch_shape, NUM_JOINTS), None, s.pos.device)
+        return self._student_frame(s) + student_frame_noise(noise)
+
+    def _student_frame_clean(self, s: BodyState) -> Tensor:
+        joint_pos, joint_vel = self.kinematics.joint_state(s)
+        return student_state(joint_pos, joint_vel, s.quat[..., 0, :], s.ang_vel[..., 0, :], self.default_joint_pos)
+
+    def _track_through_world_model(self, name: str, batch: dict[str, Tensor], hist: Tensor, frame_of, goal_of,
+                                   weight: float = 1.0, log_name: str | None = None) -> tuple[Tensor, dict, list]:
+        """Eq. 3's rollout and step of policy `name` (its module and optimizer) on clips of l_T
+        records: `hist` (B, #H + 1, frame) the recorded history of s_0, `frame_of(s)` a
+        predicted state's frame, `goal_of(t, m_{t+1}, s_t)` the goal. Returns the loss (times
+        `weight`), its terms (``{log_name}``, ``{log_name}_rec`` ...; `log_name` defaults to
+        `name`) and the codes chosen per step (vq)."""
+        a, policy = self.a, self.modules[name]
+        s = BodyState.from_dict(batch, "state")[:, 0]
+        refs = BodyState.from_dict(batch, "ref")
         noise, frame = a["action_noise_std"], a["teacher_frame"]
         beta_smooth = self.beta_smooth()
         # Tab. hyper: beta_2 = 0.01 weighs the smoothness term and beta_3 = 0.001 the L2 term (Eq. 3 swaps them)
         terms = {k: torch.zeros((), device=self.device) for k in ("rec", "latent", "smooth", "l2")}
         indices, prev_action = [], None
-        self.teacher.train()
         with frozen(self.world_model):
-            for t in range(horizon):
+            for t in range(refs.pos.shape[1]):
                 ref = refs[:, t]
                 if t > 0:
-                    hist = torch.cat([hist[:, 1:], self._teacher_state(s).unsqueeze(1)], 1)
-                out = self.teacher(hist.flatten(1), self._teacher_goal(ref, s))
+                    hist = torch.cat([hist[:, 1:], frame_of(s).unsqueeze(1)], 1)
+                out = policy(hist.flatten(1), goal_of(t, ref, s))
                 action = out.mean + noise * torch.randn_like(out.mean) if noise > 0 else \
                     out.mean + out.std * torch.randn_like(out.std)
                 s = self.world_model(s, action)
@@ -395,16 +441,14 @@ class MuGen:
                 prev_action = action
                 if out.indices is not None:
                     indices.append(out.indices)
-            loss = terms["rec"] + terms["latent"] + terms["smooth"] + terms["l2"]
-            self._step("teacher", loss)
+            loss = weight * (terms["rec"] + terms["latent"] + terms["smooth"] + terms["l2"])
+            self._step(name, loss)
         with torch.no_grad():
             final_rec = state_l1(s.detach(), refs[:, -1], a["teacher_weights"], frame).mean()
-        result = {"teacher": loss.detach(), **{f"teacher_{k}": v.detach() for k, v in terms.items()},
-                  "teacher_final_rec": final_rec}
-        if indices and self.codebook is not None:
-            m = self.codebook.metrics(torch.stack(indices))
-            result["codebook_perplexity"], result["codebook_dead_codes"] = m["perplexity"], m["dead_codes"]
-        return result
+        log_name = log_name or name
+        result = {log_name: loss.detach(), **{f"{log_name}_{k}": v.detach() for k, v in terms.items()},
+                  f"{log_name}_final_rec": final_rec}
+        return loss, result, indices
 
     def update_student(self, batch: dict[str, Tensor]) -> dict[str, float]:
         """Eq. 4 on clips of l_S records: sum_t gamma^t (||a^S_t - a^T_t||_2 + beta_4

@@ -129,6 +129,9 @@ def _validate(cfg: dict) -> dict:
         v = a[key]
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0):
             raise ConfigError(f"algorithm.{key} must be None or a number >= 0, got {v!r}")
+    n = a["num_student_wm_updates"]
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise ConfigError(f"algorithm.num_student_wm_updates must be an integer >= 0, got {n!r}")
     if a["optimizer"] not in ("adam", "radam"):
         raise ConfigError(f"algorithm.optimizer must be 'adam' or 'radam', got {a['optimizer']!r}")
     if a["student_records"] not in ("uniform", "clips"):

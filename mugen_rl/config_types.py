@@ -185,6 +185,12 @@ class AlgorithmConfig:
     # have one shape (code + state embedding -> action); the student's decoder, not its code
     # choice, is what loses SR (models/g1_lafan1_ablation/README.md)
     student_decoder_init: str = "random"
+    # Eq. 3 for the student too (not in the paper): its own l_T-step rollouts from replayed states
+    # through the frozen world model, its noisy proprioception recomputed from each predicted state
+    # (MuGen.update_student_world_model), beside Eq. 4 from the Warm-up stage on, weighted by
+    # beta_student_wm; 0 updates: the paper's student, behaviour cloning only
+    num_student_wm_updates: int = 0
+    beta_student_wm: float = 1.0
     # code prior (Sec. "Generation Ability"), trained on the side at a low rate
     prior_batch_size: int = 256
     num_prior_updates: int = 1

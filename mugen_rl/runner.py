@@ -227,11 +227,15 @@ class MuGenRunner:
         plan = {"world_model": (self.alg.update_world_model, a["wm_batch_size"], a["wm_horizon"] + 1, recent),
                 "teacher": (self.alg.update_teacher, a["teacher_batch_size"], a["teacher_horizon"], recent),
                 "student": (self.alg.update_student, a["student_batch_size"], student_length, None),
+                "student_wm": (self.alg.update_student_world_model, a["teacher_batch_size"], a["teacher_horizon"],
+                               recent),
                 "prior": (self.alg.update_prior, a["prior_batch_size"], 1, None)}
         keys = {"world_model": ["state.pos", "state.quat", "state.lin_vel", "state.ang_vel", "action"],
                 "teacher": ["state.pos", "state.quat", "state.lin_vel", "state.ang_vel", "ref.pos", "ref.quat",
                             "ref.lin_vel", "ref.ang_vel", "obs.teacher"],
-                "student": ["obs.teacher", "obs.student"], "prior": ["obs.teacher", "obs.student"]}
+                "student": ["obs.teacher", "obs.student"], "prior": ["obs.teacher", "obs.student"],
+                "student_wm": ["state.pos", "state.quat", "state.lin_vel", "state.ang_vel", "ref.pos", "ref.quat",
+                               "ref.lin_vel", "ref.ang_vel", "obs.student"]}
         if a["resample_student_noise"]:
             keys["student"] = [*keys["student"], "obs.student_noise"]
         todo = self.alg.updates_of(stage)

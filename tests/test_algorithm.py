@@ -47,6 +47,42 @@ def changed(before: dict, module: torch.nn.Module) -> set[str]:
 
 
 # ------------------------------------------------------------------ schedule
+def replay_world_model(alg: MuGen, batch: dict) -> None:
+    """Replace W by a perfect one: each call returns the batch's next recorded state."""
+    states, step = BodyState.from_dict(batch, "state"), [0]
+
+    def perfect_world_model(state, action):
+        step[0] += 1
+        return states[:, step[0]]
+
+    alg.world_model.forward = perfect_world_model
+
+
+def record_inputs(policy: torch.nn.Module) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """The (obs_state, obs_goal) of each call of `policy`, detached, in order."""
+    seen, forward = [], policy.forward
+
+    def recording(obs_state, obs_goal):
+        seen.append((obs_state.detach(), obs_goal.detach()))
+        return forward(obs_state, obs_goal)
+
+    policy.forward = recording
+    return seen
+
+
+def spy_action_grads(alg: MuGen) -> list[torch.Tensor]:
+    """|gradient| sums of each differentiable action fed to the world model, as the backward pass reaches them."""
+    grads, forward = [], alg.world_model.forward
+
+    def spy(state, action):
+        if action.requires_grad:
+            action.register_hook(lambda g: grads.append(g.abs().sum()))
+        return forward(state, action)
+
+    alg.world_model.forward = spy
+    return grads
+
+
 def test_teacher_probability_hand_values():
     expected = {0: 1.0, 9: 1.0, 10: 1.0, 19: 1.0, 20: 1.0, 21: 0.9, 25: 0.5, 29: 0.1, 30: 0.0, 31: 0.0, 1000: 0.0}
     for it, p in expected.items():
@@ -64,7 +100,10 @@ def test_stage_boundaries_and_updates():
     alg = tiny_alg()
     n = {s: alg.updates_of(s) for s in ("pretrain", "warmup", "distill", "post")}
     assert n["pretrain"]["world_model"] and n["pretrain"]["teacher"] and not n["pretrain"]["student"]
-    assert all(n["warmup"].values())
+    assert all(v for k, v in n["warmup"].items() if k != "student_wm")
+    assert not any(n[s]["student_wm"] for s in n)  # the paper's student: Eq. 4 only, by default
+    n = {s: tiny_alg(num_student_wm_updates=3).updates_of(s) for s in ("pretrain", "warmup", "distill", "post")}
+    assert [n[s]["student_wm"] for s in ("pretrain", "warmup", "distill", "post")] == [0, 3, 3, 3]
     for s in ("distill", "post"):
         assert not n[s]["world_model"] and not n[s]["teacher"] and n[s]["student"] and n[s]["prior"]
     alg.set_stage("distill")
@@ -337,15 +376,7 @@ def test_teacher_loss_flows_through_frozen_world_model(filled_runner):
     alg.a = {**alg.a, "beta_commit": 0.0, "beta_smooth": 0.0, "beta_l2": 0.0}  # L_rec alone
     alg.codebook.commitment = 0.0
     batch = filled_runner.buffer.sample(8, alg.a["teacher_horizon"])
-    action_grads = []
-    wm_forward = alg.world_model.forward
-
-    def spy(state, action):
-        if action.requires_grad:
-            action.register_hook(lambda g: action_grads.append(g.abs().sum()))
-        return wm_forward(state, action)
-
-    alg.world_model.forward = spy
+    action_grads = spy_action_grads(alg)
     wm_before, teacher_before = snapshot(alg.world_model), snapshot(alg.teacher)
     out = alg.update_teacher(batch)
     assert out["teacher_latent"] == 0.0 and out["teacher_rec"] > 0
@@ -487,23 +518,75 @@ def test_rollout_inputs_match_env_obs_with_a_perfect_world_model(make_env):
     assert alg.teacher_frames == 3
     horizon = alg.a["teacher_horizon"]
     batch = runner.buffer.sample(8, horizon + 1)
-    states = BodyState.from_dict(batch, "state")
-    step, seen = [0], []
-    teacher_forward = alg.teacher.forward
-
-    def perfect_world_model(state, action):
-        step[0] += 1
-        return states[:, step[0]]
-
-    def recording_teacher(obs_state, obs_goal):
-        seen.append(torch.cat([obs_state, obs_goal], -1).detach())
-        return teacher_forward(obs_state, obs_goal)
-
-    alg.world_model.forward, alg.teacher.forward = perfect_world_model, recording_teacher
+    replay_world_model(alg, batch)
+    seen = record_inputs(alg.teacher)
     alg.update_teacher({k: v[:, :horizon] for k, v in batch.items()})
     assert len(seen) == horizon
     for t, x in enumerate(seen):
-        torch.testing.assert_close(x, batch["obs.teacher"][:, t], atol=1e-4, rtol=1e-4)
+        torch.testing.assert_close(torch.cat(x, -1), batch["obs.teacher"][:, t], atol=1e-4, rtol=1e-4)
+
+
+def _student_wm_runner(make_env) -> MuGenRunner:
+    """A tiny runner with Eq. 3 for the student on, its sensor noise recorded, 16 steps collected."""
+    torch.manual_seed(0)
+    cfg = tiny_train_config(algorithm={**tiny_train_config()["algorithm"], "num_student_wm_updates": 1,
+                                       "resample_student_noise": True})
+    runner = MuGenRunner(make_env(), cfg)
+    runner.collect(16, 1.0)
+    runner.alg.initialize(runner.buffer.sample(64, 2))
+    return runner
+
+
+def test_student_rollout_inputs_match_env_obs_with_a_perfect_world_model(make_env):
+    """With W replaced by the recorded next states and the fresh sensor noise off, the student
+    obs recomputed in its world-model rollout (joint coordinates from the predicted bodies,
+    history shift, the recorded goal) equal the env's: the newest frame is the recorded one
+    less its recorded noise, and at t = 0 the whole obs is the recorded one."""
+    runner = _student_wm_runner(make_env)
+    alg = runner.alg
+    alg.noise_cfg = alg.noise_cfg.without_sensor_noise()
+    horizon = alg.a["teacher_horizon"]
+    batch = runner.buffer.sample(8, horizon + 1)
+    replay_world_model(alg, batch)
+    seen = record_inputs(alg.student)
+    out = alg.update_student_world_model({k: v[:, :horizon] for k, v in batch.items()})
+    assert {"student_wm", "student_wm_rec", "student_wm_final_rec"} <= out.keys()
+    assert len(seen) == horizon
+    state, goal = alg.split_student(batch["obs.student"])
+    clean = state - batch["obs.student_noise"]
+    torch.testing.assert_close(seen[0][0], state[:, 0])
+    for t, (obs_state, obs_goal) in enumerate(seen):
+        torch.testing.assert_close(obs_goal, goal[:, t])
+        if t == 0:
+            continue
+        torch.testing.assert_close(obs_state[:, -STUDENT_FRAME_DIM:], clean[:, t, -STUDENT_FRAME_DIM:],
+                                   atol=1e-4, rtol=1e-4)
+
+
+def test_student_world_model_loss_moves_only_the_student(make_env):
+    """Eq. 3 for the student: its tracking loss reaches it through the frozen world model
+    (gradients at every action fed to W); the world model, teacher and codebook stay as they are."""
+    runner = _student_wm_runner(make_env)
+    alg = runner.alg
+    alg.set_stage("distill")
+    batch = runner.buffer.sample(8, alg.a["teacher_horizon"])
+    action_grads = spy_action_grads(alg)
+    before = {m: snapshot(getattr(alg, m)) for m in ("world_model", "teacher", "student")}
+    codebook = alg.codebook.codebook.clone()
+    out = alg.update_student_world_model(batch)
+    assert out["student_wm_rec"] > 0
+    assert len(action_grads) == alg.a["teacher_horizon"] and all(g > 0 for g in action_grads)
+    moved = changed(before["student"], alg.student)
+    for name in ("emb_s.0.weight", "emb_g.0.weight", "encoder.0.weight", "decoder.0.weight", "mean_head.weight"):
+        assert name in moved, name
+    assert not changed(before["world_model"], alg.world_model) and not changed(before["teacher"], alg.teacher)
+    assert torch.equal(codebook, alg.codebook.codebook)
+    assert all(p.grad is None for p in alg.world_model.parameters())
+    # the runner takes these updates beside Eq. 4's from the Warm-up stage on
+    assert {"student", "student_wm"} <= runner.update("warmup").keys()
+    assert "student_wm" not in runner.update("pretrain")
+    with pytest.raises(ConfigError, match="num_student_wm_updates"):
+        validate_config(deep_merge(default_config(), {"algorithm": {"num_student_wm_updates": -1}}))
 
 
 def test_compiled_updates_match_eager(filled_runner):

@@ -37,6 +37,28 @@ def test_fk_matches_mujoco_poses_and_velocities(robot):
             np.testing.assert_allclose(bs.lin_vel[k, i].numpy(), vel[3:], atol=1e-10)
 
 
+def test_joint_state_inverts_fk(robot):
+    """Joint coordinates recovered from FK's body states (as the world model's predictions
+    carry none): the sampled angles (within the limits, inside (-pi, pi]) and velocities, and a
+    gradient that reaches the body orientations."""
+    fk = ForwardKinematics(robot, dtype=torch.float64)
+    rng = np.random.default_rng(2)
+    qs, vs = (torch.tensor(np.array(x)) for x in zip(*[_random_state(robot, rng) for _ in range(16)]))
+    body = fk.from_qpos_qvel(qs, vs, robot.qpos_adr, robot.dof_adr)
+    joint_pos, joint_vel = fk.joint_state(body)
+    assert joint_pos.shape == joint_vel.shape == (16, len(robot.joint_names))
+    torch.testing.assert_close(joint_pos, qs[:, robot.qpos_adr], atol=1e-9, rtol=0)
+    torch.testing.assert_close(joint_vel, vs[:, robot.dof_adr], atol=1e-9, rtol=0)
+    # the double cover: the same rotations with every quaternion negated give the same angles
+    flipped = body.map(lambda t: t)
+    flipped.quat = -body.quat
+    torch.testing.assert_close(fk.joint_state(flipped)[0], joint_pos, atol=1e-9, rtol=0)
+    quat = body.quat.clone().requires_grad_(True)
+    body.quat = quat
+    fk.joint_state(body)[0].sum().backward()
+    assert torch.isfinite(quat.grad).all() and quat.grad.abs().sum() > 0
+
+
 def test_rotation_helpers_agree_with_mujoco():
     rng = np.random.default_rng(2)
     q = rng.normal(size=(16, 4))
