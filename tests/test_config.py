@@ -42,6 +42,8 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     assert cfg["algorithm"].pop("beta_estimate") == 1.0
     assert cfg["algorithm"].pop("beta_smooth_warmup") is None
     assert cfg["algorithm"].pop("student_stages_noise_std") is None
+    assert cfg["algorithm"].pop("num_student_wm_updates") == 0
+    assert cfg["algorithm"].pop("beta_student_wm") == 1.0
     for k in ("student_emb_dim", "student_encoder_hidden", "student_decoder_hidden"):
         assert cfg["policy"].pop(k) is None
     for term in ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel"):
