@@ -374,7 +374,7 @@ class MuGen:
         # history frames of s_0 as recorded (#HT + 1 frames; the last one is teacher_state(s_0))
         hist = batch["obs.teacher"][:, 0, :self.teacher_dims[0]].unflatten(-1, (self.teacher_frames, -1))
         self.teacher.train()
-        loss, result, indices = self._track_through_world_model(
+        result, indices = self._track_through_world_model(
             "teacher", batch, hist, self._teacher_state, lambda t, ref, s: self._teacher_goal(ref, s))
         if indices and self.codebook is not None:
             m = self.codebook.metrics(torch.stack(indices))
@@ -388,12 +388,12 @@ class MuGen:
         the student's obs recomputed from each predicted state: its proprioception (joint
         coordinates by `ForwardKinematics.joint_state`) plus a fresh Tab. domain sensor-noise
         draw, after s_0's recorded history; the goal is the recorded one (it depends on the
-        reference only). So the student learns to track, and to recover, from the states it
-        drives itself into, where Eq. 4's labels stop helping (models/g1_lafan1_ablation)."""
+        reference only). Aimed at the states the student drives itself into, where Eq. 4's labels
+        stop helping; one g1_lafan1_ablation setting was worse than Eq. 4 alone (its model card)."""
         state, goal = self.split_student(batch["obs.student"])
         hist = state[:, 0].unflatten(-1, (self.student_frames, -1))
         self.student.train()
-        _, result, _ = self._track_through_world_model(
+        result, _ = self._track_through_world_model(
             "student", batch, hist, self._noisy_student_frame, lambda t, ref, s: goal[:, t],
             weight=self.a["beta_student_wm"], log_name="student_wm")
         return result
@@ -408,12 +408,12 @@ class MuGen:
         return student_state(joint_pos, joint_vel, s.quat[..., 0, :], s.ang_vel[..., 0, :], self.default_joint_pos)
 
     def _track_through_world_model(self, name: str, batch: dict[str, Tensor], hist: Tensor, frame_of, goal_of,
-                                   weight: float = 1.0, log_name: str | None = None) -> tuple[Tensor, dict, list]:
+                                   weight: float = 1.0, log_name: str | None = None) -> tuple[dict, list]:
         """Eq. 3's rollout and step of policy `name` (its module and optimizer) on clips of l_T
         records: `hist` (B, #H + 1, frame) the recorded history of s_0, `frame_of(s)` a
         predicted state's frame, `goal_of(t, m_{t+1}, s_t)` the goal. Returns the loss (times
-        `weight`), its terms (``{log_name}``, ``{log_name}_rec`` ...; `log_name` defaults to
-        `name`) and the codes chosen per step (vq)."""
+        `weight`) and its terms (``{log_name}``, ``{log_name}_rec`` ...; `log_name` defaults to
+        `name`), and the codes chosen per step (vq)."""
         a, policy = self.a, self.modules[name]
         s = BodyState.from_dict(batch, "state")[:, 0]
         refs = BodyState.from_dict(batch, "ref")
@@ -448,7 +448,7 @@ class MuGen:
         log_name = log_name or name
         result = {log_name: loss.detach(), **{f"{log_name}_{k}": v.detach() for k, v in terms.items()},
                   f"{log_name}_final_rec": final_rec}
-        return loss, result, indices
+        return result, indices
 
     def update_student(self, batch: dict[str, Tensor]) -> dict[str, float]:
         """Eq. 4 on clips of l_S records: sum_t gamma^t (||a^S_t - a^T_t||_2 + beta_4
