@@ -75,7 +75,7 @@ class Recombined:
             raise SystemExit(f"student_diagnosis.py: error: unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
         self.base, self.variant = policy, variant
         alg = policy.alg
-        self.student, self.teacher = alg.student_average, alg.teacher
+        self.student, self.teacher = alg.student_average, alg.teacher_average
         self.split_student, self.split_teacher = alg.split_student, alg.split_teacher
         self.p, self.gen = teacher_probability, torch.Generator().manual_seed(seed)
 

@@ -109,6 +109,22 @@ def frozen(module: nn.Module) -> Iterator[None]:
             p.requires_grad_(r)
 
 
+@torch.no_grad()
+def polyak_update(average: nn.Module, live: nn.Module, decay: float, n: int) -> None:
+    """theta_avg <- d theta_avg + (1 - d) theta for the parameters, d = min(decay, (1 + n) / (10 + n))
+    after n averaging steps (so early on the average follows the live network); buffers
+    (normalizer statistics) are copied, the shared codebook (``bottleneck.``) is left alone."""
+    d = min(decay, (1 + n) / (10 + n))
+    state, params = live.state_dict(), dict(live.named_parameters())
+    for name, avg in average.state_dict().items():
+        if name.startswith("bottleneck."):
+            continue  # the shared codebook: the same tensors
+        if name in params:
+            avg.lerp_(state[name], 1.0 - d)
+        else:
+            avg.copy_(state[name])
+
+
 class MuGen:
     """World model W, teacher pi^T = {E^T, B, D^T}, student pi^S = {E^S, B, D^S}, prior.
 
@@ -137,9 +153,16 @@ class MuGen:
                "vae": {"beta": p["vae_beta"]}, "none": {}}[kind]
         net = dict(emb_dim=p["emb_dim"], encoder_hidden=p["encoder_hidden"], decoder_hidden=p["decoder_hidden"],
                    code_dim=p["code_dim"], num_codes=p["num_codes"], activation=p["activation"])
+        mask = teacher_state_mask(p["teacher_hidden"], self.teacher_frames)
         self.teacher = LatentPolicy(*teacher_dims, action_dim, bottleneck=kind, bottleneck_kwargs=bkw,
-                                    state_mask=teacher_state_mask(p["teacher_hidden"], self.teacher_frames),
-                                    **net).to(self.device)
+                                    state_mask=mask, **net).to(self.device)
+        # the teacher that is frozen at ms2 and deployed: a Polyak average of the trained one's
+        # weights (`update_teacher_average`), on the shared codebook
+        self.teacher_average = LatentPolicy(*teacher_dims, action_dim, bottleneck=self.teacher.bottleneck,
+                                            update_codebook=False, state_mask=mask, **net).to(self.device)
+        self.teacher_average.requires_grad_(False).eval()
+        self.teacher_average.load_state_dict(self.teacher.state_dict())
+        self.teacher_average_updates = 0
         # the student: the teacher's sizes unless ``policy.student_*`` says otherwise; it shares
         # the teacher's bottleneck module (the codebook) and never moves it
         net_s = {**net, **{k: p[f"student_{k}"] for k in ("emb_dim", "encoder_hidden", "decoder_hidden")
@@ -213,6 +236,9 @@ class MuGen:
         self.stage = stage
         if self.codebook is not None:
             (self.codebook.freeze if stage in FROZEN_TEACHER_STAGES else self.codebook.unfreeze)()
+        if stage in FROZEN_TEACHER_STAGES and self.a["teacher_average_decay"] > 0:
+            # the frozen teacher is the average (unchanged from ms2 on, so this is done once in effect)
+            self.teacher.load_state_dict(self.teacher_average.state_dict())
         if stage != "pretrain" and self.average_updates == 0:
             self.start_student()
 
@@ -306,6 +332,7 @@ class MuGen:
             finally:
                 if self.codebook is not None:
                     self.codebook.synchronize = self.distributed
+            self.teacher_average.load_state_dict(self.teacher.state_dict())
         if self.cfg["policy"]["obs_normalization"]:
             floor = self.cfg["policy"]["obs_std_floor"]
             student_state, student_goal = self.split_student(transitions["obs.student"][:, 0])
@@ -319,12 +346,14 @@ class MuGen:
 
     def broadcast_parameters(self) -> None:
         """Distributed: every rank's networks (parameters, normalizers, codebook and its EMA
-        statistics, the averaged student) become rank 0's (`mugen_rl.distributed.broadcast_module`)."""
+        statistics, the averaged student and teacher) become rank 0's (`mugen_rl.distributed.broadcast_module`)."""
         if not self.distributed:
             return
-        distributed.broadcast_module(*self.modules.values(), self.student_average)
+        distributed.broadcast_module(*self.modules.values(), self.student_average, self.teacher_average)
         if self.codebook is not None:
             self.codebook._known_initialized = False  # read the broadcast flag at the next update
+            # the restart count (not in the state dict) of the unsynchronized fit: rank 0's too
+            distributed.broadcast_([self.codebook.restarts])
 
     def _initialize_teacher(self, transitions: dict[str, Tensor]) -> None:
         states = BodyState.from_dict(transitions, "state")
@@ -500,21 +529,23 @@ class MuGen:
 
     @torch.no_grad()
     def update_student_average(self) -> None:
-        """Once per iteration with student updates: theta_avg <- d theta_avg + (1 - d) theta_S,
-        d = min(decay, (1 + n) / (10 + n)) after n averaging steps (so early on the average
-        follows the student), decay = ``student_average_decay`` (0: the average is the student).
+        """Once per iteration with student updates: the deployed student's Polyak average
+        (`polyak_update`, decay ``student_average_decay``; 0: the average is the student).
         Not in the paper: single distilled students differ by up to 0.2 SR 100 iterations apart
         (models/g1_walk/README.md); the average is what inference, evaluation and export use."""
-        d = min(self.a["student_average_decay"], (1 + self.average_updates) / (10 + self.average_updates))
-        live, params = self.student.state_dict(), dict(self.student.named_parameters())
-        for name, avg in self.student_average.state_dict().items():
-            if name.startswith("bottleneck."):
-                continue  # the shared codebook: the same tensors
-            if name in params:
-                avg.lerp_(live[name], 1.0 - d)
-            else:
-                avg.copy_(live[name])  # normalizer statistics
+        polyak_update(self.student_average, self.student, self.a["student_average_decay"], self.average_updates)
         self.average_updates += 1
+
+    @torch.no_grad()
+    def update_teacher_average(self) -> None:
+        """Once per iteration with teacher updates: the teacher's Polyak average (`polyak_update`,
+        decay ``teacher_average_decay``; 0: the average is the teacher), which becomes the frozen
+        teacher at ms2 (`set_stage`) and is the teacher that inference and evaluation use.
+        Not in the paper: one Warm-up teacher's SR on a clip swings 0.03-0.94 between checkpoints
+        50 iterations apart (models/g1_walk/README.md), and Alg. 1 freezes whichever is last."""
+        polyak_update(self.teacher_average, self.teacher, self.a["teacher_average_decay"],
+                      self.teacher_average_updates)
+        self.teacher_average_updates += 1
 
     def resample_student_noise(self, obs: Tensor, noise: Tensor) -> Tensor:
         """Student obs of clips (B, L, dim) with their recorded sensor noise (B, L, (#HS + 1) * 52)
@@ -600,6 +631,8 @@ class MuGen:
         return {"models": {k: m.state_dict() for k, m in self.modules.items()},
                 "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
                 "student_average": self.student_average.state_dict(), "average_updates": self.average_updates,
+                "teacher_average": self.teacher_average.state_dict(),
+                "teacher_average_updates": self.teacher_average_updates,
                 "initialized": self.initialized, "nonfinite_skips": self.nonfinite_skips}
 
     #: the modules a branched run (`load_teacher_state_dict`) takes from its checkpoint
@@ -613,10 +646,16 @@ class MuGen:
         for k in self.TEACHER_MODULES:
             self.modules[k].load_state_dict(state["models"][k])
             self._load_optimizer(k, state["optimizers"][k])
+        self._load_teacher_average(state)
         self.teacher_initialized, self.initialized = bool(state["initialized"]), False
         for k, n in state.get("nonfinite_skips", {}).items():
             if k in self.TEACHER_MODULES:
                 self._skips[k].fill_(int(n))
+
+    def _load_teacher_average(self, state: dict) -> None:
+        # checkpoints from before the averaged teacher: it starts as the loaded teacher
+        self.teacher_average.load_state_dict(state.get("teacher_average", state["models"]["teacher"]))
+        self.teacher_average_updates = int(state.get("teacher_average_updates", 0))
 
     def _load_optimizer(self, name: str, state: dict) -> None:
         o = self.optimizers[name]
@@ -642,6 +681,7 @@ class MuGen:
         # checkpoints from before the averaged student: it starts as the loaded student
         self.student_average.load_state_dict(state.get("student_average", self.student.state_dict()))
         self.average_updates = int(state.get("average_updates", 0))
+        self._load_teacher_average(state)
         self.teacher_initialized = self.initialized = bool(state["initialized"])
         for k, n in state.get("nonfinite_skips", {}).items():
             if k in self._skips:

@@ -85,7 +85,7 @@ class LoadedPolicy:
     """The networks of a checkpoint, ready for inference (no env, no optimizer state).
 
     ``alg`` is the `mugen_rl.algorithm.MuGen` the checkpoint restores; ``role`` picks
-    the acting policy (for the student its Polyak average, `MuGen.update_student_average`).
+    the acting policy (the student's or teacher's Polyak average, `MuGen.update_student_average`).
     `act` maps env observations to the deterministic action (the mean) and the code
     indices (VQ only); `generate` is the reference-free policy
     (code prior -> codebook -> student decoder, paper Sec. "Generation Ability").
@@ -100,7 +100,7 @@ class LoadedPolicy:
 
     @property
     def policy(self):
-        return self.alg.student_average if self.role == "student" else self.alg.teacher
+        return self.alg.student_average if self.role == "student" else self.alg.teacher_average
 
     @property
     def state_dim(self) -> int:

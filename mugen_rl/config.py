@@ -129,6 +129,10 @@ def _validate(cfg: dict) -> dict:
         v = a[key]
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0):
             raise ConfigError(f"algorithm.{key} must be None or a number >= 0, got {v!r}")
+    for key in ("student_average_decay", "teacher_average_decay"):
+        v = a[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < 1:
+            raise ConfigError(f"algorithm.{key} must be a number in [0, 1), got {v!r}")
     n = a["num_student_wm_updates"]
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ConfigError(f"algorithm.num_student_wm_updates must be an integer >= 0, got {n!r}")

@@ -177,6 +177,9 @@ class AlgorithmConfig:
     # Polyak average of the student's weights, per iteration (MuGen.update_student_average);
     # the average is the deployed student. 0: off (the deployed student is the trained one)
     student_average_decay: float = 0.0
+    # Polyak average of the teacher's weights, per iteration while it trains (MuGen.update_teacher_average);
+    # the average becomes the frozen teacher at ms2. 0: off (the teacher of the last update is frozen)
+    teacher_average_decay: float = 0.0
     # redraw the student obs' sensor noise each time a record is replayed (MuGen.resample_student_noise)
     resample_student_noise: bool = False
     # the student decoder's start (MuGen.start_student): "random" (the paper's separate D^S) or

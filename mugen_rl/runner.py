@@ -273,6 +273,8 @@ class MuGenRunner:
                 self.update_times[name] = self._clock() - t0
         if "student" in sums:
             self.alg.update_student_average()
+        if "teacher" in sums:
+            self.alg.update_teacher_average()
         self.alg.check_nonfinite()
         # the updates' numbers stay on the device until here: one host read per iteration
         means = torch.stack([torch.stack(v).float().mean() for v in sums.values()]).tolist() if sums else []
@@ -348,12 +350,12 @@ class MuGenRunner:
 
     # ------------------------------------------------------------------ inference
     def get_inference_policy(self, role: str = "student", device: str | None = None) -> InferencePolicy:
-        """A callable obs -> deterministic action of the ``"student"`` (its Polyak average,
-        `MuGen.update_student_average`) or ``"teacher"``. On the training device it shares the
-        live networks; on another device it is a copy."""
+        """A callable obs -> deterministic action of the ``"student"`` or ``"teacher"`` (their
+        Polyak averages, `MuGen.update_student_average` / `update_teacher_average`). On the
+        training device it shares the live networks; on another device it is a copy."""
         if role not in ("student", "teacher"):
             raise ValueError(f"role must be 'student' or 'teacher', got {role!r}")
-        policy = self.alg.student_average if role == "student" else self.alg.teacher
+        policy = self.alg.student_average if role == "student" else self.alg.teacher_average
         dims = self.alg.student_dims if role == "student" else self.alg.teacher_dims
         if device is not None and torch.device(device) != self.device:
             policy = copy.deepcopy(policy).to(device)

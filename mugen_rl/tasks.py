@@ -14,11 +14,14 @@ from __future__ import annotations
 # keep the newest 256, Tab. hyper's buff_len), 32 x 128 student updates, the teacher's
 # probability annealed over 300 iterations, a Polyak average of the student as the deployed one,
 # adaptive start-state sampling (an env setting: the task's env overrides in `mugen_gym.tasks`).
+# A Polyak average of the teacher is what ms2 freezes: the live teacher's per-clip SR swings
+# between neighbouring checkpoints (walk_back_0.4: 0.03-0.94 over 500-800), the average does not.
 _G1_WALK = {"schedule": {"milestones": [500, 800, 1100]}, "max_iterations": 1400,
             "buffer_steps": 1024, "model_buffer_steps": 256,
             "algorithm": {"learning_rate": 5e-4, "wm_horizon": 8, "num_wm_updates": 20,
                           "teacher_horizon": 24, "num_teacher_updates": 5, "num_student_updates": 32,
-                          "student_batch_size": 128, "student_average_decay": 0.99}}
+                          "student_batch_size": 128, "student_average_decay": 0.99,
+                          "teacher_average_decay": 0.99}}
 
 #: task name -> its overrides of the trainer defaults (a partial config, `deep_merge`d)
 TRAINER_OVERRIDES: dict[str, dict] = {

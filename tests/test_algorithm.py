@@ -159,17 +159,25 @@ def test_loading_keeps_the_configured_learning_rate(filled_runner):
         assert opt.state_dict()["state"].keys() == alg.optimizers[name].state_dict()["state"].keys()
 
 
+def first_polyak_step(alg, net):
+    """One update of `net`'s average at decay 0.5 (n = 0: d = min(0.5, 1/10) = 0.1); returns p0."""
+    live, average = getattr(alg, net), getattr(alg, f"{net}_average")
+    p0 = live.mean_head.bias.detach().clone()
+    assert torch.equal(average.mean_head.bias, p0)  # starts as the live network
+    assert average.bottleneck is live.bottleneck  # the one shared codebook
+    with torch.no_grad():
+        live.mean_head.bias.copy_(p0 + 1.0)
+        live.state_norm.mean.fill_(3.0)
+    getattr(alg, f"update_{net}_average")()
+    assert torch.allclose(average.mean_head.bias, p0 + 0.9)
+    assert torch.equal(average.state_norm.mean, live.state_norm.mean)  # buffers are copied
+    assert not any(p.requires_grad for p in average.parameters())
+    return p0
+
+
 def test_student_average_follows_polyak_schedule():
     alg = tiny_alg(student_average_decay=0.5)
-    name, p0 = "mean_head.bias", alg.student.mean_head.bias.detach().clone()
-    assert torch.equal(alg.student_average.state_dict()[name], p0)  # starts as the student
-    assert alg.student_average.bottleneck is alg.student.bottleneck  # the one shared codebook
-    with torch.no_grad():
-        alg.student.mean_head.bias.copy_(p0 + 1.0)
-        alg.student.state_norm.mean.fill_(3.0)
-    alg.update_student_average()  # n = 0: d = min(0.5, 1/10) = 0.1
-    assert torch.allclose(alg.student_average.mean_head.bias, p0 + 0.9)
-    assert torch.equal(alg.student_average.state_norm.mean, alg.student.state_norm.mean)  # copied
+    p0 = first_polyak_step(alg, "student")
     with torch.no_grad():
         alg.student.mean_head.bias.copy_(p0 + 2.0)
     alg.update_student_average()  # n = 1: d = min(0.5, 2/11)
@@ -183,7 +191,59 @@ def test_student_average_follows_polyak_schedule():
     alg.update_student_average()
     assert torch.allclose(alg.student_average.mean_head.bias, 0.5 * before + 0.5 * p0)
     assert alg.average_updates == 23
-    assert not any(p.requires_grad for p in alg.student_average.parameters())
+
+
+def test_teacher_average_follows_polyak_and_becomes_the_frozen_teacher():
+    alg = tiny_alg(teacher_average_decay=0.5)
+    p0 = first_polyak_step(alg, "teacher")
+    assert alg.teacher_average_updates == 1
+    averaged = alg.teacher_average.mean_head.bias.detach().clone()
+    alg.set_stage("warmup")  # the teacher still trains: it stays the live one
+    assert torch.allclose(alg.teacher.mean_head.bias, p0 + 1.0)
+    alg.set_stage("distill")  # ms2: the frozen teacher is the average
+    for k, v in alg.teacher_average.state_dict().items():
+        assert torch.equal(alg.teacher.state_dict()[k], v), k
+    assert torch.equal(alg.teacher.mean_head.bias, averaged)
+    # off (decay 0): the teacher of the last update is frozen, and the average follows it exactly
+    off = tiny_alg()
+    with torch.no_grad():
+        off.teacher.mean_head.bias.add_(1.0)
+    off.update_teacher_average()
+    assert torch.equal(off.teacher_average.mean_head.bias, off.teacher.mean_head.bias)
+    with torch.no_grad():
+        off.teacher.mean_head.bias.add_(1.0)  # a last update the average has not seen
+    off.set_stage("distill")
+    assert not torch.equal(off.teacher_average.mean_head.bias, off.teacher.mean_head.bias)
+
+
+@pytest.mark.parametrize("net, counter", [("student", "average_updates"), ("teacher", "teacher_average_updates")])
+def test_averages_are_saved_and_loaded_from_old_checkpoints(net, counter):
+    decay = {f"{net}_average_decay": 0.9}
+    alg = tiny_alg(**decay)
+    with torch.no_grad():
+        getattr(alg, net).mean_head.bias.add_(1.0)
+    getattr(alg, f"update_{net}_average")()
+    state = alg.state_dict()
+    fresh = tiny_alg(**decay)
+    fresh.load_state_dict(state)
+    average = getattr(fresh, f"{net}_average").mean_head.bias
+    assert torch.equal(average, getattr(alg, f"{net}_average").mean_head.bias)
+    assert not torch.equal(average, getattr(fresh, net).mean_head.bias)
+    assert getattr(fresh, counter) == 1
+    old = {k: v for k, v in state.items() if k not in (f"{net}_average", counter)}
+    fresh.load_state_dict(old)  # written before the average existed: it starts as the network
+    assert torch.equal(getattr(fresh, f"{net}_average").mean_head.bias, getattr(fresh, net).mean_head.bias)
+    assert getattr(fresh, counter) == 0
+
+
+def test_teacher_average_is_branched_with_the_teacher():
+    alg = tiny_alg(teacher_average_decay=0.9)
+    with torch.no_grad():
+        alg.teacher.mean_head.bias.add_(1.0)
+    alg.update_teacher_average()
+    branched = tiny_alg(teacher_average_decay=0.9)
+    branched.load_teacher_state_dict(alg.state_dict())  # Tab. ablation's students: the checkpoint's average too
+    assert torch.equal(branched.teacher_average.mean_head.bias, alg.teacher_average.mean_head.bias)
 
 
 def test_student_decoder_starts_as_the_teachers_once():
@@ -301,7 +361,7 @@ def test_student_sizes_of_its_own_and_their_checks():
         validate_config(deep_merge(cfg, {"policy": {"student_encoder_hidden": [0]}}))
 
 
-def test_student_average_off_is_the_student_and_loads_from_old_checkpoints():
+def test_student_average_off_is_the_student():
     alg = tiny_alg(student_average_decay=0.0)
     with torch.no_grad():
         for p in alg.student.parameters():
@@ -309,20 +369,6 @@ def test_student_average_off_is_the_student_and_loads_from_old_checkpoints():
     alg.update_student_average()
     for k, v in alg.student.state_dict().items():
         assert torch.equal(v, alg.student_average.state_dict()[k]), k
-    averaged = tiny_alg(student_average_decay=0.9)
-    with torch.no_grad():
-        averaged.student.mean_head.bias.add_(1.0)
-    averaged.update_student_average()
-    state = averaged.state_dict()
-    fresh = tiny_alg(student_average_decay=0.9)
-    fresh.load_state_dict(state)
-    assert torch.equal(fresh.student_average.mean_head.bias, averaged.student_average.mean_head.bias)
-    assert not torch.equal(fresh.student_average.mean_head.bias, fresh.student.mean_head.bias)
-    assert fresh.average_updates == 1
-    old = {k: v for k, v in state.items() if k not in ("student_average", "average_updates")}
-    fresh.load_state_dict(old)  # written before the average existed: it starts as the student
-    assert torch.equal(fresh.student_average.mean_head.bias, fresh.student.mean_head.bias)
-    assert fresh.average_updates == 0
 
 
 def test_resampled_student_noise_keeps_the_clean_obs_and_shares_frames():

@@ -44,6 +44,8 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     assert cfg["algorithm"].pop("student_stages_noise_std") is None
     assert cfg["algorithm"].pop("num_student_wm_updates") == 0
     assert cfg["algorithm"].pop("beta_student_wm") == 1.0
+    # ... and one recipe change since: ms2 freezes a Polyak average of the teacher
+    assert cfg["algorithm"].pop("teacher_average_decay") == 0.99
     for k in ("student_emb_dim", "student_encoder_hidden", "student_decoder_hidden"):
         assert cfg["policy"].pop(k) is None
     for term in ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel"):
@@ -57,6 +59,7 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     assert walk["schedule"] == {"milestones": [500, 800, 1100], "smooth_transition": True, "adaptive_sampling_from": 0}
     a = walk["algorithm"]
     assert (a["learning_rate"], a["wm_horizon"], a["teacher_horizon"], a["student_horizon"]) == (5e-4, 8, 24, 32)
+    assert (a["student_average_decay"], a["teacher_average_decay"]) == (0.99, 0.99)
     assert a["teacher_weights"] == [0.2, 0.1, 0.5 / 30, 0.5 / 30] and walk["policy"]["bottleneck"] == "vq"
     assert walk["env"]["adaptive_sampling"]["enabled"] and walk["env"]["compile"] and not walk["env"]["final_obs"]
     assert walk["ppo"]["actor"]["distribution_cfg"] == {"class_name": "GaussianDistribution", "init_std": 0.3,
@@ -85,5 +88,7 @@ def test_overrides_stay_strict():
         resolve_config("g1_walk", {"schedule": {"smooth_transition": "yes"}})
     with pytest.raises(ConfigError, match="schedule.adaptive_sampling_from must be an iteration >= 0, got -1"):
         resolve_config("g1_walk", {"schedule": {"adaptive_sampling_from": -1}})
+    with pytest.raises(ConfigError, match=r"algorithm.teacher_average_decay must be a number in \[0, 1\), got 1.0"):
+        resolve_config("g1_walk", {"algorithm": {"teacher_average_decay": 1.0}})
     cfg = resolve_config("g1_walk", {"ppo": {"actor": {"distribution_cfg": {"init_std": 1}}}})
     assert cfg["ppo"]["actor"]["distribution_cfg"]["init_std"] == 1

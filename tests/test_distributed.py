@@ -114,10 +114,10 @@ def test_not_distributed_without_torchrun(monkeypatch):
 # ---------------------------------------------------------------------- training
 def _state(runner) -> dict[str, torch.Tensor]:
     """Every tensor that must agree across ranks: modules (codebook, normalizers), the averaged
-    student, the optimizers' moments, the skip and restart counters."""
+    student and teacher, the optimizers' moments, the skip and restart counters."""
     alg = runner.alg
-    out = {f"{k}.{n}": t.clone() for k, m in {**alg.modules, "student_average": alg.student_average}.items()
-           for n, t in m.state_dict().items()}
+    averages = {"student_average": alg.student_average, "teacher_average": alg.teacher_average}
+    out = {f"{k}.{n}": t.clone() for k, m in {**alg.modules, **averages}.items() for n, t in m.state_dict().items()}
     for k, opt in alg.optimizers.items():
         for i, st in opt.state_dict()["state"].items():
             out.update({f"optimizer.{k}.{i}.{n}": t.clone() for n, t in st.items() if torch.is_tensor(t)})
@@ -139,6 +139,7 @@ def _run(lib_path: str, seed: int, torch_seed: int, log_dir: str | None) -> dict
     try:
         cfg = tiny_train_config(seed=seed)
         cfg["policy"].update(ema_decay=0.5, dead_fraction=0.9)  # dead codes restart in every update
+        cfg["algorithm"]["teacher_average_decay"] = 0.5  # the distill stage's teacher is the average
         runner = MuGenRunner(env, cfg, log_dir=log_dir)
         runner.on_iteration = lambda summary: None
         first = env.get_observations()["teacher"].clone()

@@ -51,6 +51,29 @@ def test_inference_student_is_the_average(make_env):
     assert torch.equal(acted, average) and not torch.equal(acted, live)
 
 
+def test_inference_teacher_is_the_average_frozen_at_ms2(make_env):
+    runner = quiet(MuGenRunner(make_env(), tiny_train_config(
+        algorithm={**tiny_train_config()["algorithm"], "teacher_average_decay": 0.5})))
+    runner.learn(2)  # milestones [1, 2, 4]: iterations 0, 1 train the teacher, two averaging steps
+    alg = runner.alg
+    assert alg.teacher_average_updates == 2
+    obs = runner.env.get_observations()
+    t = alg.split_teacher(obs["teacher"])
+    with torch.no_grad():
+        average, live = alg.teacher_average(*t).mean, alg.teacher.eval()(*t).mean
+    acted = runner.get_inference_policy("teacher")(obs)
+    assert torch.equal(acted, average) and not torch.equal(acted, live)
+    runner.learn(2)  # distill: the frozen teacher, and the one that labels the records, is that average
+    assert alg.teacher_average_updates == 2
+    n = min(runner.buffer.steps_written, runner.buffer.capacity)
+    held = runner.buffer.data["obs.teacher"][:n]
+    with torch.no_grad():
+        frozen = alg.teacher.eval()(*t).mean
+        labels = alg.teacher_average(*alg.split_teacher(held)).mean
+    torch.testing.assert_close(frozen, average)
+    torch.testing.assert_close(runner.buffer.data["target.mean"][:n], labels)
+
+
 def test_student_trains_on_redrawn_noise(make_env):
     runner = quiet(MuGenRunner(make_env(), tiny_train_config(
         algorithm={**tiny_train_config()["algorithm"], "resample_student_noise": True})))
