@@ -273,11 +273,14 @@ class MuGen:
         return self.a["action_noise_std"]
 
     def updates_of(self, stage: str) -> dict[str, int]:
-        """Minibatch updates per iteration by stage (Alg. 1): W and pi^T before ms2, pi^S from ms1."""
+        """Minibatch updates per iteration by stage (Alg. 1): W and pi^T before ms2, pi^S from ms1
+        (W after ms2 too with ``algorithm.world_model_after_ms2``)."""
         a = self.a
         n = {"world_model": 0, "teacher": 0, "student": 0, "student_wm": 0, "prior": 0}
         if stage in ("pretrain", "warmup"):
             n["world_model"], n["teacher"] = a["num_wm_updates"], a["num_teacher_updates"]
+        elif a["world_model_after_ms2"]:
+            n["world_model"] = a["num_wm_updates"]
         if stage != "pretrain":
             n["student"] = a["num_student_updates"]
             n["student_wm"] = a["num_student_wm_updates"]

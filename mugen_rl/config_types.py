@@ -194,6 +194,11 @@ class AlgorithmConfig:
     # beta_student_wm; 0 updates: the paper's student, behaviour cloning only
     num_student_wm_updates: int = 0
     beta_student_wm: float = 1.0
+    # keep training the world model (Eq. 2, num_wm_updates on the newest records) after ms2, where
+    # the paper freezes the teacher and codebook (Sec. "Training Strategy" says nothing of W): once
+    # the student acts the records are its own states, so its Eq. 3 rollouts (num_student_wm_updates)
+    # go through a model of the states it reaches. Not in the paper; False: W stops at ms2
+    world_model_after_ms2: bool = False
     # code prior (Sec. "Generation Ability"), trained on the side at a low rate
     prior_batch_size: int = 256
     num_prior_updates: int = 1

@@ -106,6 +106,9 @@ def test_stage_boundaries_and_updates():
     assert [n[s]["student_wm"] for s in ("pretrain", "warmup", "distill", "post")] == [0, 3, 3, 3]
     for s in ("distill", "post"):
         assert not n[s]["world_model"] and not n[s]["teacher"] and n[s]["student"] and n[s]["prior"]
+    n = {s: tiny_alg(world_model_after_ms2=True).updates_of(s) for s in ("pretrain", "warmup", "distill", "post")}
+    assert len({n[s]["world_model"] for s in n}) == 1 and n["post"]["world_model"] > 0  # W trains throughout
+    assert not n["distill"]["teacher"] and not n["post"]["teacher"]  # the teacher still freezes at ms2
     alg.set_stage("distill")
     assert alg.codebook.frozen
     alg.set_stage("warmup")
@@ -572,11 +575,11 @@ def test_rollout_inputs_match_env_obs_with_a_perfect_world_model(make_env):
         torch.testing.assert_close(torch.cat(x, -1), batch["obs.teacher"][:, t], atol=1e-4, rtol=1e-4)
 
 
-def _student_wm_runner(make_env) -> MuGenRunner:
+def _student_wm_runner(make_env, **algorithm) -> MuGenRunner:
     """A tiny runner with Eq. 3 for the student on, its sensor noise recorded, 16 steps collected."""
     torch.manual_seed(0)
     cfg = tiny_train_config(algorithm={**tiny_train_config()["algorithm"], "num_student_wm_updates": 1,
-                                       "resample_student_noise": True})
+                                       "resample_student_noise": True, **algorithm})
     runner = MuGenRunner(make_env(), cfg)
     runner.collect(16, 1.0)
     runner.alg.initialize(runner.buffer.sample(64, 2))
@@ -633,6 +636,22 @@ def test_student_world_model_loss_moves_only_the_student(make_env):
     assert "student_wm" not in runner.update("pretrain")
     with pytest.raises(ConfigError, match="num_student_wm_updates"):
         validate_config(deep_merge(default_config(), {"algorithm": {"num_student_wm_updates": -1}}))
+
+
+def test_world_model_after_ms2_trains_on_the_student_stages_records(make_env):
+    """`algorithm.world_model_after_ms2`: the post-training stage's update moves the world model
+    (Eq. 2 on the buffer) beside the student; the teacher and codebook stay frozen."""
+    runner = _student_wm_runner(make_env, world_model_after_ms2=True)
+    alg = runner.alg
+    alg.set_stage("post")
+    before = {m: snapshot(getattr(alg, m)) for m in ("world_model", "teacher", "student")}
+    codebook = alg.codebook.codebook.clone()
+    out = runner.update("post")
+    assert {"world_model", "student", "student_wm"} <= out.keys() and "teacher" not in out
+    assert changed(before["world_model"], alg.world_model) and changed(before["student"], alg.student)
+    assert not changed(before["teacher"], alg.teacher) and torch.equal(codebook, alg.codebook.codebook)
+    with pytest.raises(ConfigError, match="world_model_after_ms2"):
+        validate_config(deep_merge(default_config(), {"algorithm": {"world_model_after_ms2": 1}}))
 
 
 def test_compiled_updates_match_eager(filled_runner):
