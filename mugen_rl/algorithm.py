@@ -550,6 +550,13 @@ class MuGen:
                       self.teacher_average_updates)
         self.teacher_average_updates += 1
 
+    @torch.no_grad()
+    def load_frozen_teacher(self, state: dict) -> None:
+        """Make `state` (a `teacher_average` state dict, the shared codebook included) the teacher
+        that ms2 freezes, in the average and in the teacher (`mugen_rl.teacher_selection`)."""
+        self.teacher_average.load_state_dict(state)
+        self.teacher.load_state_dict(self.teacher_average.state_dict())
+
     def resample_student_noise(self, obs: Tensor, noise: Tensor) -> Tensor:
         """Student obs of clips (B, L, dim) with their recorded sensor noise (B, L, (#HS + 1) * 52)
         replaced by a fresh draw, so a replayed record never shows the student the same noise twice.

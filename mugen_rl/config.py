@@ -133,9 +133,11 @@ def _validate(cfg: dict) -> dict:
         v = a[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < 1:
             raise ConfigError(f"algorithm.{key} must be a number in [0, 1), got {v!r}")
-    n = a["num_student_wm_updates"]
-    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-        raise ConfigError(f"algorithm.num_student_wm_updates must be an integer >= 0, got {n!r}")
+    for key, least in (("num_student_wm_updates", 0), ("teacher_selection_window", 0),
+                       ("teacher_selection_every", 1), ("teacher_selection_envs", 1)):
+        n = a[key]
+        if isinstance(n, bool) or not isinstance(n, int) or n < least:
+            raise ConfigError(f"algorithm.{key} must be an integer >= {least}, got {n!r}")
     if a["optimizer"] not in ("adam", "radam"):
         raise ConfigError(f"algorithm.optimizer must be 'adam' or 'radam', got {a['optimizer']!r}")
     if a["student_records"] not in ("uniform", "clips"):

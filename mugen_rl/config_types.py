@@ -180,6 +180,13 @@ class AlgorithmConfig:
     # Polyak average of the teacher's weights, per iteration while it trains (MuGen.update_teacher_average);
     # the average becomes the frozen teacher at ms2. 0: off (the teacher of the last update is frozen)
     teacher_average_decay: float = 0.0
+    # choose the teacher that ms2 freezes among candidates scored every teacher_selection_every
+    # iterations over the last teacher_selection_window before ms2 (ms2 included), by SR on the
+    # training motions under the evaluation protocol, teacher_selection_envs envs per clip
+    # (mugen_rl.teacher_selection). Not in the paper; 0: off (the teacher of ms2 is frozen)
+    teacher_selection_window: int = 0
+    teacher_selection_every: int = 50
+    teacher_selection_envs: int = 16
     # redraw the student obs' sensor noise each time a record is replayed (MuGen.resample_student_noise)
     resample_student_noise: bool = False
     # the student decoder's start (MuGen.start_student): "random" (the paper's separate D^S) or

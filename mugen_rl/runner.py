@@ -28,6 +28,7 @@ import os
 import random
 import time
 from collections.abc import Callable
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -40,10 +41,12 @@ from mugen_gym.robot import JOINT_NAMES
 from mugen_rl import distributed
 from mugen_rl.algorithm import STAGES, MuGen, eval_mode
 from mugen_rl.buffer import ReplayBuffer
-from mugen_rl.checkpoints import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint
+from mugen_rl.checkpoints import CHECKPOINT_FORMAT, CheckpointError, LoadedPolicy, load_checkpoint
 from mugen_rl.config import deep_merge, default_config, env_steps_of, validate_config
+from mugen_rl.evaluation import evaluate_library, set_report
 from mugen_rl.logger import EpisodeLogger
 from mugen_rl.plots import plot_history
+from mugen_rl.teacher_selection import TeacherSelection, candidate_iterations
 
 #: curves kept in memory (and in checkpoints) for curves.png: name -> logged scalar
 CURVES = {
@@ -135,6 +138,11 @@ class MuGenRunner:
         self._restarts_seen = 0
         self._targets_upto: int | None = None  # buffer steps labelled by the frozen teacher (`_store_teacher_targets`)
         self.sync_timing = False
+        a = self.cfg["algorithm"]
+        # the teacher that ms2 freezes, chosen among scored candidates (none when the teacher does not train)
+        window = a["teacher_selection_window"] if a["num_teacher_updates"] else 0
+        self.teacher_selection = TeacherSelection(candidate_iterations(
+            self.cfg["schedule"]["milestones"][1], window, a["teacher_selection_every"]))
         self._reset_env(self.cfg["seed"] + self.rank)
 
     # ------------------------------------------------------------------ learning
@@ -167,7 +175,9 @@ class MuGenRunner:
                 losses = self.update(stage)
                 learn_time = time.time() - t1
                 self.current_learning_iteration = it + 1
+                selection = self._select_teacher(it + 1) if self.teacher_selection.is_candidate(it + 1) else {}
                 scalars = self._scalars(it, stage, p, teacher_frac, losses, steps, collect_time, learn_time)
+                scalars.update(selection)
                 self.logger.write(scalars, it)
                 self._record_history(it, scalars)
                 summary = {"it": it, "total": total, "stage": stage, "teacher_prob": p,
@@ -297,6 +307,37 @@ class MuGenRunner:
                 self.buffer.write(k, slots, v)
         self._targets_upto = written
 
+    def _select_teacher(self, done: int) -> dict[str, float]:
+        """Score the candidate teacher after `done` iterations on the training motions
+        (`mugen_rl.teacher_selection`); after the last one (ms2) the best becomes the frozen
+        teacher. Returns the iteration's ``TeacherSelection/...`` scalars."""
+        t0 = time.time()
+        a, sel = self.cfg["algorithm"], self.teacher_selection
+        # a CPU copy of the candidate (its codebook with it) and the parts of `MuGen` that a
+        # teacher `LoadedPolicy` reads: evaluated as mugen-eval does, whatever the training device
+        teacher = copy.deepcopy(self.alg.teacher_average).cpu().eval()
+        codebook = teacher.bottleneck if self.alg.codebook is not None else None
+        candidate = SimpleNamespace(teacher_average=teacher, teacher_dims=self.alg.teacher_dims, codebook=codebook)
+        policy = LoadedPolicy("(training)", "teacher", candidate, self.cfg, dict(self.obs_dims), done)
+        results = evaluate_library(policy, self.env.unwrapped.motion_lib.to("cpu"), a["teacher_selection_envs"],
+                                   seed=self.cfg["seed"])
+        score = set_report(results, "training motions")
+        sel.consider(done, score, self.alg.teacher_average.state_dict())
+        out = {"TeacherSelection/SR": score["SR"], "TeacherSelection/alive_fraction": score["alive_fraction"]}
+        if done == sel.last:
+            self.alg.load_frozen_teacher(sel.best_state)
+            if self.is_distributed:  # the ranks' evaluations agree on a CPU; make sure of it
+                distributed.broadcast_module(self.alg.teacher, self.alg.teacher_average)
+            out["TeacherSelection/chosen_iteration"] = float(sel.best_iteration)
+        out["Performance/teacher_selection_time"] = time.time() - t0
+        if self.rank == 0 and self.on_iteration is None:
+            chosen = (f"; frozen: the teacher of iteration {sel.best_iteration} "
+                      f"(SR {sel.scores[sel.best_iteration]['SR']:.3f})" if done == sel.last else "")
+            print(f"mugen: teacher candidate after iteration {done}: SR {score['SR']:.3f}, time up "
+                  f"{score['alive_fraction']:.3f} on the training motions ({a['teacher_selection_envs']} envs per "
+                  f"clip, {out['Performance/teacher_selection_time']:.0f} s){chosen}", flush=True)
+        return out
+
     def _clock(self) -> float:
         """Wall time for the per-module update times (``Performance/<module>_time``); with
         ``sync_timing`` it waits for the GPU first (benchmarks only: a sync costs a GPU run)."""
@@ -375,6 +416,7 @@ class MuGenRunner:
             "obs_dims": dict(self.obs_dims),
             "joint_names": list(JOINT_NAMES),
             "history": {k: list(v) for k, v in self.history.items()},
+            "teacher_selection": self.teacher_selection.state_dict(),
         }
         with atomic_path(path) as tmp:
             torch.save(ckpt, tmp)
@@ -391,6 +433,8 @@ class MuGenRunner:
             raise CheckpointError(f"{path}: networks do not match this config (policy / world_model / prior "
                                   f"sizes differ?): {first}") from None
         self._restore_progress(ckpt)
+        if "teacher_selection" in ckpt and self.teacher_selection.iterations:
+            self.teacher_selection.load_state_dict(ckpt["teacher_selection"])
         return ckpt
 
     def load_teacher(self, path: str) -> dict:

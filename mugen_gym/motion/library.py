@@ -94,6 +94,13 @@ class MotionLibrary:
         # which clip each global frame belongs to
         self.frame_clip = torch.repeat_interleave(torch.arange(len(lengths), device=self.device), self.clip_length)
 
+    def to(self, device) -> MotionLibrary:
+        """This library on `device` (itself if it is there already)."""
+        if torch.device(device) == self.device:
+            return self
+        return MotionLibrary(self.names, self.clip_length.cpu().numpy(), self.fps,
+                             {k: getattr(self, k).cpu().numpy() for k in _ARRAYS}, device=device)
+
     # ----------------------------------------------------------------- building
     @classmethod
     def from_clips(cls, clips: list[MotionClip], robot: Robot, fps: float = 30.0, device="cpu",
