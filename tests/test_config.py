@@ -45,6 +45,9 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     assert cfg["algorithm"].pop("num_student_wm_updates") == 0
     assert cfg["algorithm"].pop("beta_student_wm") == 1.0
     assert cfg["algorithm"].pop("world_model_after_ms2") is False
+    assert cfg["algorithm"].pop("teacher_selection_window") == 0
+    assert cfg["algorithm"].pop("teacher_selection_every") == 50
+    assert cfg["algorithm"].pop("teacher_selection_envs") == 16
     # ... and one recipe change since: ms2 freezes a Polyak average of the teacher
     assert cfg["algorithm"].pop("teacher_average_decay") == 0.99
     for k in ("student_emb_dim", "student_encoder_hidden", "student_decoder_hidden"):
