@@ -97,8 +97,9 @@ class MuGenRunner:
         device: torch device of the networks and the replay buffer.
 
     ``on_iteration``: a callable receiving each iteration's summary dict (``it``, ``total``,
-    ``stage``, ``teacher_prob``, ``collect_time``, ``learn_time``, ``scalars``), on every rank; by
-    default rank 0 prints `format_summary` lines.
+    ``stage``, ``teacher_prob``, ``collect_time``, ``learn_time``, ``scalars``, ``notes``: the
+    iteration's one-line messages, e.g. a scored teacher candidate), on every rank; by default
+    rank 0 prints `format_summary` lines and the notes.
     """
 
     def __init__(self, env, train_cfg: dict | None, log_dir: str | None = None, device: str = "cpu"):
@@ -175,17 +176,21 @@ class MuGenRunner:
                 losses = self.update(stage)
                 learn_time = time.time() - t1
                 self.current_learning_iteration = it + 1
-                selection = self._select_teacher(it + 1) if self.teacher_selection.is_candidate(it + 1) else {}
+                selection, notes = {}, []  # notes: one-line messages of this iteration, for the console
+                if self.teacher_selection.is_candidate(it + 1):
+                    selection = self._select_teacher(it + 1)
+                    notes.append(self._selection_note(it + 1, selection))
                 scalars = self._scalars(it, stage, p, teacher_frac, losses, steps, collect_time, learn_time)
                 scalars.update(selection)
                 self.logger.write(scalars, it)
                 self._record_history(it, scalars)
                 summary = {"it": it, "total": total, "stage": stage, "teacher_prob": p,
-                           "collect_time": collect_time, "learn_time": learn_time, "scalars": scalars}
+                           "collect_time": collect_time, "learn_time": learn_time, "scalars": scalars,
+                           "notes": notes}
                 if self.on_iteration is not None:
                     self.on_iteration(summary)
                 elif self.rank == 0:
-                    print(format_summary(summary), flush=True)
+                    print("\n".join([format_summary(summary), *notes]), flush=True)
                 compiled = self.cfg["algorithm"]["compile"] or self.cfg["env"]["compile"]
                 if it == start and compiled and self.rank == 0:
                     print(f"mugen: the first iteration took {collect_time + learn_time:.0f} s, torch.compile's one-off "
@@ -330,13 +335,16 @@ class MuGenRunner:
                 distributed.broadcast_module(self.alg.teacher, self.alg.teacher_average)
             out["TeacherSelection/chosen_iteration"] = float(sel.best_iteration)
         out["Performance/teacher_selection_time"] = time.time() - t0
-        if self.rank == 0 and self.on_iteration is None:
-            chosen = (f"; frozen: the teacher of iteration {sel.best_iteration} "
-                      f"(SR {sel.scores[sel.best_iteration]['SR']:.3f})" if done == sel.last else "")
-            print(f"mugen: teacher candidate after iteration {done}: SR {score['SR']:.3f}, time up "
-                  f"{score['alive_fraction']:.3f} on the training motions ({a['teacher_selection_envs']} envs per "
-                  f"clip, {out['Performance/teacher_selection_time']:.0f} s){chosen}", flush=True)
         return out
+
+    def _selection_note(self, done: int, scalars: dict[str, float]) -> str:
+        sel = self.teacher_selection
+        chosen = (f"; frozen from here on: the teacher of iteration {sel.best_iteration} "
+                  f"(SR {sel.scores[sel.best_iteration]['SR']:.3f})" if done == sel.last else "")
+        return (f"mugen: teacher candidate after iteration {done}: SR {scalars['TeacherSelection/SR']:.3f}, time up "
+                f"{scalars['TeacherSelection/alive_fraction']:.3f} on the training motions "
+                f"({self.cfg['algorithm']['teacher_selection_envs']} envs per clip, "
+                f"{scalars['Performance/teacher_selection_time']:.0f} s){chosen}")
 
     def _clock(self) -> float:
         """Wall time for the per-module update times (``Performance/<module>_time``); with

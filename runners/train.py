@@ -411,7 +411,7 @@ class PlainDisplay:
     def update(self, summary: dict) -> None:
         from mugen_rl.runner import format_summary
 
-        print(format_summary(summary), flush=True)
+        print("\n".join([format_summary(summary), *summary.get("notes", [])]), flush=True)
 
 
 class RichDisplay:
@@ -460,6 +460,8 @@ class RichDisplay:
         table.add_row(summary["stage"], f"{summary['teacher_prob']:.2f}", *cells)
         self.progress.update(self.task, completed=summary["it"] + 1, description=f"iteration {summary['it'] + 1}")
         self.live.update(Group(self.progress, table))
+        for note in summary.get("notes", []):
+            self.live.console.print(note)
 
 
 def make_display(start: int, total: int, tty: bool):

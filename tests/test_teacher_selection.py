@@ -92,9 +92,14 @@ def test_the_best_scored_teacher_is_frozen_at_ms2(make_env, monkeypatch, tmp_pat
 def test_teacher_selection_evaluates_for_real_and_logs(make_env, tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    r = quiet(MuGenRunner(make_env(), selecting(envs=2), log_dir=str(tmp_path)))
-    r.learn(2)
+    r = MuGenRunner(make_env(), selecting(envs=2), log_dir=str(tmp_path))
+    notes = []
+    r.on_iteration = lambda summary: notes.append(summary["notes"])
+    r.learn(3)
     sel = r.teacher_selection
+    assert [len(n) for n in notes] == [1, 1, 0]  # a console line per candidate, the second one saying which is frozen
+    assert "after iteration 1: SR" in notes[0][0] and "frozen" not in notes[0][0]
+    assert f"frozen from here on: the teacher of iteration {sel.best_iteration}" in notes[1][0]
     assert sorted(sel.scores) == [1, 2] and sel.best_iteration in (1, 2)
     assert all(0.0 <= s["SR"] <= 1.0 and 0.0 < s["alive_fraction"] <= 1.0 for s in sel.scores.values())
     acc = EventAccumulator(str(tmp_path))

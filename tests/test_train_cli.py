@@ -153,3 +153,19 @@ def test_rich_display_shows_the_iteration_and_its_numbers(capsys):
     assert display.progress.tasks[0].completed == 3
     out = capsys.readouterr().out
     assert "3/5" in out and "warmup" in out and "0.500" in out
+    with display:
+        display.update({"it": 3, "stage": "warmup", "teacher_prob": 1.0, "scalars": {},
+                        "notes": ["mugen: teacher candidate after iteration 4: SR 0.750"]})
+    out = capsys.readouterr().out
+    assert "4/5" in out and "teacher candidate after iteration 4: SR 0.750" in out  # the iteration's notes
+
+
+def test_plain_display_prints_the_line_and_the_notes(capsys):
+    from runners.train import make_display
+
+    display = make_display(0, 5, tty=False)
+    with display:
+        display.update({"it": 0, "total": 5, "stage": "pretrain", "teacher_prob": 1.0, "collect_time": 0.1,
+                        "learn_time": 0.2, "scalars": {}, "notes": ["mugen: a note"]})
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2 and lines[0].startswith("[it 1/5] pretrain") and lines[1] == "mugen: a note"
