@@ -331,6 +331,7 @@ class MuGenRunner:
         out = {"TeacherSelection/SR": score["SR"], "TeacherSelection/alive_fraction": score["alive_fraction"]}
         if done == sel.last:
             self.alg.load_frozen_teacher(sel.best_state)
+            sel.best_state = None  # frozen into the teacher: later checkpoints need not carry a copy
             if self.is_distributed:  # the ranks' evaluations agree on a CPU; make sure of it
                 distributed.broadcast_module(self.alg.teacher, self.alg.teacher_average)
             out["TeacherSelection/chosen_iteration"] = float(sel.best_iteration)

@@ -33,7 +33,8 @@ def candidate_iterations(ms2: int, window: int, every: int) -> list[int]:
 @dataclass
 class TeacherSelection:
     """The candidates scored so far and the best one's state (`MuGen.teacher_average`'s state
-    dict, the codebook included); saved in checkpoints so that a resumed run keeps them."""
+    dict, the codebook included; dropped once frozen at ms2); saved in checkpoints so that a
+    resumed run keeps them."""
 
     iterations: list[int]
     scores: dict[int, dict] = field(default_factory=dict)  # iteration -> {"SR", "alive_fraction"}

@@ -108,6 +108,8 @@ def test_teacher_selection_evaluates_for_real_and_logs(make_env, tmp_path):
     assert [e.value for e in acc.Scalars("TeacherSelection/chosen_iteration")] == [float(sel.best_iteration)]
     ckpt = torch.load(tmp_path / "model_2.pt", weights_only=True)
     assert ckpt["teacher_selection"]["best_iteration"] == sel.best_iteration
+    assert ckpt["teacher_selection"]["best_state"] is None  # frozen into the teacher at ms2
+    assert torch.load(tmp_path / "model_1.pt", weights_only=True)["teacher_selection"]["best_state"] is not None
 
 
 def test_no_selection_when_off_or_the_teacher_does_not_train(make_env, monkeypatch):
