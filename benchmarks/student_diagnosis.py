@@ -2,7 +2,8 @@
 
     python benchmarks/student_diagnosis.py CHECKPOINT [--set seen] [--num-envs 16] [--seed 0]
                                            [--variants student teacher ...] [--no-sensor-noise]
-                                           [--max-frames N] [--motion-dir DIR] [--json OUT]
+                                           [--max-frames N] [--error-profile] [--motion-dir DIR]
+                                           [--json OUT]
 
 Each variant tracks every clip of one evaluation set by the protocol of `mugen_rl.evaluation`
 (from frame 0, no resets, Tab. domain randomization; ``--no-sensor-noise`` keeps its physical
@@ -31,6 +32,13 @@ help the student needs, and whether the teacher recovers from the states the stu
 in. The student is its Polyak
 average, as deployed. Prints one line per variant (set SR, mean fraction of a clip an env stays
 up, per-clip SR).
+
+``--error-profile``: along each variant's own rollouts, the deployed student's action error
+against the teacher (``||a^S - a^T||_2`` per step, on the same observations, whoever acts) and
+how often their codes agree, binned by the steps left before the env falls (its root below
+`FALL_ROOT_HEIGHT`; envs that never fall in one bin of their own), over the steps every clip of
+the set has (all clips in one batch). Are the student's errors spread over its path, or do they
+grow into the falls?
 """
 
 from __future__ import annotations
@@ -43,6 +51,10 @@ import torch
 
 VARIANTS = ("student", "teacher", "student_decoder_teacher_code", "teacher_decoder_student_code",
             "teacher_drift_free", "mixed")
+#: `--error-profile`: an env has fallen once its root is this low (the G1 stands at ~0.75 m)
+FALL_ROOT_HEIGHT = 0.45
+#: `--error-profile`'s bins of steps before the fall (inclusive ranges)
+PROFILE_BINS = ((1, 5), (6, 10), (11, 20), (21, 40), (41, 80), (81, None))
 
 
 def drift_free_goal(goal):
@@ -78,6 +90,12 @@ class Recombined:
         self.student, self.teacher = alg.student_average, alg.teacher_average
         self.split_student, self.split_teacher = alg.split_student, alg.split_teacher
         self.p, self.gen = teacher_probability, torch.Generator().manual_seed(seed)
+        self.profile: list[tuple] | None = None  # `record_profile`: per step (error, codes agree, root height)
+
+    def record_profile(self) -> None:
+        """From now on, keep per step the student's action error against the teacher, whether their
+        codes agree, and the root height (`error_profile`)."""
+        self.profile = []
 
     def __getattr__(self, name):  # config, num_codes, ... of the checkpoint
         return getattr(self.base, name)
@@ -86,6 +104,9 @@ class Recombined:
         with torch.no_grad():
             s_state, s_goal = self.split_student(obs["student"])
             t_state, t_goal = self.split_teacher(obs["teacher"])
+            if self.profile is not None:
+                s, t = self.student(s_state, s_goal), self.teacher(t_state, t_goal)
+                self.profile.append(((s.mean - t.mean).norm(dim=-1), s.indices == t.indices, t_state[:, -1]))
             if self.variant == "mixed":
                 s, t = self.student(s_state, s_goal), self.teacher(t_state, t_goal)
                 by_teacher = torch.rand(s.mean.shape[0], generator=self.gen) < self.p
@@ -104,6 +125,23 @@ class Recombined:
             return self.teacher.decode(t_state, code.zq)[0], code.indices
 
 
+def error_profile(error, agree, root_height) -> dict:
+    """The student's action error and code agreement (T, N) binned by steps before each env's
+    fall: its first step with the root (T, N) below `FALL_ROOT_HEIGHT`. One entry per bin of
+    `PROFILE_BINS` and for the envs that never fall: mean error, code agreement, records."""
+    t_max, n = error.shape
+    low = root_height < FALL_ROOT_HEIGHT
+    fall = torch.where(low.any(0), low.float().argmax(0), torch.full((n,), t_max))
+    before = fall[None, :] - torch.arange(t_max)[:, None]  # steps left before the fall; <= 0 after it
+    falls = (fall < t_max)[None, :].expand(t_max, n)
+    masks = {f"{lo}-{hi or 'end'} before the fall": falls & (before >= lo) & (before <= (hi or t_max))
+             for lo, hi in PROFILE_BINS}
+    masks["never falls"] = ~falls
+    return {k: {"error": float(error[m].mean()) if m.any() else None,
+                "codes_agree": float(agree[m].float().mean()) if m.any() else None, "records": int(m.sum())}
+            for k, m in masks.items()}
+
+
 def run(args) -> dict:
     from mugen_rl.checkpoints import load_policy
     from mugen_rl.evaluation import SET_SPLITS, aggregate, evaluate_library
@@ -119,14 +157,24 @@ def run(args) -> dict:
               "variants": {}}
     for variant in args.variants:
         acting = Recombined(policy, variant, args.teacher_probability, args.seed)
+        if args.error_profile:
+            acting.record_profile()
+        one_batch = {"max_batch_envs": lib.num_clips * args.num_envs} if args.error_profile else {}
         results = evaluate_library(acting, lib, args.num_envs, args.seed, args.max_frames,
-                                   sensor_noise=not args.no_sensor_noise)
+                                   sensor_noise=not args.no_sensor_noise, **one_batch)
         clips = [r.to_dict() for r in results]
         up = sum(c["alive_fraction"] for c in clips) / len(clips)
         row = {"SR": aggregate(clips)["SR"], "time_up": up, "clips": {c["name"]: c["SR"] for c in clips}}
         report["variants"][variant] = row
         per_clip = " ".join(f"{k}={v:.2f}" for k, v in row["clips"].items())
         print(f"{variant}: SR {row['SR']:.3f} time_up {up:.3f} | {per_clip}", flush=True)
+        if args.error_profile:
+            common = min(r.frames for r in results) - 1  # the steps every env's clip has
+            row["error_profile"] = error_profile(*(torch.stack(x[:common]) for x in zip(*acting.profile)))
+            for k, v in row["error_profile"].items():
+                if v["records"]:
+                    print(f"  {k}: student action error {v['error']:.3f}, codes agree {v['codes_agree']:.2f} "
+                          f"({v['records']} records)", flush=True)
     return report
 
 
@@ -156,6 +204,8 @@ def main(argv=None) -> int:
     p = diagnostic_parser(__doc__.splitlines()[0])
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     p.add_argument("--no-sensor-noise", action="store_true", help="drop Tab. domain's observation noise")
+    p.add_argument("--error-profile", action="store_true",
+                   help="the student's action error against the teacher by steps before the fall")
     p.add_argument("--teacher-probability", type=float, default=0.5, metavar="P",
                    help="the mixed variant's per-step probability of the teacher acting (default 0.5)")
     args = p.parse_args(argv)

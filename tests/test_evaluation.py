@@ -476,6 +476,34 @@ def test_student_diagnosis_variants(ckpt, capsys, tmp_path):
         sd.Recombined(student, "oracle")
 
 
+def test_error_profile_bins_by_steps_before_the_fall(ckpt, capsys, tmp_path):
+    sd = benchmark_module("student_diagnosis")
+    t_max = 100
+    error, agree = torch.ones(t_max, 3), torch.zeros(t_max, 3, dtype=torch.bool)
+    root = torch.full((t_max, 3), 0.75)
+    root[60:, 0] = 0.3  # env 0 falls at step 60; env 1 never; env 2 at step 90
+    root[90:, 2] = 0.2
+    error[55:60, 0] = 3.0  # the last 5 steps of env 0 and env 2 before their falls
+    error[85:90, 2] = 3.0
+    error[:, 1] = 0.5
+    agree[:, 1] = True
+    p = sd.error_profile(error, agree, root)
+    assert p["1-5 before the fall"] == {"error": 3.0, "codes_agree": 0.0, "records": 10}  # env 0 and env 2
+    assert p["6-10 before the fall"]["records"] == 10 and p["6-10 before the fall"]["error"] == 1.0
+    assert p["81-end before the fall"]["records"] == 10  # env 0 has none, env 2 its first ten steps
+    assert p["never falls"] == {"error": 0.5, "codes_agree": 1.0, "records": t_max}
+    assert sum(v["records"] for v in p.values()) == 60 + 90 + t_max  # nothing after a fall
+    # from the command line: one profile per variant, over the steps every clip has
+    out = tmp_path / "profile.json"
+    assert sd.main([str(ckpt), "--num-envs", "2", "--max-frames", "15", "--variants", "student",
+                    "--error-profile", "--json", str(out)]) == 0
+    prof = json.loads(out.read_text())["variants"]["student"]["error_profile"]
+    n_clips = len(json.loads(out.read_text())["variants"]["student"]["clips"])
+    assert sum(v["records"] for v in prof.values()) <= 14 * 2 * n_clips
+    assert prof["never falls"]["records"] > 0 and prof["never falls"]["error"] > 0
+    assert "student action error" in capsys.readouterr().out
+
+
 def test_drift_free_goal_hides_where_the_reference_is():
     from mugen_gym.kinematics import BodyState
     from mugen_gym.observations import teacher_goal
