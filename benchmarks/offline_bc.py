@@ -12,8 +12,9 @@ pelvis tilts past ~37 degrees (projected gravity z > -0.8: it is falling). A fre
 the checkpoint's architecture, sharing its frozen codebook, is fitted to 80% of the envs by the
 student's own update (Eq. 4 on single records, a fresh draw of the sensor noise each time,
 `MuGen.update_student`); the other 20% are held out. Printed: the held-out action error
-(``||a^S - a^T||_2`` per step, with and without sensor noise) of the fitted student and of the
-checkpoint's (deployed) student, then both students' SR on the set by the protocol. The
+(``||a^S - a^T||_2`` per step, with and without sensor noise) of the fitted student, of the
+checkpoint's (deployed) student and of its live student (``checkpoint_live``: the network
+trained, before its Polyak average), then the students' SR on the set by the protocol. The
 difference between the two is what the paper's Distillation stage (Alg. 1, DAgger-style
 rollouts by the student) is for: the states a student reaches by itself.
 
@@ -152,7 +153,8 @@ def run(args) -> dict:
               "records": {"train": n_train, "held_out": int(split["held"]["student"].shape[0]),
                           "upright_fraction": float(keep.float().mean())}, "students": {}}
     for name, owner, net, group in (("offline_bc", fit, fit.student, args.inputs),
-                                     ("checkpoint", alg, alg.student_average, "student")):
+                                     ("checkpoint", alg, alg.student_average, "student"),
+                                     ("checkpoint_live", alg, alg.student, "student")):
         noises = (False, True) if group == "student" else (False,)
         errors = [action_error(alg, owner, net, split["held"], group, noise) for noise in noises]
         row = {"inputs": group, "held_out_error_clean": errors[0], "held_out_error_noisy": errors[-1] if

@@ -579,7 +579,10 @@ def test_offline_bc_report(ckpt, tmp_path, capsys):
                                                checkpoint=str(ckpt)), student).values()
     want = [x.to_dict() for x in evaluate_library(student, lib, 2, 0, 12)]
     assert report["students"]["checkpoint"]["SR"] == aggregate(want)["SR"]
-    assert capsys.readouterr().out.splitlines()[-1].startswith("checkpoint (student obs): held-out action error ")
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[-2].startswith("checkpoint (student obs): held-out action error ")
+    assert lines[-1].startswith("checkpoint_live (student obs): held-out action error ")  # before its average
+    assert set(report["students"]) == {"offline_bc", "checkpoint", "checkpoint_live"}
     # the privileged control, held-out errors only
     assert bc.main([str(ckpt), "--num-envs", "2", "--max-frames", "12", "--steps", "2", "--batch-size", "8",
                     "--inputs", "teacher", "--no-rollouts", "--student-set", "policy.student_emb_dim=8",
