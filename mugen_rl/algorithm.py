@@ -75,7 +75,7 @@ class NonFiniteGradientError(RuntimeError):
 
 def teacher_state_mask(hidden: list[str], frames: int) -> Tensor | None:
     """(frames * TEACHER_FRAME_DIM,) 1, 0 on the named `TEACHER_FRAME` segments of every state
-    frame (``policy.teacher_hidden``); None when nothing is hidden."""
+    frame (``policy.teacher_hidden``, ``policy.teacher_decoder_hidden``); None when nothing is hidden."""
     if not hidden:
         return None
     mask, where = torch.ones(TEACHER_FRAME_DIM), slices(TEACHER_FRAME)
@@ -153,13 +153,14 @@ class MuGen:
                "vae": {"beta": p["vae_beta"]}, "none": {}}[kind]
         net = dict(emb_dim=p["emb_dim"], encoder_hidden=p["encoder_hidden"], decoder_hidden=p["decoder_hidden"],
                    code_dim=p["code_dim"], num_codes=p["num_codes"], activation=p["activation"])
-        mask = teacher_state_mask(p["teacher_hidden"], self.teacher_frames)
+        masks = {"state_mask": teacher_state_mask(p["teacher_hidden"], self.teacher_frames),
+                 "decoder_state_mask": teacher_state_mask(p["teacher_decoder_hidden"], self.teacher_frames)}
         self.teacher = LatentPolicy(*teacher_dims, action_dim, bottleneck=kind, bottleneck_kwargs=bkw,
-                                    state_mask=mask, **net).to(self.device)
+                                    **masks, **net).to(self.device)
         # the teacher that is frozen at ms2 and deployed: a Polyak average of the trained one's
         # weights (`update_teacher_average`), on the shared codebook
         self.teacher_average = LatentPolicy(*teacher_dims, action_dim, bottleneck=self.teacher.bottleneck,
-                                            update_codebook=False, state_mask=mask, **net).to(self.device)
+                                            update_codebook=False, **masks, **net).to(self.device)
         self.teacher_average.requires_grad_(False).eval()
         self.teacher_average.load_state_dict(self.teacher.state_dict())
         self.teacher_average_updates = 0

@@ -151,10 +151,11 @@ def _validate(cfg: dict) -> dict:
     from mugen_gym.observation_layout import TEACHER_FRAME
 
     known = [seg.name for seg in TEACHER_FRAME]
-    bad = [n for n in cfg["policy"]["teacher_hidden"] if n not in known]
-    if bad:
-        raise ConfigError(f"policy.teacher_hidden: unknown segment(s) {', '.join(map(repr, bad))}; "
-                          f"the teacher's state frame has {', '.join(known)}")
+    for key in ("teacher_hidden", "teacher_decoder_hidden"):
+        bad = [n for n in cfg["policy"][key] if n not in known]
+        if bad:
+            raise ConfigError(f"policy.{key}: unknown segment(s) {', '.join(map(repr, bad))}; "
+                              f"the teacher's state frame has {', '.join(known)}")
     pol = cfg["policy"]
     for k in ("student_encoder_hidden", "student_decoder_hidden", "student_estimator_hidden"):
         v = pol[k]
@@ -167,9 +168,10 @@ def _validate(cfg: dict) -> dict:
             pol[f"student_{k}"] not in (None, pol[k]) for k in ("emb_dim", "decoder_hidden")):
         raise ConfigError("algorithm.student_decoder_init 'teacher' copies the teacher's decoder: it needs "
                           "policy.student_emb_dim and policy.student_decoder_hidden equal to the teacher's (or None)")
-    if pol["student_estimator_hidden"] is not None and pol["teacher_hidden"]:
-        raise ConfigError("policy.student_estimator_hidden estimates the teacher's whole state: it needs "
-                          f"policy.teacher_hidden empty, got {pol['teacher_hidden']}")
+    for key in ("teacher_hidden", "teacher_decoder_hidden"):
+        if pol["student_estimator_hidden"] is not None and pol[key]:
+            raise ConfigError("policy.student_estimator_hidden estimates the teacher's whole state: it needs "
+                              f"policy.{key} empty, got {pol[key]}")
     if a["beta_estimate"] < 0:
         raise ConfigError(f"algorithm.beta_estimate must be >= 0, got {a['beta_estimate']}")
     if a["teacher_frame"] not in ("own", "target"):

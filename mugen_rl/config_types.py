@@ -85,6 +85,13 @@ class PolicyConfig:
     # ["body_lin_vel"] keeps from the teacher the one privileged quantity a student cannot
     # estimate from its joints and IMU, so what it does stays imitable (its goal is unchanged)
     teacher_hidden: list[str] = _mutable([])
+    # segments of the teacher's state frames its decoder does not see (its encoder does: they
+    # reach the action only through the shared codebook). Not in the paper: with
+    # ["body_lin_vel", "root_height"], what the student's sensors cannot give, the teacher's
+    # decoder works from what the student can know, so a student with the teacher's codes has the
+    # information to act as the teacher does; its decoder fails on the teacher's codes otherwise
+    # (models/g1_lafan1_ablation/README.md, "Known weaknesses")
+    teacher_decoder_hidden: list[str] = _mutable([])
     # the student's own sizes (None: the teacher's above). Not in the paper, whose two policies
     # share one architecture (App. "Network Structure"): the student infers from 6 noisy
     # proprioceptive frames what the teacher is given, so it may need more capacity than it

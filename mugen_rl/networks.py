@@ -250,7 +250,8 @@ class LatentPolicy(nn.Module):
     The std is ``exp(clamp(log_std, *log_std_range))``, initialized near ``init_std``
     (0.05, the action noise used for rollouts through the world model). State and goal
     are normalized first (`FixedNormalizer`, identity until ``fit_normalization``); a
-    ``state_mask`` hides state features from the policy.
+    ``state_mask`` hides state features from the policy, a ``decoder_state_mask`` from its
+    decoder only (the encoder sees them, so they reach the action only through the code).
     """
 
     def __init__(self, state_dim: int, goal_dim: int, action_dim: int, bottleneck: str | nn.Module = "vq",
@@ -258,11 +259,13 @@ class LatentPolicy(nn.Module):
                  decoder_hidden: Sequence[int] = (512, 512), code_dim: int = 64, num_codes: int = 512,
                  update_codebook: bool = True, activation: str = "elu",
                  log_std_range: tuple[float, float] = (-5.0, 1.0), init_std: float = 0.05,
-                 bottleneck_kwargs: dict | None = None, state_mask: Tensor | None = None):
+                 bottleneck_kwargs: dict | None = None, state_mask: Tensor | None = None,
+                 decoder_state_mask: Tensor | None = None):
         super().__init__()
-        # (state_dim,) 0 / 1: state features the policy does not see (zero after normalization);
-        # rebuilt from the config, not saved in checkpoints
+        # (state_dim,) 0 / 1: state features the policy (its decoder) does not see (zero after
+        # normalization); rebuilt from the config, not saved in checkpoints
         self.register_buffer("state_mask", state_mask, persistent=False)
+        self.register_buffer("decoder_state_mask", decoder_state_mask, persistent=False)
         if isinstance(bottleneck, str):
             kwargs = dict(bottleneck_kwargs or {})
             if bottleneck == "vq":
@@ -287,9 +290,13 @@ class LatentPolicy(nn.Module):
         self.state_norm.fit(obs_state, std_floor)
         self.goal_norm.fit(obs_goal, std_floor)
 
-    def embed_state(self, obs_state: Tensor) -> Tensor:
+    def embed_state(self, obs_state: Tensor, mask: Tensor | None = None) -> Tensor:
+        """Emb_s of the normalized state, ``state_mask`` (and `mask`) applied."""
         x = self.state_norm(obs_state)
-        return self.emb_s(x if self.state_mask is None else x * self.state_mask)
+        for m in (self.state_mask, mask):
+            if m is not None:
+                x = x * m
+        return self.emb_s(x)
 
     def encode(self, obs_state: Tensor, obs_goal: Tensor) -> tuple[Tensor, Tensor]:
         """(state embedding, encoder output E(Emb_s(s), Emb_g(g)))."""
@@ -297,7 +304,10 @@ class LatentPolicy(nn.Module):
         return e_s, self.encoder(torch.cat([e_s, self.emb_g(self.goal_norm(obs_goal))], dim=-1))
 
     def decoder_state(self, obs_state: Tensor, state_emb: Tensor | None = None) -> Tensor:
-        """The decoder's state input: the state embedding (``state_emb`` if the encoder made it)."""
+        """The decoder's state input: the state embedding (``state_emb`` if the encoder made it),
+        or with a ``decoder_state_mask`` the embedding of the state without the masked features."""
+        if self.decoder_state_mask is not None:
+            return self.embed_state(obs_state, self.decoder_state_mask)
         return self.embed_state(obs_state) if state_emb is None else state_emb
 
     def decode(self, obs_state: Tensor, zq: Tensor, state_emb: Tensor | None = None) -> tuple[Tensor, Tensor]:

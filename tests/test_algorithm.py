@@ -336,6 +336,9 @@ def test_the_student_learns_to_estimate_the_teachers_state():
     with pytest.raises(ConfigError, match="teacher_hidden empty"):
         validate_config(deep_merge(default_config(), {"policy": {"student_estimator_hidden": [8],
                                                                  "teacher_hidden": ["body_lin_vel"]}}))
+    with pytest.raises(ConfigError, match="teacher_decoder_hidden empty"):
+        validate_config(deep_merge(default_config(), {"policy": {"student_estimator_hidden": [8],
+                                                                 "teacher_decoder_hidden": ["root_height"]}}))
 
 
 def test_student_sizes_of_its_own_and_their_checks():
@@ -712,6 +715,38 @@ def test_teacher_hidden_segments_do_not_reach_the_teacher():
     assert tiny_alg().teacher.state_mask is None  # the paper's default: the teacher sees everything
     with pytest.raises(ConfigError, match=r"policy.teacher_hidden: unknown segment\(s\) 'root_speed'.*body_lin_vel"):
         config(["root_speed"])
+
+
+def test_teacher_decoder_hidden_segments_reach_the_action_only_through_the_code():
+    from mugen_gym.observation_layout import TEACHER_FRAME, slices
+
+    torch.manual_seed(0)
+    def config(hidden):
+        policy = {**tiny_train_config()["policy"], "teacher_decoder_hidden": hidden}
+        return validate_config(deep_merge(default_config(), tiny_train_config(policy=policy)))
+
+    alg = MuGen((TEACHER_FRAME_DIM, TEACHER_FRAME_DIM), (6 * STUDENT_FRAME_DIM, STUDENT_GOAL_DIM), 23,
+                config(["body_lin_vel", "root_height"]))
+    state, goal = torch.randn(3, TEACHER_FRAME_DIM), torch.randn(3, TEACHER_FRAME_DIM)
+    where = slices(TEACHER_FRAME)
+    lo, hi = where["body_lin_vel"]
+    moved = state.clone()
+    moved[:, lo:hi] += 5.0
+    moved[:, slice(*where["root_height"])] += 1.0
+    for net in (alg.teacher, alg.teacher_average):
+        out = net(state, goal)
+        # the decoder gives the same action for the same code: the hidden features do not reach it
+        assert torch.equal(net.decode(moved, out.zq)[0], net.decode(state, out.zq)[0])
+        assert torch.equal(net.decode(state, out.zq)[0], out.mean)
+        # the encoder sees them: its output (and so, in general, the code) moves
+        assert not torch.allclose(net(moved, goal).z, out.z)
+        seen = state.clone()
+        seen[:, hi] += 5.0  # the next segment (body_ang_vel) reaches the decoder
+        assert not torch.allclose(net.decode(seen, out.zq)[0], out.mean)
+    assert alg.student.decoder_state_mask is None and "decoder_state_mask" not in alg.teacher.state_dict()
+    assert tiny_alg().teacher.decoder_state_mask is None  # the paper's default
+    with pytest.raises(ConfigError, match=r"policy.teacher_decoder_hidden: unknown segment\(s\) 'speed'"):
+        config(["speed"])
 
 
 def test_student_update_takes_stored_teacher_targets(filled_runner):

@@ -37,6 +37,7 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     # keys added since, at their defaults (which keep the behaviour of that code)
     assert cfg["algorithm"].pop("student_decoder_init") == "random"
     assert cfg["policy"].pop("teacher_hidden") == []
+    assert cfg["policy"].pop("teacher_decoder_hidden") == []
     assert cfg["schedule"].pop("adaptive_sampling_from") == 0
     assert cfg["policy"].pop("student_estimator_hidden") is None
     assert cfg["algorithm"].pop("beta_estimate") == 1.0
