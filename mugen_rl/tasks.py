@@ -26,6 +26,9 @@ _G1_WALK = {"schedule": {"milestones": [500, 800, 1100]}, "max_iterations": 1400
 #: task name -> its overrides of the trainer defaults (a partial config, `deep_merge`d)
 TRAINER_OVERRIDES: dict[str, dict] = {
     "g1_walk": _G1_WALK,
-    # g1_walk's recipe as the starting point for the paper's Tab. baseline (models/g1_lafan1_ablation)
-    "g1_lafan1_ablation": _G1_WALK,
+    # the paper's Tab. baseline (models/g1_lafan1_ablation): g1_walk's recipe, ms2 freezing the live
+    # teacher (Alg. 1), the recipe of the shipped mugen.pt; with g1_walk's teacher average
+    # (2026-12-21 to 12-22 this task's default) one run's student was weaker (SR 0.250 against
+    # 0.330 seen, models/g1_lafan1_ablation/README.md)
+    "g1_lafan1_ablation": {**_G1_WALK, "algorithm": {**_G1_WALK["algorithm"], "teacher_average_decay": 0.0}},
 }

@@ -49,17 +49,18 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     assert cfg["algorithm"].pop("teacher_selection_window") == 0
     assert cfg["algorithm"].pop("teacher_selection_every") == 50
     assert cfg["algorithm"].pop("teacher_selection_envs") == 16
-    # ... and one recipe change since: ms2 freezes a Polyak average of the teacher
-    assert cfg["algorithm"].pop("teacher_average_decay") == 0.99
+    assert cfg["algorithm"].pop("teacher_average_decay") == 0.0  # ms2 freezes the live teacher
     for k in ("student_emb_dim", "student_encoder_hidden", "student_decoder_hidden"):
         assert cfg["policy"].pop(k) is None
     for term in ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel"):
         assert cfg["env"]["reward"].pop(f"weight_{term}") == 1.0
     assert cfg["env"].pop("physics") == "mujoco"
     assert json.dumps(cfg) == json.dumps(committed)
-    # g1_walk has the same recipe; a few of its values by hand
+    # g1_walk has the same recipe but for the teacher's average; a few of its values by hand
     walk = resolve_config("g1_walk")
-    assert walk == {**resolve_config("g1_lafan1_ablation"), "task": "g1_walk"}
+    ablation = resolve_config("g1_lafan1_ablation")
+    ablation["algorithm"]["teacher_average_decay"] = 0.99
+    assert walk == {**ablation, "task": "g1_walk"}
     assert (walk["max_iterations"], walk["buffer_steps"], walk["model_buffer_steps"]) == (1400, 1024, 256)
     assert walk["schedule"] == {"milestones": [500, 800, 1100], "smooth_transition": True, "adaptive_sampling_from": 0}
     a = walk["algorithm"]
