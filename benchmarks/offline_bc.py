@@ -15,15 +15,15 @@ student's own update (Eq. 4 on single records, a fresh draw of the sensor noise 
 (``||a^S - a^T||_2`` per step, with and without sensor noise) of the fitted student, of the
 checkpoint's (deployed) student and of its live student (``checkpoint_live``: the network
 trained, before its Polyak average), then the students' SR on the set by the protocol. The
-difference between the two is what the paper's Distillation stage (Alg. 1, DAgger-style
-rollouts by the student) is for: the states a student reaches by itself.
+difference between the fitted and the checkpoint's student is what the paper's Distillation
+stage (Alg. 1, DAgger-style rollouts by the student) is for: the states a student reaches by itself.
 
 Capacity or information? ``--student-set policy.student_encoder_hidden=[512,512]`` (any config
 override, as `mugen-train --set`) changes the fresh student; ``--inputs teacher`` fits a fresh
 network of the student's sizes to the teacher's own (privileged, noise-free) observations: its
 held-out error is what behaviour cloning reaches on these records with everything the teacher
 knows, so the student's excess over it is what its observations lack. ``--no-rollouts``
-skips the SR evaluation of both students (the held-out errors only).
+skips the SR evaluation of the students (the held-out errors only).
 """
 
 from __future__ import annotations
@@ -182,7 +182,7 @@ def main(argv=None) -> int:
                         "e.g. policy.student_encoder_hidden=[512,512]")
     p.add_argument("--inputs", choices=["student", "teacher"], default="student",
                    help="the fresh student's observations: its own (noisy) or the teacher's (privileged)")
-    p.add_argument("--no-rollouts", action="store_true", help="skip the SR evaluation of both students")
+    p.add_argument("--no-rollouts", action="store_true", help="skip the SR evaluation of the students")
     args = p.parse_args(argv)
     return write_report(run(args), args)
 

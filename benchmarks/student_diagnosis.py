@@ -36,9 +36,10 @@ up, per-clip SR).
 ``--error-profile``: along each variant's own rollouts, the deployed student's action error
 against the teacher (``||a^S - a^T||_2`` per step, on the same observations, whoever acts) and
 how often their codes agree, binned by the steps left before the env falls (its root below
-`FALL_ROOT_HEIGHT`; envs that never fall in one bin of their own), over the steps every clip of
-the set has (all clips in one batch). Are the student's errors spread over its path, or do they
-grow into the falls?
+`FALL_ROOT_HEIGHT`, not the protocol's fall rule: a robot kneeling on a link below h_0 counts as
+up), over the steps every clip of the set has (all clips in one batch; envs with no fall in that
+window, which may fall later in a longer clip, in a bin of their own). Are the student's errors
+spread over its path, or do they grow into the falls?
 """
 
 from __future__ import annotations
@@ -128,7 +129,8 @@ class Recombined:
 def error_profile(error, agree, root_height) -> dict:
     """The student's action error and code agreement (T, N) binned by steps before each env's
     fall: its first step with the root (T, N) below `FALL_ROOT_HEIGHT`. One entry per bin of
-    `PROFILE_BINS` and for the envs that never fall: mean error, code agreement, records."""
+    `PROFILE_BINS` and for the envs that do not fall within the T steps: mean error, code
+    agreement, records."""
     t_max, n = error.shape
     low = root_height < FALL_ROOT_HEIGHT
     fall = torch.where(low.any(0), low.float().argmax(0), torch.full((n,), t_max))
@@ -136,7 +138,7 @@ def error_profile(error, agree, root_height) -> dict:
     falls = (fall < t_max)[None, :].expand(t_max, n)
     masks = {f"{lo}-{hi or 'end'} before the fall": falls & (before >= lo) & (before <= (hi or t_max))
              for lo, hi in PROFILE_BINS}
-    masks["never falls"] = ~falls
+    masks["no fall in the window"] = ~falls
     return {k: {"error": float(error[m].mean()) if m.any() else None,
                 "codes_agree": float(agree[m].float().mean()) if m.any() else None, "records": int(m.sum())}
             for k, m in masks.items()}

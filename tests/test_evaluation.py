@@ -491,7 +491,7 @@ def test_error_profile_bins_by_steps_before_the_fall(ckpt, capsys, tmp_path):
     assert p["1-5 before the fall"] == {"error": 3.0, "codes_agree": 0.0, "records": 10}  # env 0 and env 2
     assert p["6-10 before the fall"]["records"] == 10 and p["6-10 before the fall"]["error"] == 1.0
     assert p["81-end before the fall"]["records"] == 10  # env 0 has none, env 2 its first ten steps
-    assert p["never falls"] == {"error": 0.5, "codes_agree": 1.0, "records": t_max}
+    assert p["no fall in the window"] == {"error": 0.5, "codes_agree": 1.0, "records": t_max}
     assert sum(v["records"] for v in p.values()) == 60 + 90 + t_max  # nothing after a fall
     # from the command line: one profile per variant, over the steps every clip has
     out = tmp_path / "profile.json"
@@ -500,7 +500,7 @@ def test_error_profile_bins_by_steps_before_the_fall(ckpt, capsys, tmp_path):
     prof = json.loads(out.read_text())["variants"]["student"]["error_profile"]
     n_clips = len(json.loads(out.read_text())["variants"]["student"]["clips"])
     assert sum(v["records"] for v in prof.values()) <= 14 * 2 * n_clips
-    assert prof["never falls"]["records"] > 0 and prof["never falls"]["error"] > 0
+    assert prof["no fall in the window"]["records"] > 0 and prof["no fall in the window"]["error"] > 0
     assert "student action error" in capsys.readouterr().out
 
 
