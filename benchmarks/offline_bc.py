@@ -111,6 +111,13 @@ def action_error(alg, fit, student, records: dict[str, torch.Tensor], group: str
     return float((a_s - a_t).norm(dim=-1).mean())
 
 
+def compared_students(alg, fit, inputs: str) -> tuple:
+    """(row name, owner of the obs split, network, obs group) of the students compared: the fitted
+    one, the checkpoint's deployed student (its Polyak average) and its live one."""
+    return (("offline_bc", fit, fit.student, inputs), ("checkpoint", alg, alg.student_average, "student"),
+            ("checkpoint_live", alg, alg.student, "student"))
+
+
 def run(args) -> dict:
     from mugen_rl.checkpoints import load_policy
     from mugen_rl.evaluation import SET_SPLITS, aggregate, evaluate_library
@@ -152,9 +159,7 @@ def run(args) -> dict:
               "student_set": args.student_set,
               "records": {"train": n_train, "held_out": int(split["held"]["student"].shape[0]),
                           "upright_fraction": float(keep.float().mean())}, "students": {}}
-    for name, owner, net, group in (("offline_bc", fit, fit.student, args.inputs),
-                                     ("checkpoint", alg, alg.student_average, "student"),
-                                     ("checkpoint_live", alg, alg.student, "student")):
+    for name, owner, net, group in compared_students(alg, fit, args.inputs):
         noises = (False, True) if group == "student" else (False,)
         errors = [action_error(alg, owner, net, split["held"], group, noise) for noise in noises]
         row = {"inputs": group, "held_out_error_clean": errors[0], "held_out_error_noisy": errors[-1] if

@@ -583,6 +583,9 @@ def test_offline_bc_report(ckpt, tmp_path, capsys):
     assert lines[-2].startswith("checkpoint (student obs): held-out action error ")
     assert lines[-1].startswith("checkpoint_live (student obs): held-out action error ")  # before its average
     assert set(report["students"]) == {"offline_bc", "checkpoint", "checkpoint_live"}
+    nets = {name: net for name, _, net, _ in bc.compared_students(student.alg, fit, "student")}
+    assert nets["checkpoint"] is student.alg.student_average and nets["checkpoint_live"] is student.alg.student
+    assert nets["offline_bc"] is fit.student
     # the privileged control, held-out errors only
     assert bc.main([str(ckpt), "--num-envs", "2", "--max-frames", "12", "--steps", "2", "--batch-size", "8",
                     "--inputs", "teacher", "--no-rollouts", "--student-set", "policy.student_emb_dim=8",
