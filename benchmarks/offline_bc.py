@@ -69,12 +69,11 @@ class Recorder(Acting):
         return {k: torch.stack([s[k] for s in self.steps], 1) for k in ("teacher", "student")}
 
 
-def upright(student_obs: torch.Tensor, frames: int) -> torch.Tensor:
+def upright(student_obs: torch.Tensor, frames: int, frame_dim: int = 52) -> torch.Tensor:
     """(N, T) bool: steps before an env's first tilted one (the newest frame's projected gravity,
-    `mugen_gym.observation_layout.STUDENT_FRAME`, z above `TILT_GRAVITY_Z`)."""
-    from mugen_gym.observation_layout import STUDENT_FRAME_DIM
-
-    g_z = student_obs[..., (frames - 1) * STUDENT_FRAME_DIM + 2]
+    `mugen_gym.observation_layout.STUDENT_FRAME`, z above `TILT_GRAVITY_Z`); `frame_dim`: a student
+    frame's size (`ObservationLayout.student_frame_dim`)."""
+    g_z = student_obs[..., (frames - 1) * frame_dim + 2]
     return (g_z > TILT_GRAVITY_Z).cumsum(1) == 0
 
 
@@ -136,7 +135,7 @@ def run(args) -> dict:
     recorder = Recorder(policy)
     evaluate_library(recorder, lib, args.num_envs, args.seed, args.max_frames, sensor_noise=False)
     rec = recorder.records()
-    keep = upright(rec["student"], alg.student_frames)
+    keep = upright(rec["student"], alg.student_frames, alg.student_dims[0] // alg.student_frames)
     envs = torch.randperm(keep.shape[0])
     held = envs[: max(1, keep.shape[0] // 5)]
     train_envs = envs[held.numel():]

@@ -17,6 +17,9 @@ Observations (a dict of groups, see `observations.py` for the layouts):
 | ``teacher`` | #HT + 1 global state frames, then the goal: next reference frame, robot-relative | (0 + 1) * 361 + 361 |
 | ``student`` | #HS + 1 local state frames (with sensor noise), then the local goal | (5 + 1) * 52 + 55 |
 
+With ``student_last_action`` (not in the paper) each student frame also holds the action that led
+to it: (5 + 1) * (52 + 23) + 55.
+
 Step info holds the paper's per-env metrics (``mjre``, ``mve``; ``mve_heading`` the heading-frame
 MVE, `tracking.tracking_errors`), the tracking errors, and
 ``sim_reset`` (envs reset after a simulator blow-up). Autoreset is Gymnasium's SAME_STEP: an
@@ -40,7 +43,7 @@ from mugen_gym.env_config import EnvConfig
 from mugen_gym.kinematics import BodyState, ForwardKinematics
 from mugen_gym.motion.library import MotionLibrary, RefFrames, align_to
 from mugen_gym.motion.sampling import AdaptiveSampler
-from mugen_gym.observation_layout import STUDENT_FRAME_DIM, TEACHER_FRAME_DIM, ObservationLayout
+from mugen_gym.observation_layout import TEACHER_FRAME_DIM, ObservationLayout
 from mugen_gym.randomization import DomainRandomizer
 from mugen_gym.robot import Robot
 from mugen_gym.rotations import axis_angle_to_quat, quat_conj, quat_mul, quat_rotate, quat_rotate_inv, yaw_quat
@@ -104,7 +107,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self._observe = jit(_observe)
         self._goals = jit(_goals)
 
-        self.layout = ObservationLayout(self.cfg.teacher_history, self.cfg.student_history)
+        self.layout = ObservationLayout(self.cfg.teacher_history, self.cfg.student_history,
+                                        self.cfg.student_last_action)
         self.teacher_dim, self.student_dim = self.layout.teacher_dim, self.layout.student_dim
         self.num_actions = self.robot.num_joints
         self.single_observation_space = gym.spaces.Dict({
@@ -125,7 +129,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.align_offset = torch.zeros(n, 3, device=dev)
         self.last_action = torch.zeros(n, self.num_actions, device=dev)
         self._teacher_hist = torch.zeros(n, self.cfg.teacher_history + 1, TEACHER_FRAME_DIM, device=dev)
-        self._student_hist = torch.zeros(n, self.cfg.student_history + 1, STUDENT_FRAME_DIM, device=dev)
+        self._student_hist = torch.zeros(n, self.cfg.student_history + 1, self.layout.student_frame_dim, device=dev)
         self._student_noise_hist = torch.zeros_like(self._student_hist)  # the sensor noise in it
         rn = self.cfg.reset_noise
         self._reset_scales = (torch.tensor([rn.pos_xy, rn.pos_xy, rn.pos_z], device=dev),
@@ -266,7 +270,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         return {"teacher": teacher, "student": student}
 
     def student_noise(self) -> Tensor:
-        """The sensor noise inside the student observation's state frames (N, (#HS + 1) * 52):
+        """The sensor noise inside the student observation's state frames (N, (#HS + 1) * frame dim):
         the student observation minus it is the noise-free one (the trainer redraws the noise)."""
         return self._student_noise_hist.flatten(1)
 
@@ -380,9 +384,9 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.last_action[ids] = 0.0
 
     def _draw_student_noise(self) -> Tensor:
-        """This step's sensor noise (Tab. domain) in the student frame's layout, (N, 52)."""
+        """This step's sensor noise (Tab. domain) in the student frame's layout, (N, 52 [+ 23])."""
         return obs.student_frame_noise(self.randomizer.noise((self.num_envs, self.num_actions), self._gen,
-                                                             self.device))
+                                                             self.device), self.cfg.student_last_action)
 
     def _push_history(self, s_noise: Tensor, reset: Tensor, append: bool = True) -> None:
         """Append s_t to the teacher and student histories (`append`), and give the envs of the
@@ -391,8 +395,10 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         body, jpos, jvel = self._robot_state()
         ref = self.motion_lib.frames(self.motion_lib.global_index(self.ref_clip, self.ref_frame + 1))
         hists = (self._teacher_hist, self._student_hist, self._student_noise_hist)
+        last_action = self.last_action if self.cfg.student_last_action else None
         goal, hists, self._goal_obs = self._observe(body, jpos, jvel, self.default_joint_pos, s_noise, ref,
-                                                    self.align_quat, self.align_offset, hists, reset, append)
+                                                    self.align_quat, self.align_offset, hists, reset, append,
+                                                    last_action)
         self._teacher_hist, self._student_hist, self._student_noise_hist = hists
         self._goal = RefFrames(goal, ref.joint_pos, ref.joint_vel)
 
@@ -478,14 +484,16 @@ def _sense(state: tuple[BodyState, Tensor, Tensor], ref: RefFrames, action: Tens
 
 def _observe(body: BodyState, joint_pos: Tensor, joint_vel: Tensor, default_joint_pos: Tensor, noise: Tensor,
              ref: RefFrames, align_quat: Tensor, align_offset: Tensor, hists: tuple[Tensor, Tensor, Tensor],
-             reset: Tensor, append: bool):
+             reset: Tensor, append: bool, last_action: Tensor | None = None):
     """The teacher's and the (noisy) student's state frames of s_t pushed into their histories
     (`hists`: teacher, student, the student's noise; `append`: shift them by one frame; envs of
     the mask `reset` get s_t throughout), the reference's next frame m_{t+1} placed like the
-    segments (`align_to`), and its teacher and student goal features."""
+    segments (`align_to`), and its teacher and student goal features. `last_action`: the action
+    that led to s_t, in the student's frame (`EnvConfig.student_last_action`)."""
     goal = align_to(ref.body, align_quat, align_offset)
     t_frame = obs.teacher_state(body)
-    s_frame = obs.student_state(joint_pos, joint_vel, body.quat[:, 0], body.ang_vel[:, 0], default_joint_pos, noise)
+    s_frame = obs.student_state(joint_pos, joint_vel, body.quat[:, 0], body.ang_vel[:, 0], default_joint_pos, noise,
+                                last_action)
     new = []
     for hist, frame in zip(hists, (t_frame, s_frame, noise)):
         frame = frame.unsqueeze(1)

@@ -46,6 +46,9 @@ class EnvConfig:
     deviation: DeviationTermination = field(default_factory=DeviationTermination)
     teacher_history: int = 0  # #HT
     student_history: int = 5  # #HS
+    # each student frame also holds the action that led to it (`observation_layout.LAST_ACTION`;
+    # not in the paper, whose local state is proprioception only)
+    student_last_action: bool = False
     action_clip: float = 10.0
     reset_noise: ResetNoise = field(default_factory=ResetNoise)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
@@ -88,6 +91,7 @@ class EnvConfig:
              "segment_length", "None or an integer >= 2")
         need(is_int(self.teacher_history) and self.teacher_history >= 0, "teacher_history", "an integer >= 0")
         need(is_int(self.student_history) and self.student_history >= 0, "student_history", "an integer >= 0")
+        need(isinstance(self.student_last_action, bool), "student_last_action", "true or false")
         for name in ("control_dt", "action_clip"):
             need(isinstance(getattr(self, name), (int, float)) and getattr(self, name) > 0, name, "a number > 0")
         for name in ("termination_height", "termination_margin"):

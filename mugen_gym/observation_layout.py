@@ -7,6 +7,9 @@ the env, the trainer, the exporter and the robot-side deploy loop all read this 
 | ``teacher`` | #HT + 1 `TEACHER_FRAME`, the reference's next frame as a `TEACHER_FRAME` | 722 |
 | ``student`` | #HS + 1 `STUDENT_FRAME`, a `STUDENT_GOAL` | 367 |
 
+With ``student_last_action`` (`EnvConfig`, not in the paper) each student frame ends with
+`LAST_ACTION`: 6 * (52 + 23) + 55 = 505 for #HS = 5.
+
 `mugen_gym.observations` computes the features in this order.
 """
 
@@ -40,6 +43,13 @@ STUDENT_FRAME = (
     Segment("base_ang_vel", 3, "pelvis angular velocity in the pelvis frame (rad/s), the gyro"),
     Segment("joint_pos_rel", NUM_JOINTS, "joint positions minus default_joint_pos (rad), joint_names order"),
     Segment("joint_vel", NUM_JOINTS, "joint velocities (rad/s)"),
+)
+#: appended to every student frame with ``student_last_action`` (not in the paper, whose local state
+#: is proprioception only; legged_gym's and Isaac Lab's deployable policies observe it): the
+#: command the robot itself sent, known exactly on a robot, where its joint readings are noisy
+LAST_ACTION = (
+    Segment("last_action", NUM_JOINTS, "the action of the control step that led to this frame (before "
+                                       "action_scale, joint_names order); zero in an episode's first frame"),
 )
 #: the student's goal: what a robot can be told of the next reference frame (no global position)
 STUDENT_GOAL = (
@@ -77,12 +87,24 @@ class ObservationLayout:
 
     teacher_history: int = 0
     student_history: int = 5
+    student_last_action: bool = False  # `LAST_ACTION` in each student frame
 
     def __post_init__(self):
         for name in ("teacher_history", "student_history"):
             n = getattr(self, name)
             if not isinstance(n, int) or isinstance(n, bool) or n < 0:
                 raise ValueError(f"{name} must be an int >= 0, got {n!r}")
+        if not isinstance(self.student_last_action, bool):
+            raise ValueError(f"student_last_action must be a bool, got {self.student_last_action!r}")
+
+    @property
+    def student_frame(self) -> tuple[Segment, ...]:
+        """The segments of one student state frame."""
+        return STUDENT_FRAME + (LAST_ACTION if self.student_last_action else ())
+
+    @property
+    def student_frame_dim(self) -> int:
+        return size(self.student_frame)
 
     @property
     def teacher_state_dim(self) -> int:
@@ -90,7 +112,7 @@ class ObservationLayout:
 
     @property
     def student_state_dim(self) -> int:
-        return (self.student_history + 1) * STUDENT_FRAME_DIM
+        return (self.student_history + 1) * self.student_frame_dim
 
     @property
     def teacher_dims(self) -> tuple[int, int]:
@@ -113,4 +135,5 @@ class ObservationLayout:
     def obs_dims(self) -> dict[str, int]:
         """The ``obs_dims`` record of a checkpoint: group sizes, action count, histories."""
         return {"teacher": self.teacher_dim, "student": self.student_dim, "actions": NUM_JOINTS,
-                "teacher_history": self.teacher_history, "student_history": self.student_history}
+                "teacher_history": self.teacher_history, "student_history": self.student_history,
+                **({"student_last_action": True} if self.student_last_action else {})}

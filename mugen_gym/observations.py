@@ -62,18 +62,22 @@ def projected_gravity(root_quat: Tensor) -> Tensor:
 
 
 def student_state(joint_pos: Tensor, joint_vel: Tensor, root_quat: Tensor, root_ang_vel_world: Tensor,
-                  default_joint_pos: Tensor, noise: Tensor | None = None) -> Tensor:
-    """The student's proprioception (..., STUDENT_FRAME_DIM), plus optional sensor noise in the
-    same layout (`student_frame_noise`)."""
-    frame = torch.cat([projected_gravity(root_quat), quat_rotate_inv(root_quat, root_ang_vel_world),
-                       joint_pos - default_joint_pos, joint_vel], dim=-1)
+                  default_joint_pos: Tensor, noise: Tensor | None = None, last_action: Tensor | None = None) -> Tensor:
+    """The student's state frame: its proprioception (..., STUDENT_FRAME_DIM), then `last_action`
+    if given (`observation_layout.LAST_ACTION`), plus optional sensor noise in the same layout
+    (`student_frame_noise`)."""
+    parts = [projected_gravity(root_quat), quat_rotate_inv(root_quat, root_ang_vel_world),
+             joint_pos - default_joint_pos, joint_vel]
+    frame = torch.cat(parts if last_action is None else [*parts, last_action], dim=-1)
     return frame if noise is None else frame + noise
 
 
-def student_frame_noise(noise: dict[str, Tensor]) -> Tensor:
+def student_frame_noise(noise: dict[str, Tensor], last_action: bool = False) -> Tensor:
     """Sensor noise (`mugen_gym.randomization.observation_noise`) in the layout of a student
-    state frame (..., STUDENT_FRAME_DIM)."""
-    return torch.cat([noise["gravity"], noise["ang_vel"], noise["joint_pos"], noise["joint_vel"]], dim=-1)
+    state frame (..., STUDENT_FRAME_DIM, + NUM_JOINTS zeros with `last_action`: the command sent
+    is known exactly)."""
+    parts = [noise["gravity"], noise["ang_vel"], noise["joint_pos"], noise["joint_vel"]]
+    return torch.cat(parts + ([torch.zeros_like(noise["joint_pos"])] if last_action else []), dim=-1)
 
 
 def student_goal(ref_joint_pos: Tensor, ref_joint_vel: Tensor, ref_body: BodyState,

@@ -30,7 +30,7 @@ from torch import Tensor, nn
 
 from mugen_gym.env_config import EnvConfig
 from mugen_gym.kinematics import BodyState, ForwardKinematics
-from mugen_gym.observation_layout import NUM_JOINTS, STUDENT_FRAME_DIM, TEACHER_FRAME, TEACHER_FRAME_DIM, slices
+from mugen_gym.observation_layout import NUM_JOINTS, TEACHER_FRAME, TEACHER_FRAME_DIM, ObservationLayout, slices
 from mugen_gym.observations import student_frame_noise, student_state, teacher_goal, teacher_state
 from mugen_gym.randomization import observation_noise
 from mugen_gym.robot import Robot
@@ -144,8 +144,14 @@ class MuGen:
         if teacher_dims[0] % TEACHER_FRAME_DIM:
             raise ValueError(f"teacher state dim {teacher_dims[0]} is not a multiple of {TEACHER_FRAME_DIM}")
         self.teacher_frames = teacher_dims[0] // TEACHER_FRAME_DIM  # #HT + 1
-        self.student_frames = student_dims[0] // STUDENT_FRAME_DIM  # #HS + 1
-        self.noise_cfg = EnvConfig.from_dict(cfg["env"]).randomization  # the env's sensor noise (Tab. domain)
+        env_cfg = EnvConfig.from_dict(cfg["env"])
+        self.student_last_action = env_cfg.student_last_action  # `observation_layout.LAST_ACTION` in its frames
+        self.student_frames = student_dims[0] // ObservationLayout(
+            student_last_action=self.student_last_action).student_frame_dim  # #HS + 1
+        self.noise_cfg = env_cfg.randomization  # the env's sensor noise (Tab. domain)
+        if self.student_last_action and self.a["num_student_wm_updates"]:
+            raise ValueError("algorithm.num_student_wm_updates > 0 with env.student_last_action: the student's "
+                             "frames of predicted states do not carry the action yet; set one of them off")
         p = cfg["policy"]
         kind = p["bottleneck"]
         bkw = {"vq": {"decay": p["ema_decay"], "commitment": self.a["beta_commit"],
@@ -571,7 +577,7 @@ class MuGen:
         clean = state - noise
         b, length = obs.shape[:2]
         fresh = student_frame_noise(observation_noise(self.noise_cfg, (b, length + h1 - 1, NUM_JOINTS), None,
-                                                      obs.device))  # (B, L + #HS, 52)
+                                                      obs.device), self.student_last_action)  # (B, L + #HS, frame)
         windows = fresh.unfold(1, h1, 1).transpose(-1, -2).flatten(-2)  # record t: frames t .. t + #HS
         return torch.cat([clean + windows, goal], dim=-1)
 

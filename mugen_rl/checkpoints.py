@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from mugen_gym.observation_layout import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM, TEACHER_FRAME_DIM, ObservationLayout
+from mugen_gym.observation_layout import STUDENT_GOAL_DIM, TEACHER_FRAME_DIM, ObservationLayout
 from mugen_gym.robot import JOINT_NAMES
 from mugen_gym.rotations import quat_rotate_inv
 from mugen_rl.config import FORMAT_VERSION
@@ -277,13 +277,14 @@ def load_policy(path: str, role: str = "student") -> LoadedPolicy | RslRlLoadedP
     if joints != list(JOINT_NAMES):
         raise CheckpointError(f"{path}: checkpoint made for other joints ({len(joints)} joints, "
                               f"first {joints[:2]}); this code drives the 23 G1 joints of mugen_gym.robot")
-    layout = ObservationLayout(ht, hs)
+    layout = ObservationLayout(ht, hs, bool(dims.get("student_last_action", False)))
     want_s, want_t = layout.student_dim, layout.teacher_dim
     if student != want_s or teacher != want_t or na != len(JOINT_NAMES):
         raise CheckpointError(
             f"{path}: checkpoint made for another observation layout (student {student}, teacher {teacher}, "
             f"actions {na}); this code's layout with #HS={hs}, #HT={ht} gives student {want_s}, teacher {want_t}, "
-            f"actions {len(JOINT_NAMES)} (frames {STUDENT_FRAME_DIM} / {TEACHER_FRAME_DIM}, goal {STUDENT_GOAL_DIM})")
+            f"actions {len(JOINT_NAMES)} (frames {layout.student_frame_dim} / {TEACHER_FRAME_DIM}, "
+            f"goal {STUDENT_GOAL_DIM})")
     try:
         from mugen_rl.config import deep_merge, default_config
 

@@ -102,6 +102,9 @@ def policy_metadata(loaded, robot=None) -> dict:
 
     robot = robot or Robot.default()
     env = loaded.config["env"]
+    if env.get("student_last_action"):
+        raise ValueError(f"{loaded.path}: a student with env.student_last_action; the deploy format "
+                         f"(mugen_gym.deploy.policy_format) has no last-action input yet, so it is not exported")
     vq = loaded.codebook is not None
     lst = lambda a: [float(x) for x in np.asarray(a)]  # noqa: E731
     meta = {

@@ -176,7 +176,9 @@ def load_rsl_rl_checkpoint(path: str) -> tuple[dict, dict]:
 def obs_dims_of(cfg: dict) -> dict:
     """The env's observation sizes for a config (the layout of `mugen_gym.observations`), in the
     shape of a MuGen checkpoint's ``obs_dims``."""
-    return ObservationLayout(int(cfg["env"]["teacher_history"]), int(cfg["env"]["student_history"])).obs_dims()
+    env = cfg["env"]
+    return ObservationLayout(int(env["teacher_history"]), int(env["student_history"]),
+                             bool(env.get("student_last_action", False))).obs_dims()
 
 
 def build_actor(cfg: dict, state_dict: dict | None = None, path: str = "checkpoint"):

@@ -69,3 +69,70 @@ def test_env_trainer_and_ppo_use_the_contract(make_env, ht, hs):
     assert runner.obs_dims == lay.obs_dims()
     assert (runner.alg.teacher_dims, runner.alg.student_dims) == (lay.teacher_dims, lay.student_dims)
     assert obs_dims_of(cfg) == lay.obs_dims()
+
+
+def test_last_action_frames_by_hand():
+    lay = ObservationLayout(0, 5, student_last_action=True)
+    assert lay.student_frame_dim == 52 + 23 and lay.student_dims == (6 * 75, 55)
+    assert [s.name for s in lay.student_frame][-1] == "last_action"
+    assert lay.obs_dims()["student_last_action"] is True and "student_last_action" not in ObservationLayout().obs_dims()
+    with pytest.raises(ValueError, match="student_last_action must be a bool"):
+        ObservationLayout(0, 5, student_last_action=1)
+
+
+def test_env_frames_carry_the_action_that_led_to_them(make_env):
+    """Each student frame ends with the action of the step before it, noise-free; zero after a
+    reset; the history shifts it along with the rest of the frame; the trainer reads the layout."""
+    from conftest import tiny_train_config
+
+    from mugen_rl.config import resolve_config
+    from mugen_rl.runner import MuGenRunner
+
+    lay = ObservationLayout(0, 2, student_last_action=True)
+    env = make_env(3, student_history=2, student_last_action=True)
+    u = env.unwrapped
+    assert u.single_observation_space["student"].shape == (lay.student_dim,)
+    frames = lambda o: o["student"][:, :lay.student_dims[0]].unflatten(-1, (3, lay.student_frame_dim))  # noqa: E731
+    a, b = layout.slices(lay.student_frame)["last_action"]
+    assert torch.equal(frames(env.get_observations())[..., a:b], torch.zeros(3, 3, 23))
+    act1, act2 = 0.1 * torch.ones(3, 23), -0.2 * torch.arange(23.0).expand(3, 23)
+    env.step(act1)
+    obs, *_ = env.step(act2)
+    f = frames(obs)
+    alive = ~u.episode_length.eq(0)
+    assert alive.all(), "the tiny library's robots stand for two steps"
+    torch.testing.assert_close(f[:, -1, a:b], act2)  # newest frame: the action that led to it
+    torch.testing.assert_close(f[:, -2, a:b], act1)
+    torch.testing.assert_close(f[:, 0, a:b], torch.zeros(3, 23))  # s_0's frame
+    assert torch.equal(u.student_noise().unflatten(-1, (3, -1))[..., a:b], torch.zeros(3, 3, 23))
+    cfg = resolve_config("g1_walk", tiny_train_config(), {"env": {"student_history": 2, "student_last_action": True}})
+    runner = MuGenRunner(env, cfg)
+    assert runner.alg.student_frames == 3 and runner.obs_dims["student_last_action"] is True
+    with pytest.raises(ValueError, match="num_student_wm_updates > 0 with env.student_last_action"):
+        MuGenRunner(env, resolve_config("g1_walk", tiny_train_config(), {
+            "env": {"student_history": 2, "student_last_action": True},
+            "algorithm": {"num_student_wm_updates": 1}}))
+
+
+def test_a_last_action_student_trains_saves_and_loads(make_env, tmp_path):
+    """Through every stage (the replayed noise redrawn), saved, and restored by the policy loader
+    for evaluation with the layout it trained on; the ONNX export refuses it by name."""
+    from conftest import tiny_train_config
+
+    from mugen_rl.checkpoints import load_policy
+    from mugen_rl.config import resolve_config
+    from mugen_rl.export import policy_metadata
+    from mugen_rl.runner import MuGenRunner
+
+    env = make_env(2, student_history=1, student_last_action=True)
+    cfg = resolve_config("g1_walk", tiny_train_config(), {"env": {"student_history": 1, "student_last_action": True},
+                                                          "algorithm": {"resample_student_noise": True}})
+    runner = MuGenRunner(env, cfg, log_dir=str(tmp_path))
+    runner.learn(5)  # milestones [1, 2, 4]: pretrain, warm-up, distillation, post-training
+    runner.save(str(tmp_path / "ck.pt"))
+    loaded = load_policy(str(tmp_path / "ck.pt"))
+    assert loaded.obs_dims["student_last_action"] is True and loaded.env_config().student_last_action
+    action, _ = loaded.act(env.get_observations())
+    assert action.shape == (2, 23) and torch.isfinite(action).all()
+    with pytest.raises(ValueError, match="student with env.student_last_action"):
+        policy_metadata(loaded)
