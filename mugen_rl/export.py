@@ -97,14 +97,13 @@ def _normalization(loaded) -> str:
 
 def policy_metadata(loaded, robot=None) -> dict:
     """Everything a deployment needs, JSON-able (see the module docstring)."""
-    from mugen_gym.observation_layout import STUDENT_FRAME_DIM, STUDENT_GOAL_DIM
+    from mugen_gym.observation_layout import STUDENT_GOAL_DIM, ObservationLayout
     from mugen_gym.robot import DEFAULT_ROOT_HEIGHT, FOOT_LIKE_BODIES, Robot
 
     robot = robot or Robot.default()
     env = loaded.config["env"]
-    if env.get("student_last_action"):
-        raise ValueError(f"{loaded.path}: a student with env.student_last_action; the deploy format "
-                         f"(mugen_gym.deploy.policy_format) has no last-action input yet, so it is not exported")
+    frame = ObservationLayout(student_last_action=bool(env.get("student_last_action", False))).student_frame
+    frame_dim = sum(s.size for s in frame)
     vq = loaded.codebook is not None
     lst = lambda a: [float(x) for x in np.asarray(a)]  # noqa: E731
     meta = {
@@ -126,14 +125,14 @@ def policy_metadata(loaded, robot=None) -> dict:
         "control_rate_hz": round(1.0 / float(env["control_dt"]), 6),
         "history_length": int(loaded.student_history),
         "history_order": "oldest first; next_history = history[1:] + [frame]; at start fill it with the first frame",
-        "observation": {**fmt.observation_metadata(),
+        "observation": {**fmt.observation_metadata(frame),
                         "gravity_frame": "pelvis (IMU) frame", "ang_vel_frame": "pelvis (IMU) frame",
                         "goal_frame": "the reference frame after the current one (t + 1)",
                         "normalization": _normalization(loaded)},
-        "inputs": {"frame": ["B", STUDENT_FRAME_DIM], "goal": ["B", STUDENT_GOAL_DIM],
-                   "history": ["B", int(loaded.student_history), STUDENT_FRAME_DIM]},
+        "inputs": {"frame": ["B", frame_dim], "goal": ["B", STUDENT_GOAL_DIM],
+                   "history": ["B", int(loaded.student_history), frame_dim]},
         "outputs": {"action": ["B", robot.num_joints],
-                    "next_history": ["B", int(loaded.student_history), STUDENT_FRAME_DIM],
+                    "next_history": ["B", int(loaded.student_history), frame_dim],
                     **({"code": ["B"]} if vq else {})},
         "termination": {"height": float(env["termination_height"]),
                         "margin": float(env.get("termination_margin", 0.1)),
@@ -162,7 +161,8 @@ def export_onnx(checkpoint: str, out: str, opset: int = 18) -> dict:
                         f"{', ...' if len(bad) > 3 else ''}); refusing to export it")
     hs = loaded.student_history
     b = 2
-    args = (torch.zeros(b, 52), torch.zeros(b, 55), torch.zeros(b, hs, 52))
+    frame_dim = meta["observation"]["frame_dim"]
+    args = (torch.zeros(b, frame_dim), torch.zeros(b, 55), torch.zeros(b, hs, frame_dim))
     outputs = list(fmt.OUTPUTS) + ([fmt.CODE_OUTPUT] if loaded.codebook is not None else [])
     batch = torch.export.Dim("batch", min=1)
     folder = os.path.dirname(os.path.abspath(out))

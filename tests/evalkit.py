@@ -29,11 +29,13 @@ def tiny_library_file(root: Path, frames: int = 40) -> Path:
     return _CACHE[key]
 
 
-def tiny_checkpoint(root: Path, algo: str = "mugen", student_history: int = 5, estimator: bool = False) -> Path:
+def tiny_checkpoint(root: Path, algo: str = "mugen", student_history: int = 5, estimator: bool = False,
+                    last_action: bool = False) -> Path:
     """A checkpoint after 3 tiny iterations (pretrain, warmup, distill: every module trained once),
     trained on `tiny_library_file` (its config's ``motion_lib``) as task g1_walk; ``estimator``:
-    a student with a state estimator (``policy.student_estimator_hidden``)."""
-    key = ("ckpt", algo, student_history, estimator)
+    a student with a state estimator (``policy.student_estimator_hidden``); ``last_action``: with
+    ``env.student_last_action``."""
+    key = ("ckpt", algo, student_history, estimator, last_action)
     if key not in _CACHE:
         from mugen_gym.env import MuGenG1TrackingVecEnv
         from mugen_gym.motion.library import MotionLibrary
@@ -42,14 +44,16 @@ def tiny_checkpoint(root: Path, algo: str = "mugen", student_history: int = 5, e
 
         lib_path = tiny_library_file(root)
         env = RslRlVecEnv(MuGenG1TrackingVecEnv(num_envs=4, motion_lib=MotionLibrary.load(lib_path),
-                                                cfg={"student_history": student_history}))
+                                                cfg={"student_history": student_history,
+                                                     "student_last_action": last_action}))
         try:
             policy = {**tiny_train_config()["policy"], "student_estimator_hidden": [32] if estimator else None}
             runner = MuGenRunner(env, tiny_train_config(task="g1_walk", algo=algo, motion_lib=str(lib_path),
                                                         policy=policy))
             runner.on_iteration = lambda s: None
             runner.learn(3)
-            path = root / f"{algo}_hs{student_history}{'_estimator' if estimator else ''}" / "model_3.pt"
+            name = f"{algo}_hs{student_history}{'_estimator' if estimator else ''}{'_lastact' if last_action else ''}"
+            path = root / name / "model_3.pt"
             runner.save(str(path))
         finally:
             env.close()
@@ -57,12 +61,13 @@ def tiny_checkpoint(root: Path, algo: str = "mugen", student_history: int = 5, e
     return _CACHE[key]
 
 
-def tiny_onnx(root: Path, algo: str = "mugen", student_history: int = 5, estimator: bool = False) -> Path:
-    key = ("onnx", algo, student_history, estimator)
+def tiny_onnx(root: Path, algo: str = "mugen", student_history: int = 5, estimator: bool = False,
+              last_action: bool = False) -> Path:
+    key = ("onnx", algo, student_history, estimator, last_action)
     if key not in _CACHE:
         from mugen_rl.export import export_onnx
 
-        ckpt = tiny_checkpoint(root, algo, student_history, estimator)
+        ckpt = tiny_checkpoint(root, algo, student_history, estimator, last_action)
         path = ckpt.parent / "policy.onnx"
         export_onnx(str(ckpt), str(path))
         _CACHE[key] = path

@@ -31,13 +31,13 @@ def reference(root):
     return reference_from_library(MotionLibrary.load(tiny_library_file(root)), "glide")
 
 
-def _parity(ckpt, onnx_path, hs):
+def _parity(ckpt, onnx_path, hs, frame_dim=52):
     policy = load_policy(str(ckpt))
     session = ort.InferenceSession(str(onnx_path))
     gen = np.random.default_rng(0)
     for b in (1, 7):
-        frame, goal = gen.normal(size=(b, 52)).astype(np.float32), gen.normal(size=(b, 55)).astype(np.float32)
-        history = gen.normal(size=(b, hs, 52)).astype(np.float32)
+        frame, goal = gen.normal(size=(b, frame_dim)).astype(np.float32), gen.normal(size=(b, 55)).astype(np.float32)
+        history = gen.normal(size=(b, hs, frame_dim)).astype(np.float32)
         out = dict(zip([o.name for o in session.get_outputs()],
                        session.run(None, {"frame": frame, "goal": goal, "history": history})))
         obs = torch.cat([torch.from_numpy(history).flatten(1), torch.from_numpy(frame), torch.from_numpy(goal)], -1)
@@ -60,6 +60,25 @@ def test_onnx_without_history_or_codebook(root):
 
 def test_onnx_of_a_student_with_a_state_estimator(root):
     _parity(tiny_checkpoint(root, estimator=True), tiny_onnx(root, estimator=True), 5)
+
+
+def test_onnx_of_a_student_that_sees_its_last_action(root, reference):
+    """`env.student_last_action`: the frame input is 52 + 23 wide, named in the metadata, and the
+    deploy loop appends the clipped action it sent last (zero before the policy's first step)."""
+    onnx_path = tiny_onnx(root, last_action=True)
+    _parity(tiny_checkpoint(root, last_action=True), onnx_path, 5, frame_dim=75)
+    policy = OnnxPolicy(str(onnx_path))
+    assert policy.frame_dim == 75 and policy.last_action_in_frame
+    assert policy.meta["observation"]["frame"]["last_action"] == [52, 75]
+    assert policy.meta["inputs"]["history"] == ["B", 5, 75] and policy.meta["observation_names"][4] == "last_action"
+    sim = Sim2Sim(policy, reference, cfg=DeployConfig(seconds=1))
+    sent = []
+    result = sim.run(on_tick=lambda s, tick, phase: sent.append((phase, s.last_action.copy(), s.observe())))
+    assert np.isfinite(result.MJRE)
+    track = [(a, f) for phase, a, f in sent if phase == "track"]
+    assert all(not a.any() for phase, a, _ in sent if phase == "interpolate")
+    assert track and all(np.array_equal(f[52:], a) for a, f in track)  # observed = sent
+    assert any(a.any() for a, _ in track) and np.abs(track[-1][0]).max() <= policy.meta["action_clip"]
 
 
 def test_metadata_embedded_and_sidecar(onnx_file):

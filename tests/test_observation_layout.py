@@ -116,7 +116,7 @@ def test_env_frames_carry_the_action_that_led_to_them(make_env):
 
 def test_a_last_action_student_trains_saves_and_loads(make_env, tmp_path):
     """Through every stage (the replayed noise redrawn), saved, and restored by the policy loader
-    for evaluation with the layout it trained on; the ONNX export refuses it by name."""
+    for evaluation with the layout it trained on; the export's metadata gives its frame size."""
     from conftest import tiny_train_config
 
     from mugen_rl.checkpoints import load_policy
@@ -134,5 +134,4 @@ def test_a_last_action_student_trains_saves_and_loads(make_env, tmp_path):
     assert loaded.obs_dims["student_last_action"] is True and loaded.env_config().student_last_action
     action, _ = loaded.act(env.get_observations())
     assert action.shape == (2, 23) and torch.isfinite(action).all()
-    with pytest.raises(ValueError, match="student with env.student_last_action"):
-        policy_metadata(loaded)
+    assert policy_metadata(loaded)["inputs"]["frame"] == ["B", 75]

@@ -8,13 +8,17 @@ The graph (dynamic batch dimension B; #HS = the checkpoint's student history):
 |---|---|---|
 | ``frame`` | (B, 52) | the current proprioception (`observation_layout.STUDENT_FRAME`) |
 | ``goal`` | (B, 55) | the next reference frame (`observation_layout.STUDENT_GOAL`) |
-| ``history`` | (B, #HS, 52) | the previous frames, oldest first |
+| ``history`` | (B, #HS, 52) | the previous frames, oldest first ((B, #HS, 75) with the last action) |
 
 | output | shape | content |
 |---|---|---|
 | ``action`` | (B, 23) | the deterministic action (the policy mean) |
-| ``next_history`` | (B, #HS, 52) | ``history[:, 1:] + frame``: feed it back next step |
+| ``next_history`` | (B, #HS, frame) | ``history[:, 1:] + frame``: feed it back next step |
 | ``code`` | (B,) int64 | the codebook index chosen (VQ checkpoints only) |
+
+A student trained with ``env.student_last_action`` has frames of 75: the proprioception, then the
+previous control step's action as sent (`observation_layout.LAST_ACTION`; zero before the
+policy's first step), named in the ``observation`` metadata.
 
 Metadata (ONNX ``metadata_props``, JSON values, and ``<file>.json`` beside it): our keys
 (`METADATA_KEYS`) plus the keys mjlab / BeyondMimic exporters write (`mjlab_keys`), so a
@@ -38,11 +42,12 @@ METADATA_KEYS = ("format", "joint_names", "default_joint_pos", "default_root_hei
                  "termination", "source")
 
 
-def observation_metadata() -> dict:
-    """The ``observation`` metadata of the student's layout: sizes, segment slices, meanings."""
-    segments = layout.STUDENT_FRAME + layout.STUDENT_GOAL
-    return {"frame_dim": layout.STUDENT_FRAME_DIM, "goal_dim": layout.STUDENT_GOAL_DIM,
-            "frame": layout.slices(layout.STUDENT_FRAME), "goal": layout.slices(layout.STUDENT_GOAL),
+def observation_metadata(frame: tuple = layout.STUDENT_FRAME) -> dict:
+    """The ``observation`` metadata of the student's layout (`frame`: its frame's segments,
+    `ObservationLayout.student_frame`): sizes, segment slices, meanings."""
+    segments = frame + layout.STUDENT_GOAL
+    return {"frame_dim": layout.size(frame), "goal_dim": layout.STUDENT_GOAL_DIM,
+            "frame": layout.slices(frame), "goal": layout.slices(layout.STUDENT_GOAL),
             "meaning": {s.name: s.meaning for s in segments}}
 
 
@@ -53,5 +58,5 @@ def mjlab_keys(meta: dict) -> dict:
     return {"joint_names": list(meta["joint_names"]), "joint_stiffness": list(meta["kp"]),
             "joint_damping": list(meta["kd"]), "default_joint_pos": list(meta["default_joint_pos"]),
             "action_scale": list(meta["action_scale"]),
-            "observation_names": [s.name for s in layout.STUDENT_FRAME + layout.STUDENT_GOAL] + ["history"]}
+            "observation_names": [*meta["observation"]["frame"], *meta["observation"]["goal"], "history"]}
 

@@ -81,11 +81,13 @@ class OnnxPolicy:
         self.joint_names = tuple(m["joint_names"])
         self.history_length = int(m["history_length"])
         self.frame_dim = int(m["observation"]["frame_dim"])
+        # a student trained with env.student_last_action: its frame ends with the previous action
+        self.last_action_in_frame = "last_action" in m["observation"]["frame"]
         for key in ("default_joint_pos", "action_scale", "kp", "kd", "effort_limit", "armature"):
             setattr(self, key, np.asarray(m[key], dtype=np.float64))
 
     def __call__(self, frame: np.ndarray, goal: np.ndarray, history: np.ndarray):
-        """(action (23,), next_history (#HS, 52), code or None) for one robot."""
+        """(action (23,), next_history (#HS, frame_dim), code or None) for one robot."""
         out = self.session.run(None, {"frame": frame[None].astype(np.float32), "goal": goal[None].astype(np.float32),
                                       "history": history[None].astype(np.float32)})
         res = dict(zip(self.outputs, out))
@@ -137,6 +139,7 @@ class Sim2Sim:
                  cfg: DeployConfig | None = None):
         self.policy, self.ref, self.cfg = policy, reference, cfg or DeployConfig()
         self.notes: list[str] = []
+        self.last_action = np.zeros(len(policy.joint_names))  # the last action sent (`observe`)
         if tuple(reference.joint_names) != policy.joint_names:
             raise DeployError(f"reference {reference.name}: its joints {list(reference.joint_names)[:3]}... do not "
                               f"match the policy's {len(policy.joint_names)} joints in order")
@@ -257,14 +260,15 @@ class Sim2Sim:
         return d.qpos[self.root_q + 3:self.root_q + 7].copy()
 
     def observe(self) -> np.ndarray:
-        """The student frame (52,): gravity and gyro in the pelvis frame, joints rel. default, joint velocities."""
+        """The student frame (frame_dim,): gravity and gyro in the pelvis frame, joints rel. default,
+        joint velocities; then, for a student trained with it, the last action sent (`last_action`)."""
         d, p = self.data, self.policy
         q = self.root_quat()
         q = q / np.linalg.norm(q)
         gyro = (d.sensordata[self.gyro_adr:self.gyro_adr + 3] if self.gyro_adr is not None
                 else d.qvel[self.root_d + 3:self.root_d + 6])
-        return np.concatenate([quat_rotate_inv(q, GRAVITY), gyro, d.qpos[self.qadr] - p.default_joint_pos,
-                               d.qvel[self.dadr]])
+        frame = [quat_rotate_inv(q, GRAVITY), gyro, d.qpos[self.qadr] - p.default_joint_pos, d.qvel[self.dadr]]
+        return np.concatenate(frame + ([self.last_action] if p.last_action_in_frame else []))
 
     def fallen(self) -> bool:
         d = self.data
@@ -319,6 +323,7 @@ class Sim2Sim:
         pos_end = np.array([pos_start[0], pos_start[1], ref.root_pos[0, 2]])
         quat_end = quat_mul(yaw0, tilt)
         quat_end = quat_end if np.dot(quat_end, yaw0) >= 0 else -quat_end  # the short way round
+        self.last_action = np.zeros(len(p.joint_names))  # as after an env reset: no action sent yet
         history = np.tile(self.observe(), (p.history_length, 1))
         interp_targets, codes = np.zeros((n_interp, len(p.joint_names))), []
         mjre, mve, fell_at, tracked, align = [], [], None, 0, None
@@ -344,7 +349,8 @@ class Sim2Sim:
                     raise DeployError(f"the policy gave a non-finite action at control tick {tick} "
                                       f"(tracking step {k}): {self.model_path} was not stepped with it")
                 clip = float(p.meta["action_clip"])
-                q_target = p.default_joint_pos + p.action_scale * np.clip(action, -clip, clip)
+                self.last_action = np.clip(action, -clip, clip)  # the env's last_action: the clipped one
+                q_target = p.default_joint_pos + p.action_scale * self.last_action
                 band = None
             for _ in range(cfg.decimation):
                 self._pd_step(q_target, band)
