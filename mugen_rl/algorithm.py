@@ -146,8 +146,11 @@ class MuGen:
         self.teacher_frames = teacher_dims[0] // TEACHER_FRAME_DIM  # #HT + 1
         env_cfg = EnvConfig.from_dict(cfg["env"])
         self.student_last_action = env_cfg.student_last_action  # `observation_layout.LAST_ACTION` in its frames
-        self.student_frames = student_dims[0] // ObservationLayout(
-            student_last_action=self.student_last_action).student_frame_dim  # #HS + 1
+        frame_dim = ObservationLayout(student_last_action=self.student_last_action).student_frame_dim
+        if student_dims[0] % frame_dim:
+            raise ValueError(f"student state dim {student_dims[0]} is not a multiple of its frame's {frame_dim} "
+                             f"(env.student_last_action={self.student_last_action})")
+        self.student_frames = student_dims[0] // frame_dim  # #HS + 1
         self.noise_cfg = env_cfg.randomization  # the env's sensor noise (Tab. domain)
         if self.student_last_action and self.a["num_student_wm_updates"]:
             raise ValueError("algorithm.num_student_wm_updates > 0 with env.student_last_action: the student's "

@@ -43,10 +43,17 @@ def _parity(ckpt, onnx_path, hs, frame_dim=52):
         obs = torch.cat([torch.from_numpy(history).flatten(1), torch.from_numpy(frame), torch.from_numpy(goal)], -1)
         action, codes = policy.act({"student": obs})  # PyTorch, as the env drives it
         assert out["action"].shape == (b, 23)
-        np.testing.assert_allclose(out["action"], action.numpy(), atol=1e-5, rtol=0)
+        same = np.ones(b, dtype=bool)
+        if codes is not None:  # a code may differ only where two codes are equally near (float32 rounding)
+            same = out["code"] == codes.numpy()
+            z = policy.policy(obs[:, :policy.state_dim], obs[:, policy.state_dim:]).z
+            d_onnx, d_torch = ((z - policy.codebook.lookup(torch.as_tensor(k))).square().sum(-1)
+                               for k in (out["code"], codes))
+            gap = (d_onnx - d_torch).abs()
+            assert (gap[torch.from_numpy(~same)] < 1e-4).all(), gap
+            assert same.sum() >= b // 2
+        np.testing.assert_allclose(out["action"][same], action.numpy()[same], atol=1e-5, rtol=0)
         np.testing.assert_array_equal(out["next_history"], np.concatenate([history, frame[:, None]], 1)[:, 1:])
-        if codes is not None:
-            np.testing.assert_array_equal(out["code"], codes.numpy())
 
 
 # ---------------------------------------------------------------------- export
@@ -62,7 +69,7 @@ def test_onnx_of_a_student_with_a_state_estimator(root):
     _parity(tiny_checkpoint(root, estimator=True), tiny_onnx(root, estimator=True), 5)
 
 
-def test_onnx_of_a_student_that_sees_its_last_action(root, reference):
+def test_onnx_of_a_student_that_sees_its_last_action(root, reference, tmp_path):
     """`env.student_last_action`: the frame input is 52 + 23 wide, named in the metadata, and the
     deploy loop appends the clipped action it sent last (zero before the policy's first step)."""
     onnx_path = tiny_onnx(root, last_action=True)
@@ -79,6 +86,17 @@ def test_onnx_of_a_student_that_sees_its_last_action(root, reference):
     assert all(not a.any() for phase, a, _ in sent if phase == "interpolate")
     assert track and all(np.array_equal(f[52:], a) for a, f in track)  # observed = sent
     assert any(a.any() for a, _ in track) and np.abs(track[-1][0]).max() <= policy.meta["action_clip"]
+    import onnx  # a file whose frame layout is not the one the loop builds is refused
+
+    model = onnx.load(str(onnx_path))
+    for p in model.metadata_props:
+        if p.key == "observation":
+            obs = json.loads(p.value)
+            obs["frame"]["last_action"] = [53, 76]
+            p.value = json.dumps(obs)
+    onnx.save(model, str(tmp_path / "moved.onnx"))
+    with pytest.raises(DeployError, match="not the one this loop builds"):
+        OnnxPolicy(str(tmp_path / "moved.onnx"))
 
 
 def test_metadata_embedded_and_sidecar(onnx_file):

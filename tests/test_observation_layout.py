@@ -108,6 +108,10 @@ def test_env_frames_carry_the_action_that_led_to_them(make_env):
     cfg = resolve_config("g1_walk", tiny_train_config(), {"env": {"student_history": 2, "student_last_action": True}})
     runner = MuGenRunner(env, cfg)
     assert runner.alg.student_frames == 3 and runner.obs_dims["student_last_action"] is True
+    from mugen_rl.algorithm import MuGen
+
+    with pytest.raises(ValueError, match=r"student state dim 225 is not a multiple of its frame's 52"):
+        MuGen(lay.teacher_dims, lay.student_dims, 23, resolve_config("g1_walk", tiny_train_config()))
     with pytest.raises(ValueError, match="num_student_wm_updates > 0 with env.student_last_action"):
         MuGenRunner(env, resolve_config("g1_walk", tiny_train_config(), {
             "env": {"student_history": 2, "student_last_action": True},

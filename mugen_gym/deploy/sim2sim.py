@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from mugen_gym import observation_layout as layout
 from mugen_gym.deploy import policy_format
 from mugen_gym.deploy.reference import GRAVITY, Reference, quat_conj, quat_mul, quat_rotate, quat_rotate_inv, yaw_quat
 
@@ -83,6 +84,10 @@ class OnnxPolicy:
         self.frame_dim = int(m["observation"]["frame_dim"])
         # a student trained with env.student_last_action: its frame ends with the previous action
         self.last_action_in_frame = "last_action" in m["observation"]["frame"]
+        built = layout.slices(layout.STUDENT_FRAME + (layout.LAST_ACTION if self.last_action_in_frame else ()))
+        if m["observation"]["frame"] != built or self.frame_dim != max(b for _, b in built.values()):
+            raise DeployError(f"{path}: its frame layout {m['observation']['frame']} (frame_dim {self.frame_dim}) is "
+                              f"not the one this loop builds, {built}")
         for key in ("default_joint_pos", "action_scale", "kp", "kd", "effort_limit", "armature"):
             setattr(self, key, np.asarray(m[key], dtype=np.float64))
 
