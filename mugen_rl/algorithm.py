@@ -146,11 +146,7 @@ class MuGen:
         self.teacher_frames = teacher_dims[0] // TEACHER_FRAME_DIM  # #HT + 1
         env_cfg = EnvConfig.from_dict(cfg["env"])
         self.student_last_action = env_cfg.student_last_action  # `observation_layout.LAST_ACTION` in its frames
-        frame_dim = ObservationLayout(student_last_action=self.student_last_action).student_frame_dim
-        if student_dims[0] % frame_dim:
-            raise ValueError(f"student state dim {student_dims[0]} is not a multiple of its frame's {frame_dim} "
-                             f"(env.student_last_action={self.student_last_action})")
-        self.student_frames = student_dims[0] // frame_dim  # #HS + 1
+        self.student_frame_dim = ObservationLayout(student_last_action=self.student_last_action).student_frame_dim
         self.noise_cfg = env_cfg.randomization  # the env's sensor noise (Tab. domain)
         if self.student_last_action and self.a["num_student_wm_updates"]:
             raise ValueError("algorithm.num_student_wm_updates > 0 with env.student_last_action: the student's "
@@ -566,6 +562,16 @@ class MuGen:
         that ms2 freezes, in the average and in the teacher (`mugen_rl.teacher_selection`)."""
         self.teacher_average.load_state_dict(state)
         self.teacher.load_state_dict(self.teacher_average.state_dict())
+
+    @property
+    def student_frames(self) -> int:
+        """#HS + 1, the frames of the student's state; checked where they are split (the noise redraw,
+        Eq. 3 on the student), so a student fitted on other obs (`benchmarks/offline_bc.py`'s
+        privileged control) can exist."""
+        if self.student_dims[0] % self.student_frame_dim:
+            raise ValueError(f"student state dim {self.student_dims[0]} is not a multiple of its frame's "
+                             f"{self.student_frame_dim} (env.student_last_action={self.student_last_action})")
+        return self.student_dims[0] // self.student_frame_dim
 
     def resample_student_noise(self, obs: Tensor, noise: Tensor) -> Tensor:
         """Student obs of clips (B, L, dim) with their recorded sensor noise (B, L, (#HS + 1) * 52)

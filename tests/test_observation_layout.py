@@ -110,8 +110,10 @@ def test_env_frames_carry_the_action_that_led_to_them(make_env):
     assert runner.alg.student_frames == 3 and runner.obs_dims["student_last_action"] is True
     from mugen_rl.algorithm import MuGen
 
+    mismatched = MuGen(lay.teacher_dims, lay.student_dims, 23, resolve_config("g1_walk", tiny_train_config()))
     with pytest.raises(ValueError, match=r"student state dim 225 is not a multiple of its frame's 52"):
-        MuGen(lay.teacher_dims, lay.student_dims, 23, resolve_config("g1_walk", tiny_train_config()))
+        # where the frames are split: the sensor-noise redraw (and Eq. 3 on the student)
+        mismatched.resample_student_noise(torch.zeros(1, 2, sum(lay.student_dims)), torch.zeros(1, 2, 225))
     with pytest.raises(ValueError, match="num_student_wm_updates > 0 with env.student_last_action"):
         MuGenRunner(env, resolve_config("g1_walk", tiny_train_config(), {
             "env": {"student_history": 2, "student_last_action": True},
