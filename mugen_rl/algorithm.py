@@ -84,6 +84,16 @@ def teacher_state_mask(hidden: list[str], frames: int) -> Tensor | None:
     return mask.repeat(frames)
 
 
+def policy_sizes(p: dict) -> tuple[dict, dict]:
+    """`LatentPolicy` size keywords (teacher, student) of a config's ``policy`` section: the
+    student has the teacher's sizes unless ``policy.student_*`` says otherwise."""
+    net = dict(emb_dim=p["emb_dim"], encoder_hidden=p["encoder_hidden"], decoder_hidden=p["decoder_hidden"],
+               code_dim=p["code_dim"], num_codes=p["num_codes"], activation=p["activation"])
+    student = {k: p[f"student_{k}"] for k in ("emb_dim", "encoder_hidden", "decoder_hidden")
+               if p[f"student_{k}"] is not None}
+    return net, {**net, **student}
+
+
 @contextlib.contextmanager
 def eval_mode(*modules: nn.Module) -> Iterator[None]:
     """Temporarily in eval mode (the VQ codebook does not move in eval mode)."""
@@ -156,8 +166,7 @@ class MuGen:
         bkw = {"vq": {"decay": p["ema_decay"], "commitment": self.a["beta_commit"],
                       "dead_threshold": p["dead_threshold"], "dead_fraction": p["dead_fraction"]},
                "vae": {"beta": p["vae_beta"]}, "none": {}}[kind]
-        net = dict(emb_dim=p["emb_dim"], encoder_hidden=p["encoder_hidden"], decoder_hidden=p["decoder_hidden"],
-                   code_dim=p["code_dim"], num_codes=p["num_codes"], activation=p["activation"])
+        net, net_s = policy_sizes(p)
         masks = {"state_mask": teacher_state_mask(p["teacher_hidden"], self.teacher_frames),
                  "decoder_state_mask": teacher_state_mask(p["teacher_decoder_hidden"], self.teacher_frames)}
         self.teacher = LatentPolicy(*teacher_dims, action_dim, bottleneck=kind, bottleneck_kwargs=bkw,
@@ -169,11 +178,9 @@ class MuGen:
         self.teacher_average.requires_grad_(False).eval()
         self.teacher_average.load_state_dict(self.teacher.state_dict())
         self.teacher_average_updates = 0
-        # the student: the teacher's sizes unless ``policy.student_*`` says otherwise; it shares
-        # the teacher's bottleneck module (the codebook) and never moves it
-        net_s = {**net, **{k: p[f"student_{k}"] for k in ("emb_dim", "encoder_hidden", "decoder_hidden")
-                           if p[f"student_{k}"] is not None}}
-        # (with ``policy.student_estimator_hidden``: an `EstimatingPolicy` of the teacher's state)
+        # the student (`policy_sizes`) shares the teacher's bottleneck module (the codebook) and
+        # never moves it (with ``policy.student_estimator_hidden``: an `EstimatingPolicy` of the
+        # teacher's state)
         if p["student_estimator_hidden"] is not None:
             net_s = {**net_s, "estimate_dim": teacher_dims[0], "estimator_hidden": p["student_estimator_hidden"]}
         student_class = EstimatingPolicy if p["student_estimator_hidden"] is not None else LatentPolicy

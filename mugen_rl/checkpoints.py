@@ -192,7 +192,8 @@ class RslRlLoadedPolicy:
     ``actor`` is rsl-rl's `MLPModel`, rebuilt from the run's ``config.json``
     (`mugen_rl.ppo.build_actor`); `act` gives its deterministic output (the Gaussian's mean)
     on the observation groups of ``ppo.obs_groups.actor`` (``student`` by default, so
-    ``role`` is "student"). No codebook, no prior: `generate` is an error. ``iteration`` is
+    ``role`` is "student"). No prior: `generate` is an error; a codebook only where the actor
+    is a fine-tuned MuGen student (`mugen_rl.finetune`). ``iteration`` is
     the number of finished iterations (rsl-rl's ``iter`` + 1), as for MuGen checkpoints.
     """
 
@@ -251,7 +252,14 @@ def load_rsl_rl_policy(path: str, role: str = "student") -> RslRlLoadedPolicy:
         raise CheckpointError(f"{path}: a ppo checkpoint has one policy, its actor on the {'+'.join(groups)} "
                               f"observation; --role {role} is not available (use --role {groups[0]})")
     actor = build_actor(cfg, ckpt["actor_state_dict"], path)
-    return RslRlLoadedPolicy(path, role, actor, cfg, obs_dims_of(cfg), int(ckpt["iter"]) + 1)
+    loaded = RslRlLoadedPolicy(path, role, actor, cfg, obs_dims_of(cfg), int(ckpt["iter"]) + 1)
+    network = cfg["ppo"]["actor"]["network_cfg"]
+    if network is not None:  # a fine-tuned MuGen student (`mugen_rl.finetune`): its codebook
+        loaded.bottleneck = network["bottleneck"]
+        if network["bottleneck"] == "vq":
+            loaded.codebook = actor.mlp.policy.bottleneck
+            loaded.num_codes = int(loaded.codebook.num_codes)
+    return loaded
 
 
 def load_policy(path: str, role: str = "student") -> LoadedPolicy | RslRlLoadedPolicy:

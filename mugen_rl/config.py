@@ -21,6 +21,10 @@ from mugen_rl.tasks import TRAINER_OVERRIDES
 FORMAT_VERSION = 1
 
 
+#: the one network a ppo config's ``actor.network_cfg`` may name (`mugen_rl.finetune`)
+STUDENT_ACTOR_NETWORK = "mugen_rl.finetune:StudentActorNetwork"
+
+
 class ConfigError(ValueError):
     """A configuration the user wrote is invalid (unknown key, wrong type)."""
 
@@ -201,6 +205,13 @@ def _validate_ppo(p: dict) -> None:
         if p[role]["class_name"] != "MLPModel":
             raise ConfigError(f"ppo.{role}.class_name must be 'MLPModel' (what mugen-eval / mugen-export rebuild), "
                               f"got {p[role]['class_name']!r}")
+    network = p["actor"]["network_cfg"]
+    if network is not None and (not isinstance(network, dict) or network.get("class_name") != STUDENT_ACTOR_NETWORK):
+        # rsl-rl imports whatever class a config names: only ours may come from a config.json
+        raise ConfigError(f"ppo.actor.network_cfg must be None or name class_name {STUDENT_ACTOR_NETWORK!r} "
+                          f"(set by mugen-train --student-from), got {network!r}")
+    if p["finetune"]["critic_warmup_iterations"] < 0 or p["finetune"]["init_std"] <= 0:
+        raise ConfigError(f"ppo.finetune needs critic_warmup_iterations >= 0 and init_std > 0, got {p['finetune']!r}")
     a = p["algorithm"]
     if not isinstance(a["num_mini_batches"], int) or a["num_mini_batches"] < 1:
         raise ConfigError(f"ppo.algorithm.num_mini_batches must be a positive integer, got {a['num_mini_batches']!r}")

@@ -272,6 +272,22 @@ class PpoActorConfig(PpoModelConfig):
     """The PPO actor: an `MLPModel` with a Gaussian action distribution."""
 
     distribution_cfg: GaussianDistributionConfig = field(default_factory=GaussianDistributionConfig)
+    # None: rsl-rl's MLP of `hidden_dims`. Set by `mugen-train --student-from` to a distilled MuGen
+    # student's architecture (`mugen_rl.finetune.StudentActorNetwork`, the only network allowed)
+    network_cfg: dict | None = None
+
+
+@dataclass
+class PpoFinetuneConfig:
+    """A ppo run from a distilled MuGen student (`mugen-train --algo ppo --student-from CK`,
+    `mugen_rl.finetune`; beyond the paper): the first ``critic_warmup_iterations`` train the
+    critic alone (the actor frozen, so a fresh critic's advantages cannot wreck it), and the
+    actor's Gaussian starts at ``init_std`` (instead of ``actor.distribution_cfg.init_std``):
+    MuGen's rollout noise ``algorithm.action_noise_std``, as N(0, 0.3) makes a distilled student
+    fall (models/g1_lafan1_ablation/README.md, "Known weaknesses")."""
+
+    critic_warmup_iterations: int = 50
+    init_std: float = 0.05
 
 
 @dataclass
@@ -288,6 +304,7 @@ class PpoConfig:
     actor: PpoActorConfig = field(default_factory=PpoActorConfig)
     critic: PpoModelConfig = field(default_factory=PpoModelConfig)
     check_for_nan: bool = True
+    finetune: PpoFinetuneConfig = field(default_factory=PpoFinetuneConfig)
 
 
 def _trainer_env() -> EnvConfig:
@@ -308,6 +325,7 @@ class TrainConfig:
     motion_dir: str | None = None  # LAFAN1 tasks: folder of Unitree's retargeted CSVs
     motion_lib: str | None = None  # a saved MotionLibrary .npz to train on instead of the task's motions
     teacher_from: str | None = None  # mugen-train --teacher-from: the checkpoint whose teacher this run started from
+    student_from: str | None = None  # mugen-train --student-from: the MuGen checkpoint a ppo run fine-tunes
     # 64 envs x 24 steps = 1536 transitions per iteration: the "1-2 k newly collected
     # transitions" per round of updates of MoConVQ-style training; 64 MuJoCo envs step at ~3000 steps/s on
     # 2 cores, so collection is ~0.5 s of an iteration (the updates are the cost).

@@ -83,6 +83,8 @@ def export_module(loaded) -> nn.Module:
     from mugen_rl.checkpoints import RslRlLoadedPolicy
 
     if isinstance(loaded, RslRlLoadedPolicy):
+        if loaded.config["ppo"]["actor"]["network_cfg"] is not None:  # a fine-tuned MuGen student
+            return OnnxStudent(loaded.actor.mlp.policy, loaded.codebook is not None).eval()
         return OnnxRslRlStudent(loaded.actor).eval()
     return OnnxStudent(loaded.alg.student_average, loaded.codebook is not None).eval()
 

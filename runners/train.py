@@ -2,7 +2,7 @@
 
     mugen-train --task g1_walk [--algo mugen|mlp|vae|ppo] [--num-envs N] [--max-iterations N]
                 [--seed S] [--device cpu|cuda] [--physics mujoco|warp] [--run-name X]
-                [--resume PATH|latest] [--teacher-from PATH]
+                [--resume PATH|latest] [--teacher-from PATH] [--student-from PATH]
                 [--teacher-history N] [--student-history N]
                 [--log-dir DIR] [--motion-dir DIR] [--motion-lib FILE] [--config FILE.json] [--set KEY=VALUE ...]
                 [--logger tensorboard|wandb] [--wandb-project NAME]
@@ -25,7 +25,9 @@ a new one. ``--teacher-from`` starts a new
 run from a checkpoint's world model, teacher and codebook with a fresh student, at the
 checkpoint's iteration or the first milestone if that is earlier (Tab. ablation:
 ``--student-history`` 0 and 5 distilled from one teacher; a finished run's teacher distilled
-again). ``--config`` merges a JSON file
+again). ``--student-from`` (with ``--algo ppo``) starts a ppo run whose actor is a MuGen
+checkpoint's distilled student, fine-tuned by PPO (`mugen_rl.finetune`; beyond the paper), with
+the checkpoint's student observation (#HS, last action). ``--config`` merges a JSON file
 shaped like ``config.json`` (any subset of its keys, ``env`` included) over the task's
 defaults (or the checkpoint's config with ``--resume`` / ``--teacher-from``); then each ``--set KEY=VALUE``
 (``KEY`` dotted, e.g. ``algorithm.num_student_updates``; ``VALUE`` JSON, else a string), then
@@ -75,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--teacher-from", metavar="PATH",
                    help="new run from a checkpoint's world model, teacher and codebook, with a fresh student "
                         "(e.g. another --student-history), from its iteration or the first milestone if earlier")
+    p.add_argument("--student-from", metavar="PATH",
+                   help="with --algo ppo: a new run whose actor is this MuGen checkpoint's student, fine-tuned by "
+                        "PPO after a critic warm-up (ppo.finetune)")
     p.add_argument("--log-dir", default="runs", help="root of run directories (default: runs/)")
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
     p.add_argument("--motion-lib", help="a saved MotionLibrary .npz to train on instead of the task's motions")
@@ -182,6 +187,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         cfg = resolve_config(args.task, *overrides, cli)
         run_dir = None
+    if args.student_from:
+        cfg = finetune_config(cfg, args)
     if cfg["device"].startswith("cuda") and not torch.cuda.is_available():
         raise UserError("--device cuda: no CUDA device is available")
     # under torchrun (WORLD_SIZE > 1): this process is rank `rank`, on cuda:LOCAL_RANK with --device cuda
@@ -216,6 +223,25 @@ def run(args: argparse.Namespace) -> int:
     finally:
         env.close()
         distributed.shutdown()
+
+
+def finetune_config(cfg: dict, args: argparse.Namespace) -> dict:
+    """The config of a ppo run from ``--student-from``: the student's network and observation
+    (`mugen_rl.finetune.finetune_overrides`) merged over the resolved `cfg`."""
+    from mugen_rl.config import deep_merge, validate_config
+    from mugen_rl.finetune import finetune_overrides, load_student
+
+    if args.resume or args.teacher_from:
+        raise UserError("--student-from starts a new ppo run from a MuGen student: not with --resume / --teacher-from "
+                        "(a fine-tuning run resumes with --resume alone)")
+    if cfg["algo"] != "ppo":
+        raise UserError(f"--student-from fine-tunes a MuGen student with PPO: it needs --algo ppo, not {cfg['algo']!r}")
+    loaded = load_student(os.path.abspath(args.student_from))
+    history = int(loaded.config["env"]["student_history"])
+    if args.student_history is not None and args.student_history != history:
+        raise UserError(f"--student-from {args.student_from}: its student sees #HS {history}; "
+                        f"--student-history {args.student_history} would not fit it")
+    return validate_config(deep_merge(cfg, finetune_overrides(loaded, cfg["ppo"]["finetune"]["init_std"])))
 
 
 def checkpoint_config(path: str) -> dict:
@@ -287,6 +313,8 @@ def train_ppo(env, cfg: dict, run_dir: str | None, resume_path: str | None, devi
         with torch.inference_mode():
             env.reset(seed=cfg["seed"] + done + rank)
         say(f"mugen-train: resumed {resume_path} after {done} iterations (rsl-rl iter {done - 1})", flush=True)
+    if cfg["student_from"]:
+        start_finetune(runner, cfg, done, fresh=not resume_path, say=say)
     remaining = cfg["max_iterations"] - done
     if remaining <= 0:
         say(f"mugen-train: already at {done} iterations (max_iterations {cfg['max_iterations']}); nothing to do",
@@ -315,6 +343,21 @@ def train_ppo(env, cfg: dict, run_dir: str | None, resume_path: str | None, devi
         print(f"mugen-train: done, {last + 1} iterations; checkpoint {os.path.join(run_dir, f'model_{last}.pt')} "
               f"(rsl-rl names checkpoints by the last finished iteration's index)", flush=True)
     return 0
+
+
+def start_finetune(runner, cfg: dict, done: int, fresh: bool, say=print) -> None:
+    """A run from ``--student-from``: a fresh one copies the student into the actor; while fewer
+    than ``ppo.finetune.critic_warmup_iterations`` are done the actor is frozen, and a callback
+    unfreezes it after the last warm-up iteration (rsl-rl's index ``warmup - 1``)."""
+    from mugen_rl.finetune import CriticWarmup, copy_student, load_student
+
+    if fresh:
+        copy_student(runner, load_student(cfg["student_from"]))
+        say(f"mugen-train: the actor is the student of {cfg['student_from']}", flush=True)
+    warmup = cfg["ppo"]["finetune"]["critic_warmup_iterations"]
+    if done < warmup:
+        runner.iteration_callbacks.append(CriticWarmup(runner, warmup - 1))
+        say(f"mugen-train: critic warm-up: the actor is frozen until {warmup} iterations are done", flush=True)
 
 
 # ---------------------------------------------------------------------- helpers

@@ -56,6 +56,9 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     for term in ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel"):
         assert cfg["env"]["reward"].pop(f"weight_{term}") == 1.0
     assert cfg["env"].pop("physics") == "mujoco"
+    assert cfg.pop("student_from") is None
+    assert cfg["ppo"]["actor"].pop("network_cfg") is None
+    assert cfg["ppo"].pop("finetune") == {"critic_warmup_iterations": 50, "init_std": 0.05}
     assert json.dumps(cfg) == json.dumps(committed)
     # g1_walk has the same recipe but for the teacher's average; a few of its values by hand
     walk = resolve_config("g1_walk")

@@ -1,0 +1,112 @@
+"""RL fine-tuning of a distilled MuGen student with rsl-rl's PPO (beyond the paper).
+
+``mugen-train --task T --algo ppo --student-from CK`` runs the ``ppo`` baseline (`mugen_rl.ppo`:
+rsl-rl's own `OnPolicyRunner` and `PPO`, the env's tracking reward, the actor on the student
+observation, the critic on the teacher's) with one change: the actor's network is the MuGen
+student of checkpoint CK (`StudentActorNetwork`: encoder -> codebook -> decoder, its weights and
+codebook copied, the codebook fixed) instead of a fresh MLP. Why: distilled by Eq. 4 the student
+keeps 0.4-0.6 of its teacher's seen SR under Tab. domain's sensor noise, while PPO's own actor
+on the same noisy observations stays up (models/g1_lafan1_ablation/README.md): trackers that
+distil a privileged teacher finish their students with RL (TWIST, OmniH2O).
+
+Two things differ from a PPO run from scratch (``ppo.finetune``, `PpoFinetuneConfig`): the
+first ``critic_warmup_iterations`` update the critic alone (the actor frozen by the
+`CriticWarmup` callback until then), so the fresh critic's advantages cannot undo the distillation before
+they mean anything; and the Gaussian's std starts at ``init_std`` (MuGen's rollout noise).
+
+The network's architecture is recorded in the run's ``config.json`` (``ppo.actor.network_cfg``,
+`student_network_cfg`), so `mugen_rl.ppo.build_actor` rebuilds it for mugen-eval / -play /
+-export like any ppo actor; mugen-export writes the MuGen student's graph (`OnnxStudent`).
+"""
+
+from __future__ import annotations
+
+from torch import Tensor, nn
+
+from mugen_rl.algorithm import policy_sizes
+from mugen_rl.checkpoints import CheckpointError, LoadedPolicy, load_policy
+from mugen_rl.config import STUDENT_ACTOR_NETWORK
+from mugen_rl.networks import LatentPolicy
+
+#: the bottlenecks a fine-tuned student may have: a VAE's samples would make PPO's mean random
+FINETUNE_BOTTLENECKS = ("vq", "none")
+
+
+class StudentActorNetwork(nn.Module):
+    """An rsl-rl ``MLPModel`` network (its ``network_cfg``): student observation (state frames,
+    then the goal) -> the student's action mean, `LatentPolicy.forward` with the codebook fixed
+    (straight-through, so PPO's gradients reach the encoder as Eq. 4's do)."""
+
+    def __init__(self, input_dim: int, output_dim: int, state_dim: int, goal_dim: int, bottleneck: str,
+                 sizes: dict):
+        super().__init__()
+        if input_dim != state_dim + goal_dim:
+            raise ValueError(f"StudentActorNetwork: the actor's observation has {input_dim} values, the student "
+                             f"takes {state_dim} (state) + {goal_dim} (goal)")
+        if bottleneck not in FINETUNE_BOTTLENECKS:
+            raise ValueError(f"StudentActorNetwork: bottleneck {bottleneck!r} cannot be fine-tuned "
+                             f"(one of {', '.join(FINETUNE_BOTTLENECKS)})")
+        self.state_dim = state_dim
+        self.policy = LatentPolicy(state_dim, goal_dim, output_dim, bottleneck=bottleneck, update_codebook=False,
+                                   **sizes)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.policy(x[..., :self.state_dim], x[..., self.state_dim:]).mean
+
+
+def load_student(path: str) -> LoadedPolicy:
+    """The MuGen checkpoint whose student a run fine-tunes, or a `CheckpointError` saying why not."""
+    loaded = load_policy(path, "student")
+    if not isinstance(loaded, LoadedPolicy):
+        raise CheckpointError(f"--student-from {path}: a ppo checkpoint; a fine-tuning run starts from a MuGen "
+                              f"(mugen / mlp) checkpoint's student (use --resume to continue a ppo run)")
+    if type(loaded.policy) is not LatentPolicy or loaded.bottleneck not in FINETUNE_BOTTLENECKS:
+        raise CheckpointError(f"--student-from {path}: its student ({type(loaded.policy).__name__}, bottleneck "
+                              f"{loaded.bottleneck!r}) cannot be fine-tuned; a LatentPolicy with bottleneck "
+                              f"{' or '.join(FINETUNE_BOTTLENECKS)} can")
+    return loaded
+
+
+def student_network_cfg(loaded: LoadedPolicy) -> dict:
+    """``ppo.actor.network_cfg`` that rebuilds `loaded`'s student as a `StudentActorNetwork`."""
+    state_dim, goal_dim = loaded.alg.student_dims
+    return {"class_name": STUDENT_ACTOR_NETWORK, "state_dim": int(state_dim), "goal_dim": int(goal_dim),
+            "bottleneck": loaded.bottleneck, "sizes": policy_sizes(loaded.config["policy"])[1]}
+
+
+def finetune_overrides(loaded: LoadedPolicy, init_std: float) -> dict:
+    """Config overrides of a fine-tuning run: the student's network (which normalizes its own
+    inputs, so no rsl-rl normalizer before it), its Gaussian's initial std, and the env's
+    student observation as the checkpoint's (#HS, last action)."""
+    env = loaded.config["env"]
+    return {"student_from": loaded.path,
+            "env": {"student_history": int(env["student_history"]),
+                    "student_last_action": bool(env.get("student_last_action", False))},
+            "ppo": {"actor": {"network_cfg": student_network_cfg(loaded), "obs_normalization": False,
+                              "distribution_cfg": {"init_std": float(init_std)}}}}
+
+
+def copy_student(runner, loaded: LoadedPolicy) -> None:
+    """The student's weights and codebook (its Polyak average: the deployed one) into the actor."""
+    network = runner.alg.actor.mlp
+    if not isinstance(network, StudentActorNetwork):
+        raise TypeError(f"the actor's network is a {type(network).__name__}, not a StudentActorNetwork")
+    network.policy.load_state_dict(loaded.policy.state_dict(), strict=True)
+
+
+class CriticWarmup:
+    """rsl-rl iteration callback of the critic warm-up: built, it freezes the actor's parameters
+    (network and std; with a frozen actor PPO's KL is 0, so its adaptive learning rate stays
+    where it is, and the critic still learns); after the iteration of index ``last`` it gives
+    them back their own ``requires_grad``."""
+
+    def __init__(self, runner, last: int):
+        self.last = last
+        self.learns = [(p, p.requires_grad) for p in runner.alg.actor.parameters()]
+        runner.alg.actor.requires_grad_(False)
+
+    def __call__(self, runner, it: int, loss_dict: dict, stats_dict: dict) -> None:
+        if it == self.last:
+            for p, learns in self.learns:
+                p.requires_grad_(learns)
+            print(f"mugen-train: critic warm-up done after iteration {it}; the actor learns from now on", flush=True)
