@@ -210,8 +210,10 @@ def _validate_ppo(p: dict) -> None:
         # rsl-rl imports whatever class a config names: only ours may come from a config.json
         raise ConfigError(f"ppo.actor.network_cfg must be None or name class_name {STUDENT_ACTOR_NETWORK!r} "
                           f"(set by mugen-train --student-from), got {network!r}")
-    if p["finetune"]["critic_warmup_iterations"] < 0 or p["finetune"]["init_std"] <= 0:
-        raise ConfigError(f"ppo.finetune needs critic_warmup_iterations >= 0 and init_std > 0, got {p['finetune']!r}")
+    f = p["finetune"]
+    if f["critic_warmup_iterations"] < 0 or f["init_std"] <= 0 or f["learning_rate"] <= 0:
+        raise ConfigError(f"ppo.finetune needs critic_warmup_iterations >= 0, init_std > 0 and learning_rate > 0, "
+                          f"got {f!r}")
     a = p["algorithm"]
     if not isinstance(a["num_mini_batches"], int) or a["num_mini_batches"] < 1:
         raise ConfigError(f"ppo.algorithm.num_mini_batches must be a positive integer, got {a['num_mini_batches']!r}")

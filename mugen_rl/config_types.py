@@ -284,10 +284,16 @@ class PpoFinetuneConfig:
     critic alone (the actor frozen, so a fresh critic's advantages cannot wreck it), and the
     actor's Gaussian starts at ``init_std`` (instead of ``actor.distribution_cfg.init_std``):
     MuGen's rollout noise ``algorithm.action_noise_std``, as N(0, 0.3) makes a distilled student
-    fall (models/g1_lafan1_ablation/README.md, "Known weaknesses")."""
+    fall (models/g1_lafan1_ablation/README.md, "Known weaknesses"). When the actor starts
+    learning, PPO's learning rate (actor and critic share rsl-rl's optimizer) is set to
+    ``learning_rate``, from which its adaptive schedule goes on: at the critic's 1e-3 the first
+    minibatches moved every weight of a distilled student by ~1e-3 (Adam's first steps are
+    ~lr per weight) before the schedule could react, and the training episodes fell from 440 to
+    35 steps within 5 iterations (g1_lafan1_ablation, 2026-12-23)."""
 
     critic_warmup_iterations: int = 50
     init_std: float = 0.05
+    learning_rate: float = 1e-5
 
 
 @dataclass

@@ -11,8 +11,10 @@ distil a privileged teacher finish their students with RL (TWIST, OmniH2O).
 
 Two things differ from a PPO run from scratch (``ppo.finetune``, `PpoFinetuneConfig`): the
 first ``critic_warmup_iterations`` update the critic alone (the actor frozen by the
-`CriticWarmup` callback until then), so the fresh critic's advantages cannot undo the distillation before
-they mean anything; and the Gaussian's std starts at ``init_std`` (MuGen's rollout noise).
+`CriticWarmup` callback until then), so the fresh critic's advantages cannot undo the
+distillation before they mean anything, and then the actor starts at a small learning rate
+(``learning_rate``, from which PPO's adaptive schedule goes on); the Gaussian's std starts at
+``init_std`` (MuGen's rollout noise).
 
 The network's architecture is recorded in the run's ``config.json`` (``ppo.actor.network_cfg``,
 `student_network_cfg`), so `mugen_rl.ppo.build_actor` rebuilds it for mugen-eval / -play /
@@ -98,15 +100,26 @@ class CriticWarmup:
     """rsl-rl iteration callback of the critic warm-up: built, it freezes the actor's parameters
     (network and std; with a frozen actor PPO's KL is 0, so its adaptive learning rate stays
     where it is, and the critic still learns); after the iteration of index ``last`` it gives
-    them back their own ``requires_grad``."""
+    them back their own ``requires_grad`` and sets PPO's learning rate to `learning_rate`
+    (`mugen_rl.config_types.PpoFinetuneConfig`)."""
 
-    def __init__(self, runner, last: int):
-        self.last = last
+    def __init__(self, runner, last: int, learning_rate: float):
+        self.last, self.learning_rate = last, learning_rate
         self.learns = [(p, p.requires_grad) for p in runner.alg.actor.parameters()]
         runner.alg.actor.requires_grad_(False)
 
     def __call__(self, runner, it: int, loss_dict: dict, stats_dict: dict) -> None:
-        if it == self.last:
-            for p, learns in self.learns:
-                p.requires_grad_(learns)
-            print(f"mugen-train: critic warm-up done after iteration {it}; the actor learns from now on", flush=True)
+        if it != self.last:
+            return
+        for p, learns in self.learns:
+            p.requires_grad_(learns)
+        set_learning_rate(runner, self.learning_rate)
+        print(f"mugen-train: critic warm-up done after iteration {it}; the actor learns from now on, "
+              f"learning rate {self.learning_rate:g}", flush=True)
+
+
+def set_learning_rate(runner, lr: float) -> None:
+    """PPO's learning rate (its adaptive schedule's current value) and its optimizer's."""
+    runner.alg.learning_rate = lr
+    for group in runner.alg.optimizer.param_groups:
+        group["lr"] = lr

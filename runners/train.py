@@ -348,7 +348,8 @@ def train_ppo(env, cfg: dict, run_dir: str | None, resume_path: str | None, devi
 def start_finetune(runner, cfg: dict, done: int, fresh: bool, say=print) -> None:
     """A run from ``--student-from``: a fresh one copies the student into the actor; while fewer
     than ``ppo.finetune.critic_warmup_iterations`` are done the actor is frozen, and a callback
-    unfreezes it after the last warm-up iteration (rsl-rl's index ``warmup - 1``)."""
+    unfreezes it after the last warm-up iteration (rsl-rl's index ``warmup - 1``), at
+    ``ppo.finetune.learning_rate``."""
     from mugen_rl.finetune import CriticWarmup, copy_student, load_student
 
     if fresh:
@@ -356,7 +357,7 @@ def start_finetune(runner, cfg: dict, done: int, fresh: bool, say=print) -> None
         say(f"mugen-train: the actor is the student of {cfg['student_from']}", flush=True)
     warmup = cfg["ppo"]["finetune"]["critic_warmup_iterations"]
     if done < warmup:
-        runner.iteration_callbacks.append(CriticWarmup(runner, warmup - 1))
+        runner.iteration_callbacks.append(CriticWarmup(runner, warmup - 1, cfg["ppo"]["finetune"]["learning_rate"]))
         say(f"mugen-train: critic warm-up: the actor is frozen until {warmup} iterations are done", flush=True)
 
 

@@ -63,9 +63,16 @@ def test_actor_is_the_student_until_the_warmup_ends(runs):
     torch.testing.assert_close(std, torch.full_like(std, 0.05))
 
 
-def test_critic_learns_during_the_warmup(runs):
-    first, last = (torch.load(runs["run"] / f"model_{i}.pt", weights_only=True)["critic_state_dict"] for i in (0, 3))
-    assert any(not torch.equal(first[k], last[k]) for k in first)
+def test_critic_learns_during_the_warmup_and_the_actor_starts_slow(runs):
+    first, last = (torch.load(runs["run"] / f"model_{i}.pt", weights_only=True) for i in (0, 3))
+    assert any(not torch.equal(first["critic_state_dict"][k], last["critic_state_dict"][k])
+               for k in first["critic_state_dict"])
+    # the warm-up ran at PPO's own rate (the actor's KL is 0, so the schedule keeps it); from
+    # the first learning iteration on, ppo.finetune.learning_rate, then 4 minibatches of the
+    # adaptive schedule (each x1.5, /1.5 or kept)
+    lr = [c["optimizer_state_dict"]["param_groups"][0]["lr"] for c in (first, last)]
+    assert lr[0] == 1e-3
+    assert 1e-5 / 1.5 ** 4 * 0.999 <= lr[1] <= 1e-5 * 1.5 ** 4 * 1.001
 
 
 def test_finetuned_student_exports_as_the_student_graph(runs, tmp_path):
