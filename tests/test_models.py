@@ -95,8 +95,9 @@ def test_lafan1_teacher_walks_a_lafan1_clip(shared_dir):
     env.close()
 
 
-#: the PPO rows: at MuGen's env steps, and at its minutes (run with a larger --max-iterations, stopped by time)
-PPO_DIRS = [LAFAN1_CHECKPOINT.parent / name for name in ("ppo", "ppo_wall")]
+#: the PPO rows: at MuGen's env steps, at its minutes (run with a larger --max-iterations, stopped by time),
+#: and the PPO fine-tuning of MuGen's student (--student-from)
+PPO_DIRS = [LAFAN1_CHECKPOINT.parent / name for name in ("ppo", "ppo_wall", "finetune")]
 
 
 @pytest.mark.parametrize("ppo_dir", PPO_DIRS, ids=lambda d: d.name)
