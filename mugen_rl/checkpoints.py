@@ -262,11 +262,13 @@ def load_rsl_rl_policy(path: str, role: str = "student") -> RslRlLoadedPolicy:
     return loaded
 
 
-def load_policy(path: str, role: str = "student") -> LoadedPolicy | RslRlLoadedPolicy:
-    """Rebuild a checkpoint's networks for inference: `mugen_rl.algorithm.MuGen` from a MuGen
-    checkpoint's config (algos mugen / mlp / vae), or rsl-rl's actor from a ppo checkpoint
-    (`load_rsl_rl_policy`). Raises `CheckpointError` with a one-line message for a missing or
-    unreadable file, another observation layout or joint set, or mismatched networks."""
+def load_policy(path: str, role: str = "student", device: str | torch.device = "cpu"
+                ) -> LoadedPolicy | RslRlLoadedPolicy:
+    """Rebuild a checkpoint's networks for inference: `mugen_rl.algorithm.MuGen` (on `device`)
+    from a MuGen checkpoint's config (algos mugen / mlp / vae), or rsl-rl's actor (on the CPU)
+    from a ppo checkpoint (`load_rsl_rl_policy`). Raises `CheckpointError` with a one-line
+    message for a missing or unreadable file, another observation layout or joint set, or
+    mismatched networks."""
     from mugen_rl.algorithm import MuGen
 
     if role not in ROLES:
@@ -297,7 +299,7 @@ def load_policy(path: str, role: str = "student") -> LoadedPolicy | RslRlLoadedP
         from mugen_rl.config import deep_merge, default_config
 
         cfg = deep_merge(default_config(), cfg)  # keys added since the checkpoint get their defaults
-        alg = MuGen(layout.teacher_dims, layout.student_dims, na, cfg)
+        alg = MuGen(layout.teacher_dims, layout.student_dims, na, cfg, device=device)
         alg.load_state_dict(ckpt["algorithm"], load_optimizers=False)
     except (RuntimeError, ValueError, KeyError, TypeError) as e:
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]

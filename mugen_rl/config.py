@@ -211,9 +211,11 @@ def _validate_ppo(p: dict) -> None:
         raise ConfigError(f"ppo.actor.network_cfg must be None or name class_name {STUDENT_ACTOR_NETWORK!r} "
                           f"(set by mugen-train --student-from), got {network!r}")
     f = p["finetune"]
-    if f["critic_warmup_iterations"] < 0 or f["init_std"] <= 0 or f["learning_rate"] <= 0:
-        raise ConfigError(f"ppo.finetune needs critic_warmup_iterations >= 0, init_std > 0 and learning_rate > 0, "
-                          f"got {f!r}")
+    if (f["critic_warmup_iterations"] < 0 or f["init_std"] <= 0 or f["learning_rate"] <= 0
+            or f["teacher_bc_learning_rate"] < 0 or not isinstance(f["teacher_bc_epochs"], int)
+            or f["teacher_bc_epochs"] < 1):
+        raise ConfigError(f"ppo.finetune needs critic_warmup_iterations >= 0, init_std > 0, learning_rate > 0, "
+                          f"teacher_bc_learning_rate >= 0 and teacher_bc_epochs >= 1, got {f!r}")
     a = p["algorithm"]
     if not isinstance(a["num_mini_batches"], int) or a["num_mini_batches"] < 1:
         raise ConfigError(f"ppo.algorithm.num_mini_batches must be a positive integer, got {a['num_mini_batches']!r}")

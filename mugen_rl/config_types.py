@@ -294,6 +294,10 @@ class PpoFinetuneConfig:
     critic_warmup_iterations: int = 50
     init_std: float = 0.05
     learning_rate: float = 1e-5
+    #: RL+BC (`mugen_rl.finetune.TeacherBC`): > 0 fits the actor to the checkpoint's frozen teacher
+    #: after each PPO update from the warm-up's end on, with its own Adam at this rate; 0: PPO alone
+    teacher_bc_learning_rate: float = 0.0
+    teacher_bc_epochs: int = 1
 
 
 @dataclass

@@ -16,6 +16,11 @@ distillation before they mean anything, and then the actor starts at a small lea
 (``learning_rate``, from which PPO's adaptive schedule goes on); the Gaussian's std starts at
 ``init_std`` (MuGen's rollout noise).
 
+Beyond that, ``teacher_bc_learning_rate`` > 0 adds the checkpoint's frozen teacher (`TeacherBC`):
+after each of PPO's updates, the actor's mean is fitted to the teacher's actions on the states of
+the rollout just collected, RL+BC as in TWIST's and OmniH2O's students, to hold the tracking
+that PPO's reward alone lets drift (models/g1_lafan1_ablation/finetune/README.md).
+
 The network's architecture is recorded in the run's ``config.json`` (``ppo.actor.network_cfg``,
 `student_network_cfg`), so `mugen_rl.ppo.build_actor` rebuilds it for mugen-eval / -play /
 -export like any ppo actor; mugen-export writes the MuGen student's graph (`OnnxStudent`).
@@ -23,8 +28,10 @@ The network's architecture is recorded in the run's ``config.json`` (``ppo.actor
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor, nn
 
+from mugen_rl import distributed
 from mugen_rl.algorithm import policy_sizes
 from mugen_rl.checkpoints import CheckpointError, LoadedPolicy, load_policy
 from mugen_rl.config import STUDENT_ACTOR_NETWORK
@@ -123,3 +130,44 @@ def set_learning_rate(runner, lr: float) -> None:
     runner.alg.learning_rate = lr
     for group in runner.alg.optimizer.param_groups:
         group["lr"] = lr
+
+
+class TeacherBC:
+    """rsl-rl iteration callback of RL+BC (beyond the paper): after PPO's update of every
+    iteration from index ``first`` on, ``epochs`` passes in PPO's ``num_mini_batches`` over the
+    rollout just collected (still in rsl-rl's storage: PPO's ``clear`` only rewinds its write
+    cursor) fit the actor's mean to the frozen teacher's action on the same states, with Eq. 4's
+    action term ||a^S - a^T||_2 (DAgger's labels: the states the student drove itself into).
+    Its own Adam at ``learning_rate`` on the actor's network (not the Gaussian's std), because
+    rsl-rl's ``PPO.update`` takes no extra loss term (PPG's auxiliary phase works the same way);
+    under torchrun its gradients are averaged over the ranks as PPO's are. The mean error is
+    logged as ``Loss/teacher_bc``."""
+
+    def __init__(self, runner, teacher: LoadedPolicy, first: int, learning_rate: float, epochs: int):
+        if teacher.role != "teacher":
+            raise ValueError(f"TeacherBC needs a checkpoint's teacher, got its {teacher.role}")
+        self.teacher, self.first, self.epochs = teacher, first, epochs
+        self.network = runner.alg.actor.mlp
+        self.optimizer = torch.optim.Adam(self.network.parameters(), lr=learning_rate)
+
+    def __call__(self, runner, it: int, loss_dict: dict, stats_dict: dict) -> None:
+        if it < self.first:
+            return
+        actor, storage = runner.alg.actor, runner.alg.storage
+        obs = storage.observations.flatten(0, 1)
+        target = self.teacher.act(obs)[0]
+        n = obs.batch_size[0]
+        size = -(-n // runner.alg.num_mini_batches)
+        total = torch.zeros((), device=target.device)
+        steps = 0
+        for _ in range(self.epochs):
+            for idx in torch.randperm(n, device=target.device).split(size):
+                loss = (actor(obs[idx]) - target[idx]).norm(dim=-1).mean()
+                self.optimizer.zero_grad()
+                loss.backward()
+                if distributed.is_active():
+                    distributed.all_reduce_grads(self.network.parameters())
+                self.optimizer.step()
+                total += loss.detach()
+                steps += 1
+        loss_dict["teacher_bc"] = (total / steps).item()  # one sync per iteration, as rsl-rl's own losses

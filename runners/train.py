@@ -349,16 +349,25 @@ def start_finetune(runner, cfg: dict, done: int, fresh: bool, say=print) -> None
     """A run from ``--student-from``: a fresh one copies the student into the actor; while fewer
     than ``ppo.finetune.critic_warmup_iterations`` are done the actor is frozen, and a callback
     unfreezes it after the last warm-up iteration (rsl-rl's index ``warmup - 1``), at
-    ``ppo.finetune.learning_rate``."""
-    from mugen_rl.finetune import CriticWarmup, copy_student, load_student
+    ``ppo.finetune.learning_rate``. With ``ppo.finetune.teacher_bc_learning_rate`` > 0 the
+    checkpoint's teacher guides the actor after the warm-up (RL+BC, `TeacherBC`)."""
+    from mugen_rl.checkpoints import load_policy
+    from mugen_rl.finetune import CriticWarmup, TeacherBC, copy_student, load_student
 
+    f = cfg["ppo"]["finetune"]
     if fresh:
         copy_student(runner, load_student(cfg["student_from"]))
         say(f"mugen-train: the actor is the student of {cfg['student_from']}", flush=True)
-    warmup = cfg["ppo"]["finetune"]["critic_warmup_iterations"]
+    warmup = f["critic_warmup_iterations"]
     if done < warmup:
-        runner.iteration_callbacks.append(CriticWarmup(runner, warmup - 1, cfg["ppo"]["finetune"]["learning_rate"]))
+        runner.iteration_callbacks.append(CriticWarmup(runner, warmup - 1, f["learning_rate"]))
         say(f"mugen-train: critic warm-up: the actor is frozen until {warmup} iterations are done", flush=True)
+    if f["teacher_bc_learning_rate"] > 0:
+        teacher = load_policy(cfg["student_from"], "teacher", device=runner.device)
+        runner.iteration_callbacks.append(TeacherBC(runner, teacher, warmup,
+                                                    f["teacher_bc_learning_rate"], f["teacher_bc_epochs"]))
+        say(f"mugen-train: RL+BC: the teacher of {cfg['student_from']} guides the actor after each PPO update "
+            f"from iteration {warmup} on (learning rate {f['teacher_bc_learning_rate']:g})", flush=True)
 
 
 # ---------------------------------------------------------------------- helpers

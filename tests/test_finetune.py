@@ -116,3 +116,95 @@ def test_config_accepts_no_other_actor_network():
         resolve_config("g1_walk", {"algo": "ppo", "ppo": {"actor": {"network_cfg": {"class_name": "os:system"}}}})
     with pytest.raises(ConfigError, match="ppo.finetune needs"):
         resolve_config("g1_walk", {"ppo": {"finetune": {"init_std": 0.0}}})
+
+
+class _Actor(torch.nn.Module):
+    """rsl-rl's MLPModel as TeacherBC sees it: ``mlp`` (the trained network) and a call on the
+    observation TensorDict that returns the mean; ``std`` stands for the Gaussian's parameter."""
+
+    def __init__(self):
+        super().__init__()
+        self.mlp = torch.nn.Linear(6, 3)
+        self.std = torch.nn.Parameter(torch.ones(3))
+
+    def forward(self, obs):
+        return self.mlp(obs["student"])
+
+
+class _Teacher:
+    role = "teacher"
+
+    def __init__(self):
+        self.w = torch.randn(8, 3, generator=torch.Generator().manual_seed(1))
+        self.w[6:] *= 0.1  # mostly what the student sees too, so most of its error can be fitted
+
+    def act(self, obs):
+        return obs["teacher"] @ self.w, None
+
+
+def _bc_runner():
+    from types import SimpleNamespace
+
+    from tensordict import TensorDict
+
+    g = torch.Generator().manual_seed(0)
+    student = torch.randn(24, 4, 6, generator=g)  # (steps, envs), as rsl-rl's RolloutStorage holds them
+    teacher = torch.cat([student, torch.randn(24, 4, 2, generator=g)], dim=-1)  # it sees more than the student
+    obs = TensorDict({"student": student, "teacher": teacher}, batch_size=[24, 4])
+    return SimpleNamespace(alg=SimpleNamespace(actor=_Actor(), storage=SimpleNamespace(observations=obs),
+                                               num_mini_batches=4))
+
+
+def test_teacher_bc_fits_the_actor_to_the_teacher_after_the_warmup():
+    """RL+BC (ppo.finetune.teacher_bc_learning_rate): nothing before iteration `first`; from it on
+    the actor's network (not its std) moves toward the teacher's actions on the stored rollout,
+    and the mean Eq. 4 action error of each pass is logged."""
+    from mugen_rl.finetune import TeacherBC
+
+    runner, teacher = _bc_runner(), _Teacher()
+    actor, obs = runner.alg.actor, runner.alg.storage.observations.flatten(0, 1)
+
+    def error():
+        with torch.no_grad():
+            return (actor(obs) - teacher.act(obs)[0]).norm(dim=-1).mean().item()
+
+    bc = TeacherBC(runner, teacher, first=2, learning_rate=1e-2, epochs=2)
+    before = {k: v.clone() for k, v in actor.state_dict().items()}
+    losses = {}
+    bc(runner, 1, losses, {})
+    assert losses == {} and all(torch.equal(before[k], v) for k, v in actor.state_dict().items())
+    start = error()
+    logged = []
+    for it in range(2, 40):
+        bc(runner, it, losses, {})
+        logged.append(losses["teacher_bc"])
+    assert error() < 0.5 * start
+    assert logged[-1] < logged[0] and abs(logged[0] - start) < 0.1 * start  # the first pass starts near `start`
+    torch.testing.assert_close(actor.std, before["std"], rtol=0, atol=0)
+    with pytest.raises(ValueError, match="needs a checkpoint's teacher"):
+        TeacherBC(runner, _student_stub(), 0, 1e-3, 1)
+
+
+def _student_stub():
+    student = _Teacher()
+    student.role = "student"
+    return student
+
+
+def test_finetune_with_teacher_bc_logs_it_after_the_warmup(runs):
+    """The same fine-tuning run with the checkpoint's teacher guiding the actor: Loss/teacher_bc
+    in TensorBoard for the learning iterations only, and the run resumes with it."""
+    from mugen_rl.ppo import read_scalars
+
+    argv = [*runs["base"], "--algo", "ppo", "--student-from", runs["mugen"], "--max-iterations", "4", "--log-dir",
+            str(runs["root"] / "ftbc"), "--set", "ppo.finetune.critic_warmup_iterations=2",
+            "--set", "ppo.finetune.teacher_bc_learning_rate=1e-3"]
+    assert train_main(argv) == 0
+    (run,) = glob.glob(str(runs["root"] / "ftbc" / "g1_walk" / "*"))
+    steps, values = read_scalars(run)["Loss/teacher_bc"]
+    assert steps == [2, 3] and all(np.isfinite(values)) and all(v > 0 for v in values)
+    assert json.loads((Path(run) / "config.json").read_text())["ppo"]["finetune"]["teacher_bc_learning_rate"] == 1e-3
+    resumed = [*runs["base"], "--resume", str(Path(run) / "model_3.pt"), "--max-iterations", "5", "--log-dir",
+               str(runs["root"] / "ftbc")]
+    assert train_main(resumed) == 0
+    assert read_scalars(run)["Loss/teacher_bc"][0] == [2, 3, 4]
