@@ -94,6 +94,20 @@ def policy_sizes(p: dict) -> tuple[dict, dict]:
     return net, {**net, **student}
 
 
+def student_sizes(p: dict, teacher_state_dim: int) -> dict:
+    """The student's size keywords (`policy_sizes`), with ``policy.student_estimator_hidden`` also
+    those of an `EstimatingPolicy` of the teacher's state (`teacher_state_dim` values)."""
+    sizes = policy_sizes(p)[1]
+    if p["student_estimator_hidden"] is None:
+        return sizes
+    return {**sizes, "estimate_dim": int(teacher_state_dim), "estimator_hidden": list(p["student_estimator_hidden"])}
+
+
+def student_class(sizes: dict) -> type[LatentPolicy]:
+    """The student's network class for `student_sizes`' keywords."""
+    return EstimatingPolicy if "estimator_hidden" in sizes else LatentPolicy
+
+
 @contextlib.contextmanager
 def eval_mode(*modules: nn.Module) -> Iterator[None]:
     """Temporarily in eval mode (the VQ codebook does not move in eval mode)."""
@@ -166,7 +180,7 @@ class MuGen:
         bkw = {"vq": {"decay": p["ema_decay"], "commitment": self.a["beta_commit"],
                       "dead_threshold": p["dead_threshold"], "dead_fraction": p["dead_fraction"]},
                "vae": {"beta": p["vae_beta"]}, "none": {}}[kind]
-        net, net_s = policy_sizes(p)
+        net, net_s = policy_sizes(p)[0], student_sizes(p, teacher_dims[0])
         masks = {"state_mask": teacher_state_mask(p["teacher_hidden"], self.teacher_frames),
                  "decoder_state_mask": teacher_state_mask(p["teacher_decoder_hidden"], self.teacher_frames)}
         self.teacher = LatentPolicy(*teacher_dims, action_dim, bottleneck=kind, bottleneck_kwargs=bkw,
@@ -178,17 +192,14 @@ class MuGen:
         self.teacher_average.requires_grad_(False).eval()
         self.teacher_average.load_state_dict(self.teacher.state_dict())
         self.teacher_average_updates = 0
-        # the student (`policy_sizes`) shares the teacher's bottleneck module (the codebook) and
+        # the student (`student_sizes`) shares the teacher's bottleneck module (the codebook) and
         # never moves it (with ``policy.student_estimator_hidden``: an `EstimatingPolicy` of the
         # teacher's state)
-        if p["student_estimator_hidden"] is not None:
-            net_s = {**net_s, "estimate_dim": teacher_dims[0], "estimator_hidden": p["student_estimator_hidden"]}
-        student_class = EstimatingPolicy if p["student_estimator_hidden"] is not None else LatentPolicy
-        self.student = student_class(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,
-                                     update_codebook=False, **net_s).to(self.device)
+        self.student = student_class(net_s)(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,
+                                            update_codebook=False, **net_s).to(self.device)
         # the deployed student: a Polyak average of the trained one's weights (`update_student_average`)
-        self.student_average = student_class(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,
-                                             update_codebook=False, **net_s).to(self.device)
+        self.student_average = student_class(net_s)(*student_dims, action_dim, bottleneck=self.teacher.bottleneck,
+                                                    update_codebook=False, **net_s).to(self.device)
         self.student_average.requires_grad_(False).eval()
         self.student_average.load_state_dict(self.student.state_dict())
         self.average_updates = 0

@@ -32,10 +32,10 @@ import torch
 from torch import Tensor, nn
 
 from mugen_rl import distributed
-from mugen_rl.algorithm import policy_sizes
+from mugen_rl.algorithm import student_class, student_sizes
 from mugen_rl.checkpoints import CheckpointError, LoadedPolicy, load_policy
 from mugen_rl.config import STUDENT_ACTOR_NETWORK
-from mugen_rl.networks import LatentPolicy
+from mugen_rl.networks import EstimatingPolicy, LatentPolicy
 
 #: the bottlenecks a fine-tuned student may have: a VAE's samples would make PPO's mean random
 FINETUNE_BOTTLENECKS = ("vq", "none")
@@ -44,7 +44,8 @@ FINETUNE_BOTTLENECKS = ("vq", "none")
 class StudentActorNetwork(nn.Module):
     """An rsl-rl ``MLPModel`` network (its ``network_cfg``): student observation (state frames,
     then the goal) -> the student's action mean, `LatentPolicy.forward` with the codebook fixed
-    (straight-through, so PPO's gradients reach the encoder as Eq. 4's do)."""
+    (straight-through, so PPO's gradients reach the encoder as Eq. 4's do); an `EstimatingPolicy`
+    where `sizes` has the estimator's (`mugen_rl.algorithm.student_sizes`)."""
 
     def __init__(self, input_dim: int, output_dim: int, state_dim: int, goal_dim: int, bottleneck: str,
                  sizes: dict):
@@ -56,8 +57,8 @@ class StudentActorNetwork(nn.Module):
             raise ValueError(f"StudentActorNetwork: bottleneck {bottleneck!r} cannot be fine-tuned "
                              f"(one of {', '.join(FINETUNE_BOTTLENECKS)})")
         self.state_dim = state_dim
-        self.policy = LatentPolicy(state_dim, goal_dim, output_dim, bottleneck=bottleneck, update_codebook=False,
-                                   **sizes)
+        self.policy = student_class(sizes)(state_dim, goal_dim, output_dim, bottleneck=bottleneck,
+                                           update_codebook=False, **sizes)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.policy(x[..., :self.state_dim], x[..., self.state_dim:]).mean
@@ -69,18 +70,19 @@ def load_student(path: str) -> LoadedPolicy:
     if not isinstance(loaded, LoadedPolicy):
         raise CheckpointError(f"--student-from {path}: a ppo checkpoint; a fine-tuning run starts from a MuGen "
                               f"(mugen / mlp) checkpoint's student (use --resume to continue a ppo run)")
-    if type(loaded.policy) is not LatentPolicy or loaded.bottleneck not in FINETUNE_BOTTLENECKS:
+    if type(loaded.policy) not in (LatentPolicy, EstimatingPolicy) or loaded.bottleneck not in FINETUNE_BOTTLENECKS:
         raise CheckpointError(f"--student-from {path}: its student ({type(loaded.policy).__name__}, bottleneck "
-                              f"{loaded.bottleneck!r}) cannot be fine-tuned; a LatentPolicy with bottleneck "
-                              f"{' or '.join(FINETUNE_BOTTLENECKS)} can")
+                              f"{loaded.bottleneck!r}) cannot be fine-tuned; a LatentPolicy or EstimatingPolicy "
+                              f"with bottleneck {' or '.join(FINETUNE_BOTTLENECKS)} can")
     return loaded
 
 
 def student_network_cfg(loaded: LoadedPolicy) -> dict:
     """``ppo.actor.network_cfg`` that rebuilds `loaded`'s student as a `StudentActorNetwork`."""
     state_dim, goal_dim = loaded.alg.student_dims
+    sizes = student_sizes(loaded.config["policy"], loaded.alg.teacher_dims[0])
     return {"class_name": STUDENT_ACTOR_NETWORK, "state_dim": int(state_dim), "goal_dim": int(goal_dim),
-            "bottleneck": loaded.bottleneck, "sizes": policy_sizes(loaded.config["policy"])[1]}
+            "bottleneck": loaded.bottleneck, "sizes": sizes}
 
 
 def finetune_overrides(loaded: LoadedPolicy, init_std: float) -> dict:

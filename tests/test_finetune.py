@@ -208,3 +208,21 @@ def test_finetune_with_teacher_bc_logs_it_after_the_warmup(runs):
                str(runs["root"] / "ftbc")]
     assert train_main(resumed) == 0
     assert read_scalars(run)["Loss/teacher_bc"][0] == [2, 3, 4]
+
+
+def test_a_state_estimating_student_is_fine_tuned_whole(runs):
+    """A student with policy.student_estimator_hidden (an EstimatingPolicy) becomes the actor with
+    its estimator: the actor acts as the student to the bit while the warm-up holds it."""
+    from mugen_rl.networks import EstimatingPolicy
+
+    root, base = runs["root"], runs["base"]
+    est = ["--set", "policy.student_estimator_hidden=[16]"]
+    assert train_main([*base, *est, "--max-iterations", "2", "--log-dir", str(root / "est")]) == 0
+    (mugen,) = glob.glob(str(root / "est" / "g1_walk" / "*" / "model_2.pt"))
+    assert train_main([*base, "--algo", "ppo", "--student-from", mugen, "--max-iterations", "1", "--log-dir",
+                       str(root / "estft")]) == 0
+    (ck,) = glob.glob(str(root / "estft" / "g1_walk" / "*" / "model_0.pt"))
+    student, actor = load_policy(mugen, "student"), load_policy(ck, "student")
+    assert isinstance(student.policy, EstimatingPolicy) and isinstance(actor.actor.mlp.policy, EstimatingPolicy)
+    obs = _obs(student)
+    torch.testing.assert_close(actor.act(obs)[0], student.act(obs)[0], rtol=0, atol=0)
