@@ -96,8 +96,8 @@ def test_lafan1_teacher_walks_a_lafan1_clip(shared_dir):
 
 
 #: the PPO rows: at MuGen's env steps, at its minutes (run with a larger --max-iterations, stopped by time),
-#: and the PPO fine-tuning of MuGen's student (--student-from)
-PPO_DIRS = [LAFAN1_CHECKPOINT.parent / name for name in ("ppo", "ppo_wall", "finetune")]
+#: and the PPO fine-tuning of MuGen's students (--student-from)
+PPO_DIRS = [LAFAN1_CHECKPOINT.parent / name for name in ("ppo", "ppo_wall", "finetune", "finetune_estimator")]
 
 
 @pytest.mark.parametrize("ppo_dir", PPO_DIRS, ids=lambda d: d.name)
