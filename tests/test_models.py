@@ -96,8 +96,9 @@ def test_lafan1_teacher_walks_a_lafan1_clip(shared_dir):
 
 
 #: the PPO rows: at MuGen's env steps, at its minutes (run with a larger --max-iterations, stopped by time),
-#: and the PPO fine-tuning of MuGen's students (--student-from)
-PPO_DIRS = [LAFAN1_CHECKPOINT.parent / name for name in ("ppo", "ppo_wall", "finetune", "finetune_estimator")]
+#: the PPO fine-tuning of MuGen's students (--student-from), and the weight average of one (mugen-average)
+PPO_DIRS = [LAFAN1_CHECKPOINT.parent / name
+            for name in ("ppo", "ppo_wall", "finetune", "finetune_estimator", "finetune_estimator_swa")]
 
 
 @pytest.mark.parametrize("ppo_dir", PPO_DIRS, ids=lambda d: d.name)
@@ -117,6 +118,9 @@ def test_ppo_row_matches_its_card_and_report(ppo_dir):
         assert flag in card, flag
     steps = iterations * config["num_envs"] * config["num_steps_per_env"]
     assert f"{steps:,} env steps" in card
+    averaged = (ckpt.get("infos") or {}).get("averaged_iterations")
+    if averaged:  # an actor averaged by mugen-average: the card's command names the same checkpoints
+        assert "mugen-average --run" in card and f"--from {averaged[0]} --to {averaged[-1]}" in card
     report = json.loads((ppo_dir / "eval_paper_table.json").read_text())["rows"][0]["reports"]
     assert [r["model"]["rsl_rl_iter"] for r in report] == [ckpt["iter"]] * 2
     for key in ("seen", "unseen", "unseen_disjoint"):

@@ -1,0 +1,100 @@
+"""Weight averaging of a ppo run's checkpoints (`mugen_rl.averaging`, ``mugen-average``): the
+actor's floating-point entries are the mean of the checkpoints', everything else the last one's;
+the result evaluates like any ppo checkpoint; bad input is a one-line error."""
+
+import glob
+import json
+import os
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import tiny_run_files
+
+from mugen_rl.averaging import average_checkpoints, run_checkpoints
+from mugen_rl.checkpoints import CheckpointError, RslRlLoadedPolicy, load_policy
+from runners.average import main as average_main
+from runners.train import main as train_main
+
+
+def _fake(it: int, weight: float, count: int) -> dict:
+    return {"actor_state_dict": {"w": torch.full((2, 3), weight), "count": torch.tensor(count)},
+            "critic_state_dict": {"v": torch.tensor([float(it)])}, "optimizer_state_dict": {"it": it},
+            "iter": it, "infos": None}
+
+
+@pytest.fixture
+def fake_run(tmp_path):
+    for it, w in ((0, 9.0), (50, 1.0), (100, 2.0), (150, 6.0)):
+        torch.save(_fake(it, w, it), tmp_path / f"model_{it}.pt")
+    torch.save(_fake(999, 0.0, 0), tmp_path / "model_swa0-50.pt")  # not a model_<i>.pt: never picked
+    (tmp_path / "config.json").write_text("{}")
+    return tmp_path
+
+
+def test_checkpoints_are_picked_by_iteration_range(fake_run):
+    names = lambda paths: [Path(p).name for p in paths]  # noqa: E731
+    assert names(run_checkpoints(str(fake_run), 50)) == ["model_50.pt", "model_100.pt", "model_150.pt"]
+    assert names(run_checkpoints(str(fake_run), 40, 100)) == ["model_50.pt", "model_100.pt"]
+    assert run_checkpoints(str(fake_run), 200) == []
+
+
+def test_the_actor_is_the_mean_and_the_rest_the_last_checkpoints(fake_run):
+    out = average_checkpoints(run_checkpoints(str(fake_run), 50))
+    torch.testing.assert_close(out["actor_state_dict"]["w"], torch.full((2, 3), 3.0))  # (1 + 2 + 6) / 3
+    assert out["actor_state_dict"]["count"].item() == 150  # integers: the last one's
+    assert out["critic_state_dict"]["v"].item() == 150.0 and out["optimizer_state_dict"] == {"it": 150}
+    assert out["iter"] == 150
+    assert out["infos"]["averaged_iterations"] == [50, 100, 150]
+
+
+def test_bad_input_is_named(fake_run, tmp_path_factory, capsys):
+    with pytest.raises(CheckpointError, match="at least two checkpoints"):
+        average_checkpoints(run_checkpoints(str(fake_run), 150))
+    other = _fake(200, 1.0, 0)
+    other["actor_state_dict"]["w"] = torch.zeros(3, 2)
+    torch.save(other, fake_run / "model_200.pt")
+    with pytest.raises(CheckpointError, match="model_200.pt.*differ|differ.*model_200.pt"):
+        average_checkpoints(run_checkpoints(str(fake_run), 100))
+    torch.save({"format": "mugen-checkpoint-x"}, fake_run / "model_300.pt")
+    with pytest.raises(CheckpointError, match="model_300.pt: not an rsl-rl"):
+        average_checkpoints([str(fake_run / "model_50.pt"), str(fake_run / "model_300.pt")])
+    nan = _fake(400, float("nan"), 0)
+    torch.save(nan, fake_run / "model_400.pt")
+    with pytest.raises(CheckpointError, match="non-finite"):
+        average_checkpoints([str(fake_run / "model_50.pt"), str(fake_run / "model_400.pt")])
+    empty = tmp_path_factory.mktemp("no_config")
+    assert average_main(["--run", str(empty), "--from", "0"]) == 2
+    assert "no config.json" in capsys.readouterr().err
+    assert average_main(["--run", str(fake_run), "--from", "1000"]) == 2
+    assert "at least two checkpoints" in capsys.readouterr().err
+
+
+def test_an_averaged_ppo_run_evaluates_like_its_checkpoints(tmp_path, tiny_library, capsys):
+    """A tiny ppo run (rsl-rl saves model_0, _2, _4 at save_interval 2): mugen-average writes
+    model_swa0-4.pt beside them, which loads as the run's actor with the mean weights; --out
+    elsewhere copies the run's config.json there."""
+    lib, cfg = tiny_run_files(tmp_path, tiny_library)
+    cfg.write_text(json.dumps({**json.loads(cfg.read_text()), "save_interval": 2}))
+    argv = ["--task", "g1_walk", "--motion-lib", str(lib), "--config", str(cfg), "--num-envs", "4", "--algo", "ppo",
+            "--max-iterations", "5", "--log-dir", str(tmp_path / "runs")]
+    assert train_main(argv) == 0
+    (run,) = glob.glob(str(tmp_path / "runs" / "g1_walk" / "*"))
+    paths = run_checkpoints(run, 0)
+    assert [Path(p).name for p in paths] == ["model_0.pt", "model_2.pt", "model_4.pt"]
+    capsys.readouterr()
+    assert average_main(["--run", run, "--from", "0"]) == 0
+    assert "3 checkpoints" in capsys.readouterr().out
+    swa = load_policy(os.path.join(run, "model_swa0-4.pt"))
+    assert isinstance(swa, RslRlLoadedPolicy)
+    actors = [torch.load(p, weights_only=True)["actor_state_dict"] for p in paths]
+    for key, value in swa.actor.state_dict().items():
+        if value.is_floating_point():
+            torch.testing.assert_close(value, sum(a[key] for a in actors) / 3)
+    obs = {"student": torch.randn(8, swa.obs_dims["student"]), "teacher": torch.randn(8, swa.obs_dims["teacher"])}
+    action, _ = swa.act(obs)
+    assert action.shape == (8, 23) and torch.isfinite(action).all()
+    elsewhere = tmp_path / "shipped" / "model.pt"
+    assert average_main(["--run", run, "--from", "2", "--out", str(elsewhere)]) == 0
+    assert (elsewhere.parent / "config.json").read_text() == Path(run, "config.json").read_text()
+    assert load_policy(str(elsewhere)).iteration == 5
