@@ -1,6 +1,7 @@
 """Weight averaging of a ppo run's checkpoints (stochastic weight averaging, beyond the paper).
 
-``mugen-average --run DIR --from A [--to B]`` writes one rsl-rl checkpoint whose actor is the
+``mugen-average --run DIR --from A [--to B]`` (or, at the end of a ppo run, ``ppo.average_from``
+= A) writes one rsl-rl checkpoint whose actor is the
 uniform average of the actors of the run's ``model_<i>.pt`` with A <= i <= B: SWA (Izmailov et
 al., "Averaging Weights Leads to Wider Optima and Better Generalization", 2018), where the
 weights of one constant-learning-rate run, sampled every rsl-rl ``save_interval``, are averaged
@@ -25,6 +26,7 @@ import re
 
 import torch
 
+from mugen_gym.files import atomic_path
 from mugen_rl.checkpoints import CheckpointError, is_rsl_rl_checkpoint, read_checkpoint_file
 
 _NAME = re.compile(r"model_(\d+)\.pt")
@@ -73,3 +75,16 @@ def average_checkpoints(paths: list[str]) -> dict:
     iterations = [int(c["iter"]) for c in ckpts]
     return {**last, "actor_state_dict": actor,
             "infos": {"averaged_iterations": iterations, "averaged_checkpoints": [os.path.basename(p) for p in paths]}}
+
+
+def write_run_average(run_dir: str, first: int, last: int | None = None, out: str | None = None
+                      ) -> tuple[str, list[int]]:
+    """Average `run_dir`'s checkpoints of iterations `first`..`last` (`run_checkpoints`) into
+    `out` (default ``run_dir/model_swa<first>-<last>.pt``, by the iterations found), written
+    atomically; returns (the path, the iterations averaged)."""
+    averaged = average_checkpoints(run_checkpoints(run_dir, first, last))
+    its = averaged["infos"]["averaged_iterations"]
+    out = out or os.path.join(run_dir, f"model_swa{its[0]}-{its[-1]}.pt")
+    with atomic_path(out) as tmp:
+        torch.save(averaged, tmp)
+    return out, its

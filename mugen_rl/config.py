@@ -219,6 +219,9 @@ def _validate_ppo(p: dict) -> None:
     a = p["algorithm"]
     if not isinstance(a["num_mini_batches"], int) or a["num_mini_batches"] < 1:
         raise ConfigError(f"ppo.algorithm.num_mini_batches must be a positive integer, got {a['num_mini_batches']!r}")
+    start = p["average_from"]
+    if start is not None and (not isinstance(start, int) or isinstance(start, bool) or start < 0):
+        raise ConfigError(f"ppo.average_from must be null or an iteration >= 0, got {start!r}")
 
 
 def rsl_rl_runner_config(cfg: dict) -> dict:

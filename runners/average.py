@@ -34,36 +34,35 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def run() -> int:
-        import torch
-
-        from mugen_gym.files import atomic_path
-        from mugen_rl.averaging import average_checkpoints, run_checkpoints
+        from mugen_rl.averaging import write_run_average
 
         config = os.path.join(args.run, "config.json")
         if not os.path.isfile(config):
             raise UserError(f"--run {args.run}: no config.json (not a mugen-train run directory)")
-        paths = run_checkpoints(args.run, args.first, args.last)
-        averaged = average_checkpoints(paths)
-        its = averaged["infos"]["averaged_iterations"]
-        out = args.out or os.path.join(args.run, f"model_swa{its[0]}-{its[-1]}.pt")
-        out_dir = os.path.dirname(os.path.abspath(out))
-        check_writable(out_dir, "--out")
-        os.makedirs(out_dir, exist_ok=True)
-        beside = os.path.join(out_dir, "config.json")
-        if os.path.abspath(beside) != os.path.abspath(config):
-            if os.path.exists(beside):
-                with open(beside) as a, open(config) as b:
-                    if a.read() != b.read():
-                        raise UserError(f"--out {out}: {beside} is another run's config; write it elsewhere")
-            else:
-                shutil.copyfile(config, beside)
-        with atomic_path(out) as tmp:
-            torch.save(averaged, tmp)
+        if args.out:
+            _config_beside(os.path.abspath(args.out), config)
+        out, its = write_run_average(args.run, args.first, args.last, args.out)
         print(f"{PROG}: wrote {out}: the actor averaged over {len(its)} checkpoints, iterations "
               f"{its[0]}..{its[-1]} ({' '.join(str(i) for i in its)})")
         return 0
 
     return run_cli(PROG, run)
+
+
+def _config_beside(out: str, config: str) -> None:
+    """The run's `config` beside `out` (copied there if none is; an error if another is)."""
+    out_dir = os.path.dirname(out)
+    check_writable(out_dir, "--out")
+    beside = os.path.join(out_dir, "config.json")
+    if os.path.abspath(beside) == os.path.abspath(config):
+        return
+    if os.path.exists(beside):
+        with open(beside) as a, open(config) as b:
+            if a.read() != b.read():
+                raise UserError(f"--out {out}: {beside} is another run's config; write it elsewhere")
+        return
+    os.makedirs(out_dir, exist_ok=True)
+    shutil.copyfile(config, beside)
 
 
 if __name__ == "__main__":

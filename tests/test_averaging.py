@@ -13,6 +13,7 @@ from conftest import tiny_run_files
 
 from mugen_rl.averaging import average_checkpoints, run_checkpoints
 from mugen_rl.checkpoints import CheckpointError, RslRlLoadedPolicy, load_policy
+from mugen_rl.config import ConfigError, resolve_config
 from runners.average import main as average_main
 from runners.train import main as train_main
 
@@ -63,6 +64,8 @@ def test_bad_input_is_named(fake_run, tmp_path_factory, capsys):
     torch.save(nan, fake_run / "model_400.pt")
     with pytest.raises(CheckpointError, match="non-finite"):
         average_checkpoints([str(fake_run / "model_50.pt"), str(fake_run / "model_400.pt")])
+    with pytest.raises(ConfigError, match="ppo.average_from"):
+        resolve_config("g1_walk", {"algo": "ppo", "ppo": {"average_from": -1}})
     empty = tmp_path_factory.mktemp("no_config")
     assert average_main(["--run", str(empty), "--from", "0"]) == 2
     assert "no config.json" in capsys.readouterr().err
@@ -71,15 +74,18 @@ def test_bad_input_is_named(fake_run, tmp_path_factory, capsys):
 
 
 def test_an_averaged_ppo_run_evaluates_like_its_checkpoints(tmp_path, tiny_library, capsys):
-    """A tiny ppo run (rsl-rl saves model_0, _2, _4 at save_interval 2): mugen-average writes
-    model_swa0-4.pt beside them, which loads as the run's actor with the mean weights; --out
-    elsewhere copies the run's config.json there."""
+    """A tiny ppo run (rsl-rl saves model_0, _2, _4 at save_interval 2) with ppo.average_from 2
+    ends by writing model_swa2-4.pt; mugen-average writes model_swa0-4.pt beside them, which
+    loads as the run's actor with the mean weights; --out elsewhere copies the run's config.json
+    there."""
     lib, cfg = tiny_run_files(tmp_path, tiny_library)
     cfg.write_text(json.dumps({**json.loads(cfg.read_text()), "save_interval": 2}))
     argv = ["--task", "g1_walk", "--motion-lib", str(lib), "--config", str(cfg), "--num-envs", "4", "--algo", "ppo",
-            "--max-iterations", "5", "--log-dir", str(tmp_path / "runs")]
+            "--max-iterations", "5", "--log-dir", str(tmp_path / "runs"), "--set", "ppo.average_from=2"]
     assert train_main(argv) == 0
     (run,) = glob.glob(str(tmp_path / "runs" / "g1_walk" / "*"))
+    at_end = torch.load(os.path.join(run, "model_swa2-4.pt"), weights_only=True)
+    assert at_end["infos"]["averaged_iterations"] == [2, 4]
     paths = run_checkpoints(run, 0)
     assert [Path(p).name for p in paths] == ["model_0.pt", "model_2.pt", "model_4.pt"]
     capsys.readouterr()

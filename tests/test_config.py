@@ -60,6 +60,7 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     assert cfg["ppo"]["actor"].pop("network_cfg") is None
     assert cfg["ppo"].pop("finetune") == {"critic_warmup_iterations": 50, "init_std": 0.05, "learning_rate": 1e-5,
                                           "teacher_bc_learning_rate": 0.0, "teacher_bc_epochs": 1}
+    assert cfg["ppo"].pop("average_from") is None
     assert json.dumps(cfg) == json.dumps(committed)
     # g1_walk has the same recipe but for the teacher's average; a few of its values by hand
     walk = resolve_config("g1_walk")
