@@ -46,7 +46,7 @@ def run_checkpoints(run_dir: str, first: int, last: int | None = None) -> list[s
 
 
 def average_checkpoints(paths: list[str]) -> dict:
-    """One rsl-rl checkpoint dict: the actors of `paths` (rsl-rl checkpoints of one run, at
+    """One rsl-rl checkpoint dict: the actors of `paths` (rsl-rl checkpoints of one network, at
     least two) averaged uniformly, everything else the last one's (module docstring)."""
     if len(paths) < 2:
         raise CheckpointError(f"averaging needs at least two checkpoints, got {len(paths)}: {', '.join(paths) or '-'}")
@@ -74,17 +74,23 @@ def average_checkpoints(paths: list[str]) -> dict:
             actor[key] = value
     iterations = [int(c["iter"]) for c in ckpts]
     return {**last, "actor_state_dict": actor,
-            "infos": {"averaged_iterations": iterations, "averaged_checkpoints": [os.path.basename(p) for p in paths]}}
+            "infos": {"averaged_iterations": iterations,
+                      "averaged_checkpoints": [os.path.join(os.path.basename(os.path.dirname(os.path.abspath(p))),
+                                                            os.path.basename(p)) for p in paths]}}
 
 
-def write_run_average(run_dir: str, first: int, last: int | None = None, out: str | None = None
+def write_run_average(run_dirs: list[str], first: int, last: int | None = None, out: str | None = None
                       ) -> tuple[str, list[int]]:
-    """Average `run_dir`'s checkpoints of iterations `first`..`last` (`run_checkpoints`) into
-    `out` (default ``run_dir/model_swa<first>-<last>.pt``, by the iterations found), written
-    atomically; returns (the path, the iterations averaged)."""
-    averaged = average_checkpoints(run_checkpoints(run_dir, first, last))
+    """Average the checkpoints of iterations `first`..`last` (`run_checkpoints`) of every run of
+    `run_dirs` into `out`, written atomically; returns (the path, the iterations averaged). With
+    one run `out` defaults to ``<run>/model_swa<first>-<last>.pt`` (by the iterations found);
+    several runs fine-tuned from one start average as a "model soup" (Wortsman et al. 2022) and
+    need `out`."""
+    if len(run_dirs) > 1 and out is None:
+        raise CheckpointError(f"averaging {len(run_dirs)} runs needs an output path (--out)")
+    averaged = average_checkpoints([p for run in run_dirs for p in run_checkpoints(run, first, last)])
     its = averaged["infos"]["averaged_iterations"]
-    out = out or os.path.join(run_dir, f"model_swa{its[0]}-{its[-1]}.pt")
+    out = out or os.path.join(run_dirs[0], f"model_swa{its[0]}-{its[-1]}.pt")
     with atomic_path(out) as tmp:
         torch.save(averaged, tmp)
     return out, its

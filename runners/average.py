@@ -1,10 +1,12 @@
 """``mugen-average``: one checkpoint whose actor averages a ppo run's checkpoints (SWA).
 
-    mugen-average --run DIR --from A [--to B] [--out PATH]
+    mugen-average --run DIR [DIR ...] --from A [--to B] [--out PATH]
 
 Averages the actors of ``DIR/model_<i>.pt`` for A <= i <= B (`mugen_rl.averaging`; beyond the
 paper) into ``--out`` (default ``DIR/model_swa<A>-<B>.pt``, a name ``--resume latest`` skips),
-written atomically. mugen-eval, -play and -export read it like any ppo checkpoint: they need the
+written atomically. Several runs (the same start fine-tuned with other seeds: a model soup)
+average together into ``--out``, which they then need; the first run's ``config.json`` is
+theirs. mugen-eval, -play and -export read the result like any ppo checkpoint: they need the
 run's ``config.json`` beside it, copied there when ``--out`` is in another directory that has
 none. User errors: one line, exit 2.
 """
@@ -23,7 +25,8 @@ PROG = "mugen-average"
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Average the actors of a ppo run's checkpoints (SWA).")
-    p.add_argument("--run", required=True, help="a ppo run directory of mugen-train (model_<i>.pt, config.json)")
+    p.add_argument("--run", required=True, nargs="+", metavar="DIR",
+                   help="ppo run directories of mugen-train (model_<i>.pt, config.json)")
     p.add_argument("--from", dest="first", type=int, required=True, help="first iteration averaged")
     p.add_argument("--to", dest="last", type=int, help="last iteration averaged (default: the run's last)")
     p.add_argument("--out", help="the checkpoint to write (default DIR/model_swa<A>-<B>.pt)")
@@ -36,9 +39,12 @@ def main(argv: list[str] | None = None) -> int:
     def run() -> int:
         from mugen_rl.averaging import write_run_average
 
-        config = os.path.join(args.run, "config.json")
-        if not os.path.isfile(config):
-            raise UserError(f"--run {args.run}: no config.json (not a mugen-train run directory)")
+        for run_dir in args.run:
+            if not os.path.isfile(os.path.join(run_dir, "config.json")):
+                raise UserError(f"--run {run_dir}: no config.json (not a mugen-train run directory)")
+        if len(args.run) > 1 and not args.out:
+            raise UserError(f"--run with {len(args.run)} runs needs --out")
+        config = os.path.join(args.run[0], "config.json")
         if args.out:
             _config_beside(os.path.abspath(args.out), config)
         out, its = write_run_average(args.run, args.first, args.last, args.out)

@@ -345,7 +345,7 @@ def train_ppo(env, cfg: dict, run_dir: str | None, resume_path: str | None, devi
         if cfg["ppo"]["average_from"] is not None:
             from mugen_rl.averaging import write_run_average
 
-            out, its = write_run_average(run_dir, cfg["ppo"]["average_from"])
+            out, its = write_run_average([run_dir], cfg["ppo"]["average_from"])
             print(f"mugen-train: wrote {out}, the actor averaged over the {len(its)} checkpoints of iterations "
                   f"{its[0]}..{its[-1]} (ppo.average_from)", flush=True)
     return 0

@@ -11,7 +11,7 @@ import pytest
 import torch
 from conftest import tiny_run_files
 
-from mugen_rl.averaging import average_checkpoints, run_checkpoints
+from mugen_rl.averaging import average_checkpoints, run_checkpoints, write_run_average
 from mugen_rl.checkpoints import CheckpointError, RslRlLoadedPolicy, load_policy
 from mugen_rl.config import ConfigError, resolve_config
 from runners.average import main as average_main
@@ -47,6 +47,24 @@ def test_the_actor_is_the_mean_and_the_rest_the_last_checkpoints(fake_run):
     assert out["critic_state_dict"]["v"].item() == 150.0 and out["optimizer_state_dict"] == {"it": 150}
     assert out["iter"] == 150
     assert out["infos"]["averaged_iterations"] == [50, 100, 150]
+
+
+def test_runs_from_one_start_average_together_into_the_out_path(fake_run, tmp_path_factory, capsys):
+    """A model soup: two runs' checkpoints 50..150 averaged with equal weights, --out needed."""
+    other = tmp_path_factory.mktemp("seed1")
+    for it, w in ((50, 3.0), (100, 4.0), (150, 5.0)):
+        torch.save(_fake(it, w, it), other / f"model_{it}.pt")
+    (other / "config.json").write_text("{}")
+    out = tmp_path_factory.mktemp("soup") / "model.pt"
+    path, its = write_run_average([str(fake_run), str(other)], 50, out=str(out))
+    assert path == str(out) and its == [50, 100, 150, 50, 100, 150]
+    soup = torch.load(out, weights_only=True)
+    torch.testing.assert_close(soup["actor_state_dict"]["w"], torch.full((2, 3), 3.5))  # (1+2+6+3+4+5) / 6
+    assert soup["infos"]["averaged_checkpoints"][3] == f"{other.name}/model_50.pt"
+    with pytest.raises(CheckpointError, match="--out"):
+        write_run_average([str(fake_run), str(other)], 50)
+    assert average_main(["--run", str(fake_run), str(other), "--from", "50"]) == 2
+    assert "needs --out" in capsys.readouterr().err
 
 
 def test_bad_input_is_named(fake_run, tmp_path_factory, capsys):
