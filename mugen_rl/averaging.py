@@ -1,21 +1,24 @@
 """Weight averaging of a ppo run's checkpoints (stochastic weight averaging, beyond the paper).
 
 ``mugen-average --run DIR --from A [--to B]`` (or, at the end of a ppo run, ``ppo.average_from``
-= A) writes one rsl-rl checkpoint whose actor is the
-uniform average of the actors of the run's ``model_<i>.pt`` with A <= i <= B: SWA (Izmailov et
-al., "Averaging Weights Leads to Wider Optima and Better Generalization", 2018), where the
-weights of one constant-learning-rate run, sampled every rsl-rl ``save_interval``, are averaged
-after the fact. MuGen's own distillation deploys a Polyak average of its student for the same
-reason (`mugen_rl.algorithm.MuGen.update_student_average`); a PPO fine-tuning
-(`mugen_rl.finetune`) keeps none, and its late checkpoints wander (the
-``models/g1_lafan1_ablation/finetune_estimator`` card).
+= A) writes one rsl-rl checkpoint whose actor is the uniform average of the actors of the run's
+``model_<i>.pt`` with A <= i <= B: SWA (Izmailov et al., "Averaging Weights Leads to Wider Optima
+and Better Generalization", 2018), where the weights one run visits late in training at a small
+learning rate (a fine-tuning's 1e-5, which rsl-rl's adaptive schedule kept), sampled every
+``save_interval``, are averaged after the fact. MuGen's own distillation deploys a Polyak
+average of its student for the same reason (`mugen_rl.algorithm.MuGen.update_student_average`);
+a PPO fine-tuning (`mugen_rl.finetune`) keeps none, and its late checkpoints wander (the
+``models/g1_lafan1_ablation/finetune_estimator`` card). Several runs fine-tuned from one start
+(other seeds) average together as a "model soup" (Wortsman et al. 2022), each run with the same
+number of checkpoints.
 
-Every floating-point entry of ``actor_state_dict`` that differs between the checkpoints is
-averaged (the Gaussian's std too, which does not act at evaluation); the entries equal in all
-of them (a fine-tuned student's fixed codebook and normalizers) stay exactly as they are, and
-the other entries (integer counters, flags), the critic, the optimizer state and ``iter`` are
-the last checkpoint's. ``infos`` records the
-iterations averaged. The checkpoints are read with ``weights_only=True``.
+What is averaged: every floating-point entry of ``actor_state_dict`` that differs between the
+checkpoints (the Gaussian's std too, which does not act at evaluation). Kept exactly: the
+entries equal in all of them (a fine-tuned student's fixed codebook and normalizers). The last
+checkpoint's: the other entries (integer counters, flags), rsl-rl's observation normalizer
+(``obs_normalizer.*``: running statistics, kept together as one consistent set), the critic, the
+optimizer state and ``iter``; ``infos`` becomes the list of what was averaged. The checkpoints
+are read with ``weights_only=True``.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ from mugen_gym.files import atomic_path
 from mugen_rl.checkpoints import CheckpointError, is_rsl_rl_checkpoint, read_checkpoint_file
 
 _NAME = re.compile(r"model_(\d+)\.pt")
+#: actor entries that are running statistics, taken as a set from the last checkpoint
+_RUNNING_STATS = "obs_normalizer."
 
 
 def run_checkpoints(run_dir: str, first: int, last: int | None = None) -> list[str]:
@@ -47,7 +52,7 @@ def run_checkpoints(run_dir: str, first: int, last: int | None = None) -> list[s
 
 def average_checkpoints(paths: list[str]) -> dict:
     """One rsl-rl checkpoint dict: the actors of `paths` (rsl-rl checkpoints of one network, at
-    least two) averaged uniformly, everything else the last one's (module docstring)."""
+    least two) averaged uniformly, the rest as the module docstring says."""
     if len(paths) < 2:
         raise CheckpointError(f"averaging needs at least two checkpoints, got {len(paths)}: {', '.join(paths) or '-'}")
     ckpts = []
@@ -56,39 +61,68 @@ def average_checkpoints(paths: list[str]) -> dict:
         if not is_rsl_rl_checkpoint(ckpt):
             raise CheckpointError(f"{path}: not an rsl-rl (ppo) checkpoint; a MuGen checkpoint's student is "
                                   f"already a Polyak average (algorithm.student_average_decay)")
+        _check_actor(path, ckpt["actor_state_dict"], paths[0], ckpts[0]["actor_state_dict"] if ckpts else None)
         ckpts.append(ckpt)
     last = ckpts[-1]
-    reference = last["actor_state_dict"]
-    for path, ckpt in zip(paths, ckpts):
-        actor = ckpt["actor_state_dict"]
-        if actor.keys() != reference.keys() or any(actor[k].shape != v.shape for k, v in reference.items()):
-            raise CheckpointError(f"{path}: its actor's entries differ from {paths[-1]}'s (another run or config?)")
     actor = {}
-    for key, value in reference.items():
+    for key, value in last["actor_state_dict"].items():
         values = [c["actor_state_dict"][key] for c in ckpts]
-        if value.is_floating_point() and not all(torch.equal(v, value) for v in values):
-            actor[key] = (sum(values) / len(values)).to(value.dtype)
-            if not torch.isfinite(actor[key]).all():
-                raise CheckpointError(f"actor entry {key!r}: non-finite values in the checkpoints averaged")
-        else:
-            actor[key] = value
-    iterations = [int(c["iter"]) for c in ckpts]
+        if value.is_floating_point() and _RUNNING_STATS not in key and not all(torch.equal(v, value) for v in values):
+            value = (sum(values) / len(values)).to(value.dtype)
+        actor[key] = value
     return {**last, "actor_state_dict": actor,
-            "infos": {"averaged_iterations": iterations,
+            "infos": {"averaged_iterations": [int(c["iter"]) for c in ckpts],
                       "averaged_checkpoints": [os.path.join(os.path.basename(os.path.dirname(os.path.abspath(p))),
                                                             os.path.basename(p)) for p in paths]}}
 
 
+def _check_actor(path: str, actor: dict, first_path: str, first: dict | None) -> None:
+    """A `CheckpointError` naming `path` where its actor has a non-finite value or differs in
+    entries or shapes from the first checkpoint's."""
+    for key, value in actor.items():
+        if value.is_floating_point() and not torch.isfinite(value).all():
+            raise CheckpointError(f"{path}: actor entry {key!r} has non-finite values")
+    if first is None:
+        return
+    if actor.keys() != first.keys():
+        odd = sorted(set(actor) ^ set(first))[:3]
+        raise CheckpointError(f"{path}: its actor's entries differ from {first_path}'s ({', '.join(odd)}): "
+                              f"another network or config")
+    for key, value in actor.items():
+        if value.shape != first[key].shape:
+            raise CheckpointError(f"{path}: actor entry {key!r} has shape {tuple(value.shape)}, "
+                                  f"{first_path} {tuple(first[key].shape)}: another network or config")
+
+
+def select_checkpoints(run_dirs: list[str], first: int, last: int | None = None) -> list[str]:
+    """The checkpoints of iterations `first`..`last` of every run of `run_dirs` (`run_checkpoints`),
+    run by run; several runs must be distinct and hold the same number each (equal weights)."""
+    if len({os.path.realpath(r) for r in run_dirs}) != len(run_dirs):
+        raise CheckpointError(f"a run is named twice: {' '.join(run_dirs)}")
+    per_run = [run_checkpoints(run, first, last) for run in run_dirs]
+    bounds = f"{first} <= i" + (f" <= {last}" if last is not None else "")
+    for run, paths in zip(run_dirs, per_run):
+        if len(paths) < (2 if len(run_dirs) == 1 else 1):
+            raise CheckpointError(f"{run}: {len(paths)} model_<i>.pt with {bounds} (averaging needs two or more)")
+    if len({len(p) for p in per_run}) > 1:
+        counts = ", ".join(f"{run}: {len(p)}" for run, p in zip(run_dirs, per_run))
+        raise CheckpointError(f"the runs hold different numbers of checkpoints with {bounds} ({counts}); "
+                              f"a soup weighs every run the same")
+    return [p for paths in per_run for p in paths]
+
+
 def write_run_average(run_dirs: list[str], first: int, last: int | None = None, out: str | None = None
                       ) -> tuple[str, list[int]]:
-    """Average the checkpoints of iterations `first`..`last` (`run_checkpoints`) of every run of
-    `run_dirs` into `out`, written atomically; returns (the path, the iterations averaged). With
-    one run `out` defaults to ``<run>/model_swa<first>-<last>.pt`` (by the iterations found);
-    several runs fine-tuned from one start average as a "model soup" (Wortsman et al. 2022) and
-    need `out`."""
+    """Average `select_checkpoints(run_dirs, first, last)` into `out`, written atomically;
+    returns (the path, the iterations averaged). With one run `out` defaults to
+    ``<run>/model_swa<i>-<j>.pt``, i and j the first and last iterations found; several runs
+    need `out`. `out` may not be named like a checkpoint of a run (``model_<i>.pt``)."""
     if len(run_dirs) > 1 and out is None:
         raise CheckpointError(f"averaging {len(run_dirs)} runs needs an output path (--out)")
-    averaged = average_checkpoints([p for run in run_dirs for p in run_checkpoints(run, first, last)])
+    if out is not None and _NAME.fullmatch(os.path.basename(out)):
+        raise CheckpointError(f"{out}: named like a run's checkpoint (model_<i>.pt), which --resume latest and "
+                              f"later averages would take for one; choose another name")
+    averaged = average_checkpoints(select_checkpoints(run_dirs, first, last))
     its = averaged["infos"]["averaged_iterations"]
     out = out or os.path.join(run_dirs[0], f"model_swa{its[0]}-{its[-1]}.pt")
     with atomic_path(out) as tmp:

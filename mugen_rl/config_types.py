@@ -315,8 +315,8 @@ class PpoConfig:
     critic: PpoModelConfig = field(default_factory=PpoModelConfig)
     check_for_nan: bool = True
     finetune: PpoFinetuneConfig = field(default_factory=PpoFinetuneConfig)
-    #: when the run ends (not interrupted), also write ``model_swa<A>-<last>.pt``: the actor averaged
-    #: over the run's checkpoints from iteration A on (`mugen_rl.averaging`, as ``mugen-average``); None: off
+    #: when the run ends (not interrupted), also write ``model_swa<i>-<j>.pt``: the actor averaged over
+    #: the run's checkpoints from iteration A on (`mugen_rl.averaging`, as ``mugen-average``); None: off
     average_from: int | None = None
 
 

@@ -3,17 +3,19 @@
     mugen-average --run DIR [DIR ...] --from A [--to B] [--out PATH]
 
 Averages the actors of ``DIR/model_<i>.pt`` for A <= i <= B (`mugen_rl.averaging`; beyond the
-paper) into ``--out`` (default ``DIR/model_swa<A>-<B>.pt``, a name ``--resume latest`` skips),
-written atomically. Several runs (the same start fine-tuned with other seeds: a model soup)
-average together into ``--out``, which they then need; the first run's ``config.json`` is
-theirs. mugen-eval, -play and -export read the result like any ppo checkpoint: they need the
-run's ``config.json`` beside it, copied there when ``--out`` is in another directory that has
-none. User errors: one line, exit 2.
+paper) into ``--out`` (default ``DIR/model_swa<i>-<j>.pt``, i and j the first and last
+iterations found: a name ``--resume latest`` skips), written atomically. Several runs of one
+start (``student_from``) and network fine-tuned with other seeds average together (a model
+soup) into ``--out``, which they then need; the critic, optimizer and ``iter`` are the last
+run's last checkpoint's. mugen-eval, -play and -export read the result like any ppo checkpoint:
+they need a run's ``config.json`` beside it, copied there (the first run's) when ``--out`` is in
+another directory that has none. User errors: one line, exit 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import sys
@@ -21,6 +23,9 @@ import sys
 from runners.common import UserError, check_writable, run_cli
 
 PROG = "mugen-average"
+#: config keys the runs of one soup must share: the start, the actor, the observation
+SOUP_KEYS = (("student_from",), ("ppo", "actor"), ("ppo", "obs_groups"), ("env", "student_history"),
+             ("env", "teacher_history"), ("env", "student_last_action"))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ppo run directories of mugen-train (model_<i>.pt, config.json)")
     p.add_argument("--from", dest="first", type=int, required=True, help="first iteration averaged")
     p.add_argument("--to", dest="last", type=int, help="last iteration averaged (default: the run's last)")
-    p.add_argument("--out", help="the checkpoint to write (default DIR/model_swa<A>-<B>.pt)")
+    p.add_argument("--out", help="the checkpoint to write (default DIR/model_swa<i>-<j>.pt)")
     return p
 
 
@@ -39,15 +44,22 @@ def main(argv: list[str] | None = None) -> int:
     def run() -> int:
         from mugen_rl.averaging import write_run_average
 
-        for run_dir in args.run:
-            if not os.path.isfile(os.path.join(run_dir, "config.json")):
-                raise UserError(f"--run {run_dir}: no config.json (not a mugen-train run directory)")
-        if len(args.run) > 1 and not args.out:
-            raise UserError(f"--run with {len(args.run)} runs needs --out")
+        if args.first < 0 or (args.last is not None and args.last < args.first):
+            raise UserError(f"--from {args.first} --to {args.last}: iterations must satisfy 0 <= from <= to")
+        configs = [_run_config(run_dir) for run_dir in args.run]
+        for run_dir, cfg in zip(args.run[1:], configs[1:]):
+            for keys in SOUP_KEYS:
+                if _get(cfg, keys) != _get(configs[0], keys):
+                    raise UserError(f"--run {run_dir}: its config's {'.'.join(keys)} is not {args.run[0]}'s "
+                                    f"(a soup averages runs of one start and network)")
         config = os.path.join(args.run[0], "config.json")
-        if args.out:
-            _config_beside(os.path.abspath(args.out), config)
+        beside = _check_config_beside(os.path.abspath(args.out), config) if args.out else None
         out, its = write_run_average(args.run, args.first, args.last, args.out)
+        if beside is not None:
+            from mugen_gym.files import atomic_path
+
+            with atomic_path(beside) as tmp:
+                shutil.copyfile(config, tmp)
         print(f"{PROG}: wrote {out}: the actor averaged over {len(its)} checkpoints, iterations "
               f"{its[0]}..{its[-1]} ({' '.join(str(i) for i in its)})")
         return 0
@@ -55,20 +67,37 @@ def main(argv: list[str] | None = None) -> int:
     return run_cli(PROG, run)
 
 
-def _config_beside(out: str, config: str) -> None:
-    """The run's `config` beside `out` (copied there if none is; an error if another is)."""
+def _run_config(run_dir: str) -> dict:
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.isfile(path):
+        raise UserError(f"--run {run_dir}: no config.json (not a mugen-train run directory)")
+    with open(path) as f:
+        try:
+            return json.load(f)
+        except json.JSONDecodeError as e:
+            raise UserError(f"{path}: not JSON ({e})") from None
+
+
+def _get(cfg: dict, keys: tuple[str, ...]):
+    for k in keys:
+        cfg = cfg.get(k) if isinstance(cfg, dict) else None
+    return cfg
+
+
+def _check_config_beside(out: str, config: str) -> str | None:
+    """Where the run's `config` is to be copied for `out` (None: it is there already); a
+    `UserError` if another config is."""
     out_dir = os.path.dirname(out)
     check_writable(out_dir, "--out")
     beside = os.path.join(out_dir, "config.json")
     if os.path.abspath(beside) == os.path.abspath(config):
-        return
+        return None
     if os.path.exists(beside):
         with open(beside) as a, open(config) as b:
             if a.read() != b.read():
                 raise UserError(f"--out {out}: {beside} is another run's config; write it elsewhere")
-        return
-    os.makedirs(out_dir, exist_ok=True)
-    shutil.copyfile(config, beside)
+        return None
+    return beside
 
 
 if __name__ == "__main__":

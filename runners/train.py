@@ -344,10 +344,14 @@ def train_ppo(env, cfg: dict, run_dir: str | None, resume_path: str | None, devi
               f"(rsl-rl names checkpoints by the last finished iteration's index)", flush=True)
         if cfg["ppo"]["average_from"] is not None:
             from mugen_rl.averaging import write_run_average
+            from mugen_rl.checkpoints import CheckpointError
 
-            out, its = write_run_average([run_dir], cfg["ppo"]["average_from"])
-            print(f"mugen-train: wrote {out}, the actor averaged over the {len(its)} checkpoints of iterations "
-                  f"{its[0]}..{its[-1]} (ppo.average_from)", flush=True)
+            try:  # the training itself succeeded: a failed average is a warning, not the run's status
+                out, its = write_run_average([run_dir], cfg["ppo"]["average_from"])
+                print(f"mugen-train: wrote {out}, the actor averaged over the {len(its)} checkpoints of iterations "
+                      f"{its[0]}..{its[-1]} (ppo.average_from)", flush=True)
+            except CheckpointError as e:
+                print(f"mugen-train: warning: no weight average (ppo.average_from): {e}", file=sys.stderr)
     return 0
 
 

@@ -19,9 +19,12 @@ from runners.train import main as train_main
 
 
 def _fake(it: int, weight: float, count: int) -> dict:
-    return {"actor_state_dict": {"w": torch.full((2, 3), weight), "count": torch.tensor(count)},
-            "critic_state_dict": {"v": torch.tensor([float(it)])}, "optimizer_state_dict": {"it": it},
-            "iter": it, "infos": None}
+    """An rsl-rl-shaped checkpoint: a weight, a fixed float entry (a fine-tuned student's codebook),
+    rsl-rl's observation normalizer (running statistics), an integer and a bool entry."""
+    actor = {"w": torch.full((2, 3), weight), "codebook": torch.full((4,), 0.1), "count": torch.tensor(count),
+             "obs_normalizer._mean": torch.full((3,), float(it)), "initialized": torch.tensor(True)}
+    return {"actor_state_dict": actor, "critic_state_dict": {"v": torch.tensor([float(it)])},
+            "optimizer_state_dict": {"it": it}, "iter": it, "infos": None}
 
 
 @pytest.fixture
@@ -42,8 +45,11 @@ def test_checkpoints_are_picked_by_iteration_range(fake_run):
 
 def test_the_actor_is_the_mean_and_the_rest_the_last_checkpoints(fake_run):
     out = average_checkpoints(run_checkpoints(str(fake_run), 50))
-    torch.testing.assert_close(out["actor_state_dict"]["w"], torch.full((2, 3), 3.0))  # (1 + 2 + 6) / 3
-    assert out["actor_state_dict"]["count"].item() == 150  # integers: the last one's
+    actor = out["actor_state_dict"]
+    torch.testing.assert_close(actor["w"], torch.full((2, 3), 3.0))  # (1 + 2 + 6) / 3
+    assert torch.equal(actor["codebook"], torch.full((4,), 0.1))  # equal in all: kept bit for bit
+    assert actor["count"].item() == 150 and actor["initialized"].item() is True  # integers, flags: the last one's
+    assert torch.equal(actor["obs_normalizer._mean"], torch.full((3,), 150.0))  # running statistics: the last one's
     assert out["critic_state_dict"]["v"].item() == 150.0 and out["optimizer_state_dict"] == {"it": 150}
     assert out["iter"] == 150
     assert out["infos"]["averaged_iterations"] == [50, 100, 150]
@@ -63,32 +69,58 @@ def test_runs_from_one_start_average_together_into_the_out_path(fake_run, tmp_pa
     assert soup["infos"]["averaged_checkpoints"][3] == f"{other.name}/model_50.pt"
     with pytest.raises(CheckpointError, match="--out"):
         write_run_average([str(fake_run), str(other)], 50)
+    with pytest.raises(CheckpointError, match="different numbers of checkpoints"):
+        write_run_average([str(fake_run), str(other)], 0, out=str(out))  # model_0.pt only in the first
     assert average_main(["--run", str(fake_run), str(other), "--from", "50"]) == 2
-    assert "needs --out" in capsys.readouterr().err
+    assert "needs an output path (--out)" in capsys.readouterr().err
 
 
 def test_bad_input_is_named(fake_run, tmp_path_factory, capsys):
     with pytest.raises(CheckpointError, match="at least two checkpoints"):
         average_checkpoints(run_checkpoints(str(fake_run), 150))
+    with pytest.raises(CheckpointError, match="1 model_<i>.pt with 150 <= i"):
+        write_run_average([str(fake_run)], 150)
+    with pytest.raises(CheckpointError, match="named twice"):
+        write_run_average([str(fake_run), str(fake_run) + "/"], 50, out=str(fake_run / "soup.pt"))
+    with pytest.raises(CheckpointError, match="named like a run's checkpoint"):
+        write_run_average([str(fake_run)], 50, out=str(fake_run / "model_150.pt"))
+    assert torch.load(fake_run / "model_150.pt", weights_only=True)["iter"] == 150  # not overwritten
     other = _fake(200, 1.0, 0)
     other["actor_state_dict"]["w"] = torch.zeros(3, 2)
     torch.save(other, fake_run / "model_200.pt")
-    with pytest.raises(CheckpointError, match="model_200.pt.*differ|differ.*model_200.pt"):
+    with pytest.raises(CheckpointError, match=r"model_200.pt: actor entry 'w' has shape \(3, 2\)"):
         average_checkpoints(run_checkpoints(str(fake_run), 100))
     torch.save({"format": "mugen-checkpoint-x"}, fake_run / "model_300.pt")
     with pytest.raises(CheckpointError, match="model_300.pt: not an rsl-rl"):
         average_checkpoints([str(fake_run / "model_50.pt"), str(fake_run / "model_300.pt")])
     nan = _fake(400, float("nan"), 0)
     torch.save(nan, fake_run / "model_400.pt")
-    with pytest.raises(CheckpointError, match="non-finite"):
+    with pytest.raises(CheckpointError, match="model_400.pt: actor entry 'w' has non-finite"):
         average_checkpoints([str(fake_run / "model_50.pt"), str(fake_run / "model_400.pt")])
-    with pytest.raises(ConfigError, match="ppo.average_from"):
-        resolve_config("g1_walk", {"algo": "ppo", "ppo": {"average_from": -1}})
+    for bad in (-1, True, 1.5):
+        with pytest.raises(ConfigError, match="ppo.average_from"):
+            resolve_config("g1_walk", {"algo": "ppo", "ppo": {"average_from": bad}})
     empty = tmp_path_factory.mktemp("no_config")
     assert average_main(["--run", str(empty), "--from", "0"]) == 2
     assert "no config.json" in capsys.readouterr().err
     assert average_main(["--run", str(fake_run), "--from", "1000"]) == 2
-    assert "at least two checkpoints" in capsys.readouterr().err
+    assert "0 model_<i>.pt with 1000 <= i" in capsys.readouterr().err
+    assert average_main(["--run", str(fake_run), "--from", "100", "--to", "50"]) == 2
+    assert "0 <= from <= to" in capsys.readouterr().err
+    # --out elsewhere: a failed average leaves nothing there; another run's config.json there is an error
+    target = tmp_path_factory.mktemp("target")
+    assert average_main(["--run", str(fake_run), "--from", "150", "--to", "150", "--out", str(target / "m.pt")]) == 2
+    assert list(target.iterdir()) == []
+    (target / "config.json").write_text('{"another": "run"}')
+    assert average_main(["--run", str(fake_run), "--from", "50", "--to", "100", "--out", str(target / "m.pt")]) == 2
+    assert "another run's config" in capsys.readouterr().err and not (target / "m.pt").exists()
+    seed1 = tmp_path_factory.mktemp("seed1")
+    for it in (50, 100):
+        torch.save(_fake(it, 1.0, it), seed1 / f"model_{it}.pt")
+    (seed1 / "config.json").write_text('{"student_from": "another.pt"}')
+    assert average_main(["--run", str(fake_run), str(seed1), "--from", "50", "--to", "100", "--out",
+                         str(target / "soup.pt")]) == 2
+    assert "student_from" in capsys.readouterr().err
 
 
 def test_an_averaged_ppo_run_evaluates_like_its_checkpoints(tmp_path, tiny_library, capsys):
@@ -112,9 +144,14 @@ def test_an_averaged_ppo_run_evaluates_like_its_checkpoints(tmp_path, tiny_libra
     swa = load_policy(os.path.join(run, "model_swa0-4.pt"))
     assert isinstance(swa, RslRlLoadedPolicy)
     actors = [torch.load(p, weights_only=True)["actor_state_dict"] for p in paths]
+    weights = 0
     for key, value in swa.actor.state_dict().items():
-        if value.is_floating_point():
+        if key.startswith("obs_normalizer."):  # rsl-rl's running statistics: the last checkpoint's set
+            torch.testing.assert_close(value, actors[-1][key], rtol=0, atol=0)
+        elif value.is_floating_point():
             torch.testing.assert_close(value, sum(a[key] for a in actors) / 3)
+            weights += not torch.equal(value, actors[-1][key])
+    assert weights > 0  # the weights did move over the run: the average is not the last checkpoint
     obs = {"student": torch.randn(8, swa.obs_dims["student"]), "teacher": torch.randn(8, swa.obs_dims["teacher"])}
     action, _ = swa.act(obs)
     assert action.shape == (8, 23) and torch.isfinite(action).all()

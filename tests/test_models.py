@@ -119,6 +119,7 @@ def test_ppo_row_matches_its_card_and_report(ppo_dir):
     steps = iterations * config["num_envs"] * config["num_steps_per_env"]
     assert f"{steps:,} env steps" in card
     averaged = (ckpt.get("infos") or {}).get("averaged_iterations")
+    assert bool(averaged) == ppo_dir.name.endswith("_swa"), "an averaged actor ships in a *_swa folder"
     if averaged:  # an actor averaged by mugen-average: the card's command names the same checkpoints
         assert "mugen-average --run" in card and f"--from {averaged[0]} --to {averaged[-1]}" in card
     report = json.loads((ppo_dir / "eval_paper_table.json").read_text())["rows"][0]["reports"]
