@@ -96,9 +96,10 @@ def test_lafan1_teacher_walks_a_lafan1_clip(shared_dir):
 
 
 #: the PPO rows: at MuGen's env steps, at its minutes (run with a larger --max-iterations, stopped by time),
-#: the PPO fine-tuning of MuGen's students (--student-from), and the weight average of one (mugen-average)
+#: the PPO fine-tuning of MuGen's students (--student-from), and weight averages of them (mugen-average)
 PPO_DIRS = [LAFAN1_CHECKPOINT.parent / name
-            for name in ("ppo", "ppo_wall", "finetune", "finetune_estimator", "finetune_estimator_swa")]
+            for name in ("ppo", "ppo_wall", "finetune", "finetune_estimator", "finetune_estimator_swa",
+                         "finetune_estimator_soup")]
 
 
 @pytest.mark.parametrize("ppo_dir", PPO_DIRS, ids=lambda d: d.name)
@@ -119,7 +120,7 @@ def test_ppo_row_matches_its_card_and_report(ppo_dir):
     steps = iterations * config["num_envs"] * config["num_steps_per_env"]
     assert f"{steps:,} env steps" in card
     averaged = (ckpt.get("infos") or {}).get("averaged_iterations")
-    assert bool(averaged) == ppo_dir.name.endswith("_swa"), "an averaged actor ships in a *_swa folder"
+    assert bool(averaged) == ppo_dir.name.endswith(("_swa", "_soup")), "averaged actors ship in *_swa / *_soup"
     if averaged:  # an actor averaged by mugen-average: the card's command names the same checkpoints
         assert "mugen-average --run" in card and f"--from {averaged[0]} --to {averaged[-1]}" in card
     report = json.loads((ppo_dir / "eval_paper_table.json").read_text())["rows"][0]["reports"]
