@@ -118,7 +118,7 @@ def _make_tasks() -> dict[str, Task]:
         Task("g1_lafan1_ablation", "paper Tab. dataset2 (about 200 s of walking; 90 s test)", "lafan1",
              _ABLATION_TRAIN, _ABLATION_TEST, _ABLATION_DISJOINT, env=_G1_WALK_ENV),
         Task("g1_lafan1_locomotion", "paper Tab. dataset (14 LAFAN1 walk and run clips, one hour)", "lafan1",
-             _LOCOMOTION, _ABLATION_TEST[:3]),
+             _LOCOMOTION, _ABLATION_TEST[:3], env=_G1_WALK_ENV),
     )}
 
 

@@ -23,12 +23,19 @@ _G1_WALK = {"schedule": {"milestones": [500, 800, 1100]}, "max_iterations": 1400
                           "student_batch_size": 128, "student_average_decay": 0.99,
                           "teacher_average_decay": 0.99}}
 
+# the paper's Tab. baseline (models/g1_lafan1_ablation): g1_walk's recipe, ms2 freezing the live
+# teacher (Alg. 1), the recipe of the shipped mugen.pt; with g1_walk's teacher average (2026-12-21
+# to 12-22 this task's default) one run's student was weaker (SR 0.250 against 0.330 seen,
+# models/g1_lafan1_ablation/README.md)
+_LAFAN1_ABLATION = {**_G1_WALK, "algorithm": {**_G1_WALK["algorithm"], "teacher_average_decay": 0.0}}
+
 #: task name -> its overrides of the trainer defaults (a partial config, `deep_merge`d)
 TRAINER_OVERRIDES: dict[str, dict] = {
     "g1_walk": _G1_WALK,
-    # the paper's Tab. baseline (models/g1_lafan1_ablation): g1_walk's recipe, ms2 freezing the live
-    # teacher (Alg. 1), the recipe of the shipped mugen.pt; with g1_walk's teacher average
-    # (2026-12-21 to 12-22 this task's default) one run's student was weaker (SR 0.250 against
-    # 0.330 seen, models/g1_lafan1_ablation/README.md)
-    "g1_lafan1_ablation": {**_G1_WALK, "algorithm": {**_G1_WALK["algorithm"], "teacher_average_decay": 0.0}},
+    "g1_lafan1_ablation": _LAFAN1_ABLATION,
+    # the hour of LAFAN1 locomotion (Tab. dataset): the Tab. baseline's recipe with its best distilled
+    # student, the state-estimating one (beyond the paper: SR 0.547 / 0.896 against the paper-faithful
+    # 0.330 / 0.803 on g1_lafan1_ablation, models/g1_lafan1_ablation/estimator/README.md)
+    "g1_lafan1_locomotion": {**_LAFAN1_ABLATION, "policy": {"student_estimator_hidden": [256, 256]},
+                             "algorithm": {**_LAFAN1_ABLATION["algorithm"], "student_decoder_init": "teacher"}},
 }

@@ -79,15 +79,21 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     assert "distribution_cfg" not in walk["ppo"]["critic"]
 
 
-def test_tasks_trainer_settings_live_in_mugen_rl():
+def test_tasks_trainer_settings_live_in_mugen_rl(monkeypatch):
     assert "runner" not in {f.name for f in dataclasses.fields(Task)}  # the gym task: motions and env only
     assert set(TRAINER_OVERRIDES) <= set(task_names())
     assert resolve_config("g1_walk")["algorithm"]["num_student_updates"] == \
         TRAINER_OVERRIDES["g1_walk"]["algorithm"]["num_student_updates"] == 32
+    # the locomotion task: the Tab. baseline's recipe with the state-estimating student
+    loco, ablation = resolve_config("g1_lafan1_locomotion"), resolve_config("g1_lafan1_ablation")
+    assert loco["policy"]["student_estimator_hidden"] == [256, 256] and ablation["policy"]["student_estimator_hidden"] is None
+    assert loco["algorithm"]["student_decoder_init"] == "teacher"
+    assert loco["schedule"] == ablation["schedule"] and loco["env"]["adaptive_sampling"]["enabled"]
     # a task without trainer settings trains with the defaults
-    assert "g1_lafan1_locomotion" not in TRAINER_OVERRIDES
+    monkeypatch.delitem(TRAINER_OVERRIDES, "g1_lafan1_locomotion")
     expected = default_config()
     expected["task"], expected["policy"]["bottleneck"] = "g1_lafan1_locomotion", "vq"
+    expected["env"]["adaptive_sampling"]["enabled"] = True  # the gym task's env override
     assert resolve_config("g1_lafan1_locomotion") == expected
     with pytest.raises(UnknownTaskError, match="unknown task 'g1_fly'; known tasks: g1_walk, "):
         resolve_config("g1_fly")
