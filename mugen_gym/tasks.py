@@ -5,7 +5,7 @@
 |---|---|---|
 | ``g1_walk`` | the built-in gait library (`motion/builtin.py`), 2 clips held out as unseen | generated, no download |
 | ``g1_lafan1_ablation`` | Tab. dataset2: 5 train, 3 test segments + ``walk_straight``; a disjoint test set | LAFAN1 |
-| ``g1_lafan1_locomotion`` | paper Tab. dataset: the 14 walk/run clips | LAFAN1 |
+| ``g1_lafan1_locomotion`` | paper Tab. dataset: the 14 walk/run clips; Tab. dataset2's test segments; the built-in gaits as a disjoint set | LAFAN1 |
 
 LAFAN1 tasks read Unitree's retargeted CSVs (the ``g1/`` folder of Unitree's
 "LAFAN1_Retargeting_Dataset") from ``--motion-dir`` or ``$MUGEN_MOTION_DIR``.
@@ -20,6 +20,8 @@ from mugen_gym.motion.clip import MotionClip
 from mugen_gym.motion.library import MotionLibrary, default_cache_dir
 
 MOTION_DIR_ENV = "MUGEN_MOTION_DIR"
+#: a LAFAN1 task's motion spec naming a built-in gait (`motion/builtin.py`), e.g. "builtin:turn_left"
+BUILTIN_PREFIX = "builtin:"
 
 
 class UnknownTaskError(KeyError):
@@ -76,6 +78,10 @@ def _lafan1_motion(directory: str, spec: str) -> MotionClip:
     from mugen_gym.motion.csv_io import load_lafan1_csv, load_segment
     from mugen_gym.motion.loop import find_gait_cycle, loop_gait_cycle
 
+    if spec.startswith(BUILTIN_PREFIX):  # a generated gait in a LAFAN1 task's test set
+        from mugen_gym.motion.builtin import builtin_clip
+
+        return builtin_clip(spec[len(BUILTIN_PREFIX):])
     if spec == "walk_straight":
         # paper App. dataset: "created by looping a single gait cycle", 1590 frames (Tab. dataset2);
         # we take the cycle at frame 800 of walk1_subject1, where the walker goes straight
@@ -97,12 +103,22 @@ _ABLATION_TEST = ("walk1_subject1_2480_2591", "walk1_subject1_2657_3117", "walk1
 # past each take's start) of the first take of each LAFAN1 subject the training never saw
 # (subjects 2, 3, 4), chosen by that rule and not by how well any policy tracks it.
 _ABLATION_DISJOINT = ("walk1_subject2_900_1800", "walk2_subject3_900_1800", "walk2_subject4_900_1800")
+# The locomotion task trains on every LAFAN1 clip of the paper's Tab. dataset, so no LAFAN1 frame is
+# left to test on unseen: its test set is the paper's Tab. dataset2 test segments (inside its
+# training clips, i.e. seen motion cut where the paper cuts it) and its disjoint set the built-in
+# gaits (generated, `motion/builtin.py`), all of them, the only motion here no training frame comes from.
 _LOCOMOTION = ("walk2_subject4", "walk2_subject3", "walk3_subject2", "walk1_subject5", "walk2_subject1",
                "walk1_subject1", "walk3_subject5", "walk4_subject1", "walk1_subject2", "walk3_subject3",
                "run2_subject4", "run1_subject5", "run2_subject1", "run1_subject2")
 _BUILTIN_TEST = ("walk_fwd_0.9", "turn_right")
 # adaptive start-state sampling: part of g1_walk's recipe (its trainer settings: mugen_rl/tasks.py)
 _G1_WALK_ENV = {"adaptive_sampling": {"enabled": True}}
+
+
+def _builtin_all() -> tuple[str, ...]:
+    from mugen_gym.motion.builtin import BUILTIN_CLIP_NAMES
+
+    return tuple(BUILTIN_PREFIX + n for n in BUILTIN_CLIP_NAMES)
 
 
 def _builtin_train() -> tuple[str, ...]:
@@ -118,7 +134,7 @@ def _make_tasks() -> dict[str, Task]:
         Task("g1_lafan1_ablation", "paper Tab. dataset2 (about 200 s of walking; 90 s test)", "lafan1",
              _ABLATION_TRAIN, _ABLATION_TEST, _ABLATION_DISJOINT, env=_G1_WALK_ENV),
         Task("g1_lafan1_locomotion", "paper Tab. dataset (14 LAFAN1 walk and run clips, one hour)", "lafan1",
-             _LOCOMOTION, _ABLATION_TEST[:3], env=_G1_WALK_ENV),
+             _LOCOMOTION, _ABLATION_TEST, _builtin_all(), env=_G1_WALK_ENV),
     )}
 
 

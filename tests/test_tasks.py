@@ -4,8 +4,10 @@ import glob
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from mugen_gym.motion.builtin import BUILTIN_CLIP_NAMES, builtin_clip
 from mugen_gym.tasks import UnknownTaskError, get_task, task_names
 
 
@@ -53,6 +55,12 @@ def test_locomotion_task_lists_the_14_clips(shared_dir, monkeypatch):
     monkeypatch.setenv("MUGEN_MOTION_DIR", str(shared_dir / "motions/lafan1_g1"))
     frames = {c.name: c.num_frames for c in task.clips()}
     assert frames["run1_subject2"] == 7135 and frames["walk4_subject1"] == 4918
+    # no LAFAN1 frame is left unseen: the disjoint set is every built-in gait, the same clips as g1_walk's
+    assert task.test_motions == get_task("g1_lafan1_ablation").test_motions
+    disjoint = task.clips("disjoint")
+    assert [c.name for c in disjoint] == list(BUILTIN_CLIP_NAMES)
+    turn = builtin_clip("turn_left")
+    np.testing.assert_array_equal(disjoint[BUILTIN_CLIP_NAMES.index("turn_left")].joint_pos, turn.joint_pos)
 
 
 @pytest.mark.parametrize("path", sorted(glob.glob(str(Path(__file__).resolve().parents[1] / "benchmarks" / "configs" /
