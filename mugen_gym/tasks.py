@@ -5,7 +5,7 @@
 |---|---|---|
 | ``g1_walk`` | the built-in gait library (`motion/builtin.py`), 2 clips held out as unseen | generated, no download |
 | ``g1_lafan1_ablation`` | Tab. dataset2: 5 train, 3 test segments + ``walk_straight``; a disjoint test set | LAFAN1 |
-| ``g1_lafan1_locomotion`` | paper Tab. dataset: the 14 walk/run clips; Tab. dataset2's test segments; the built-in gaits as a disjoint set | LAFAN1 |
+| ``g1_lafan1_locomotion`` | paper Tab. dataset: the 14 walk/run clips; test and disjoint sets below | LAFAN1 |
 
 LAFAN1 tasks read Unitree's retargeted CSVs (the ``g1/`` folder of Unitree's
 "LAFAN1_Retargeting_Dataset") from ``--motion-dir`` or ``$MUGEN_MOTION_DIR``.

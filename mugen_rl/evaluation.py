@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -284,12 +285,20 @@ def _rollout(env, policy: LoadedPolicy, names: list[str], frames: list[int], num
     return out
 
 
+def gait(clip_name: str) -> str:
+    """A clip's gait: the letters its name starts with ("run2_subject4" -> "run", "walk_fwd_0.3" -> "walk")."""
+    return re.match(r"[A-Za-z]*", clip_name).group(0).lower() or clip_name
+
+
 def set_report(results: list[ClipResult], source: str) -> dict:
-    """The JSON object of one set: aggregate numbers and its clips."""
+    """The JSON object of one set: aggregate numbers, the same per gait (`gait`; Tab. dataset lists
+    walks and runs apart) where the set has more than one, and its clips."""
     clips = [r.to_dict() for r in results]
     alive = sum(c["alive_fraction"] * c["num_envs"] for c in clips) / sum(c["num_envs"] for c in clips)
+    gaits = sorted({gait(c["name"]) for c in clips})
+    groups = {g: aggregate([c for c in clips if gait(c["name"]) == g]) for g in gaits} if len(gaits) > 1 else {}
     return {**aggregate(clips), "alive_fraction": alive, "nonfinite_envs": sum(c["nonfinite_envs"] for c in clips),
-            "source": source, "clips": clips}
+            "source": source, **({"gaits": groups} if groups else {}), "clips": clips}
 
 
 def evaluate(policy: LoadedPolicy, sets: dict[str, tuple], num_envs: int = DEFAULT_NUM_ENVS, seed: int = 0,

@@ -79,6 +79,9 @@ def rich_table(report: dict):
         for c in s["clips"]:
             t.add_row(key, c["name"], str(c["frames"]), str(c["num_envs"]), _fmt(c["SR"], 3), _fmt(c["MJRE"]),
                       _fmt(c["MVE"]), _fmt(c.get("MVE_heading")), _fmt(c["alive_fraction"], 3))
+        for g, a in s.get("gaits", {}).items():
+            t.add_row(key, f"[italic]{g} clips[/]", "", str(a["num_envs"]), _fmt(a["SR"], 3), _fmt(a["MJRE"]),
+                      _fmt(a["MVE"]), _fmt(a.get("MVE_heading")), "")
         t.add_row(f"[bold]{key}[/]", "[bold]all[/]", str(sum(c["frames"] for c in s["clips"])), str(s["num_envs"]),
                   f"[bold]{_fmt(s['SR'], 3)}[/]", f"[bold]{_fmt(s['MJRE'])}[/]", f"[bold]{_fmt(s['MVE'])}[/]",
                   f"[bold]{_fmt(s.get('MVE_heading'))}[/]",

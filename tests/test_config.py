@@ -86,7 +86,8 @@ def test_tasks_trainer_settings_live_in_mugen_rl(monkeypatch):
         TRAINER_OVERRIDES["g1_walk"]["algorithm"]["num_student_updates"] == 32
     # the locomotion task: the Tab. baseline's recipe with the state-estimating student
     loco, ablation = resolve_config("g1_lafan1_locomotion"), resolve_config("g1_lafan1_ablation")
-    assert loco["policy"]["student_estimator_hidden"] == [256, 256] and ablation["policy"]["student_estimator_hidden"] is None
+    assert loco["policy"]["student_estimator_hidden"] == [256, 256]
+    assert ablation["policy"]["student_estimator_hidden"] is None
     assert loco["algorithm"]["student_decoder_init"] == "teacher"
     assert loco["schedule"] == ablation["schedule"] and loco["env"]["adaptive_sampling"]["enabled"]
     # a task without trainer settings trains with the defaults

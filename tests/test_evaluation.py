@@ -13,7 +13,16 @@ from conftest import benchmark_module
 from evalkit import tiny_checkpoint, tiny_library_file
 
 from mugen_rl.checkpoints import load_policy
-from mugen_rl.evaluation import aggregate, eval_env_config, evaluate, load_motion_files, summarize
+from mugen_rl.evaluation import (
+    ClipResult,
+    aggregate,
+    eval_env_config,
+    evaluate,
+    gait,
+    load_motion_files,
+    set_report,
+    summarize,
+)
 from mugen_rl.reports import markdown_table
 from runners.eval import main as eval_main
 from runners.eval import motion_sets
@@ -59,6 +68,22 @@ def test_aggregate_pools_envs_of_all_clips():
         assert agg[k] == pytest.approx(pooled[k]), k
     assert agg["SR"] == pytest.approx((0.5 * 2 + 0.75 * 4) / 6)  # weighted by env count
     assert math.isnan(aggregate([summarize(torch.tensor([True]), torch.ones(1), torch.ones(1), torch.ones(1))])["MJRE"])
+
+
+def test_set_report_splits_walks_and_runs():
+    def result(name, fell):
+        fell = torch.tensor(fell)
+        s = summarize(fell, torch.full((len(fell),), 3.0), torch.full((len(fell),), 6.0), torch.full((len(fell),), 30))
+        return ClipResult(name=name, frames=31, alive_fraction=1.0, **s)
+
+    assert [gait(n) for n in ("run2_subject4", "walk1_subject1_2480_2591", "walk_straight", "turn_left")] == \
+        ["run", "walk", "walk", "turn"]
+    report = set_report([result("walk1_subject1", [False, False]), result("run1_subject2", [True, False]),
+                         result("walk2_subject3", [False, True])], "test")
+    assert report["SR"] == pytest.approx(4 / 6) and [c["name"] for c in report["clips"]][0] == "walk1_subject1"
+    assert report["gaits"]["run"]["SR"] == 0.5 and report["gaits"]["walk"]["SR"] == 0.75
+    assert report["gaits"]["walk"]["num_envs"] == 4 and report["gaits"]["walk"]["MJRE"] == pytest.approx(0.1)
+    assert "gaits" not in set_report([result("walk1_subject1", [False])], "one gait")
 
 
 def test_heading_frame_mve_does_not_charge_heading_drift():
