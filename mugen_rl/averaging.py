@@ -10,10 +10,15 @@ average of its student for the same reason (`mugen_rl.algorithm.MuGen.update_stu
 a PPO fine-tuning (`mugen_rl.finetune`) keeps none, and its late checkpoints wander (the
 ``models/g1_lafan1_ablation/finetune_estimator`` card). Several runs fine-tuned from one start
 (other seeds) average together as a "model soup" (Wortsman et al. 2022), each run with the same
-number of checkpoints.
+number of checkpoints. ``--alpha A`` < 1 then moves the average back toward the runs' common start
+(their ``model_0.pt``, the student the fine-tuning began from): A x average + (1 - A) x start,
+the weight-space ensemble of WiSE-FT (Wortsman et al., "Robust fine-tuning of zero-shot models",
+2022), which trades part of what fine-tuning gained for part of what it lost (here: SR for
+tracking accuracy, the ``models/g1_lafan1_ablation/finetune_estimator_wise`` card).
 
 What is averaged: every floating-point entry of ``actor_state_dict`` that differs between the
-checkpoints (the Gaussian's std too, which does not act at evaluation). Kept exactly: the
+checkpoints (the Gaussian's std too, which does not act at evaluation; with ``--alpha`` the same
+entries are interpolated toward the start). Kept exactly: the
 entries equal in all of them (a fine-tuned student's fixed codebook and normalizers). The last
 checkpoint's: the other entries (integer counters, flags), rsl-rl's observation normalizer
 (``obs_normalizer.*``: running statistics, kept together as one consistent set), the critic, the
@@ -76,6 +81,37 @@ def average_checkpoints(paths: list[str]) -> dict:
                                                             os.path.basename(p)) for p in paths]}}
 
 
+def interpolate_toward_start(averaged: dict, start: dict, alpha: float) -> dict:
+    """`averaged` (an `average_checkpoints` dict) with each floating-point actor entry that differs
+    from the start's (running statistics excepted) replaced by ``alpha * averaged + (1 - alpha) * start`` (WiSE-FT; `start` an actor state dict
+    of the same network); ``infos`` records the start's weight."""
+    if not 0.0 < alpha <= 1.0:
+        raise CheckpointError(f"the average's weight against the start must be in (0, 1], got {alpha}")
+    actor = dict(averaged["actor_state_dict"])
+    for key, value in actor.items():
+        if value.is_floating_point() and _RUNNING_STATS not in key and not torch.equal(value, start[key]):
+            actor[key] = (alpha * value + (1.0 - alpha) * start[key]).to(value.dtype)
+    return {**averaged, "actor_state_dict": actor, "infos": {**averaged["infos"], "start_weight": 1.0 - alpha}}
+
+
+def common_start(run_dirs: list[str]) -> tuple[str, dict]:
+    """The actor every run of `run_dirs` started from: the first run's ``model_0.pt``, which every
+    other run's must equal (runs fine-tuned from one student); (its path, its actor state dict)."""
+    actors = []
+    for run in run_dirs:
+        path = os.path.join(run, "model_0.pt")
+        if not os.path.isfile(path):
+            raise CheckpointError(f"{run}: no model_0.pt, the start that --alpha interpolates toward")
+        ckpt = read_checkpoint_file(path)
+        if not is_rsl_rl_checkpoint(ckpt):
+            raise CheckpointError(f"{path}: not an rsl-rl (ppo) checkpoint")
+        _check_actor(path, ckpt["actor_state_dict"], actors[0][0] if actors else path, actors[0][1] if actors else None)
+        if actors and not all(torch.equal(v, actors[0][1][k]) for k, v in ckpt["actor_state_dict"].items()):
+            raise CheckpointError(f"{path}: its actor is not {actors[0][0]}'s; the runs did not start from one student")
+        actors.append((path, ckpt["actor_state_dict"]))
+    return actors[0]
+
+
 def _check_actor(path: str, actor: dict, first_path: str, first: dict | None) -> None:
     """A `CheckpointError` naming `path` where its actor has a non-finite value or differs in
     entries or shapes from the first checkpoint's."""
@@ -111,20 +147,27 @@ def select_checkpoints(run_dirs: list[str], first: int, last: int | None = None)
     return [p for paths in per_run for p in paths]
 
 
-def write_run_average(run_dirs: list[str], first: int, last: int | None = None, out: str | None = None
-                      ) -> tuple[str, list[int]]:
-    """Average `select_checkpoints(run_dirs, first, last)` into `out`, written atomically;
-    returns (the path, the iterations averaged). With one run `out` defaults to
-    ``<run>/model_swa<i>-<j>.pt``, i and j the first and last iterations found; several runs
-    need `out`. `out` may not be named like a checkpoint of a run (``model_<i>.pt``)."""
+def write_run_average(run_dirs: list[str], first: int, last: int | None = None, out: str | None = None,
+                      alpha: float = 1.0) -> tuple[str, list[int]]:
+    """Average `select_checkpoints(run_dirs, first, last)`, with `alpha` < 1 interpolated toward
+    the runs' `common_start`, into `out`, written atomically; returns (the path, the iterations
+    averaged). With one run `out` defaults to ``<run>/model_swa<i>-<j>.pt`` (``..._a<alpha>.pt``
+    with `alpha`), i and j the first and last iterations found; several runs need `out`. `out`
+    may not be named like a checkpoint of a run (``model_<i>.pt``)."""
     if len(run_dirs) > 1 and out is None:
         raise CheckpointError(f"averaging {len(run_dirs)} runs needs an output path (--out)")
     if out is not None and _NAME.fullmatch(os.path.basename(out)):
         raise CheckpointError(f"{out}: named like a run's checkpoint (model_<i>.pt), which --resume latest and "
                               f"later averages would take for one; choose another name")
-    averaged = average_checkpoints(select_checkpoints(run_dirs, first, last))
+    paths = select_checkpoints(run_dirs, first, last)
+    averaged = average_checkpoints(paths)
+    if alpha != 1.0:
+        start_path, start = common_start(run_dirs)
+        _check_actor(start_path, start, paths[0], averaged["actor_state_dict"])
+        averaged = interpolate_toward_start(averaged, start, alpha)
     its = averaged["infos"]["averaged_iterations"]
-    out = out or os.path.join(run_dirs[0], f"model_swa{its[0]}-{its[-1]}.pt")
+    out = out or os.path.join(run_dirs[0], f"model_swa{its[0]}-{its[-1]}" + (f"_a{alpha:g}" if alpha != 1.0 else "")
+                              + ".pt")
     with atomic_path(out) as tmp:
         torch.save(averaged, tmp)
     return out, its

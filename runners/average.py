@@ -1,6 +1,6 @@
 """``mugen-average``: one checkpoint whose actor averages a ppo run's checkpoints (SWA).
 
-    mugen-average --run DIR [DIR ...] --from A [--to B] [--out PATH]
+    mugen-average --run DIR [DIR ...] --from A [--to B] [--alpha A] [--out PATH]
 
 Averages the actors of ``DIR/model_<i>.pt`` for A <= i <= B (`mugen_rl.averaging`; beyond the
 paper) into ``--out`` (default ``DIR/model_swa<i>-<j>.pt``, i and j the first and last
@@ -9,7 +9,8 @@ start (``student_from``) and network fine-tuned with other seeds average togethe
 soup) into ``--out``, which they then need; the critic, optimizer and ``iter`` are the last
 run's last checkpoint's. mugen-eval, -play and -export read the result like any ppo checkpoint:
 they need a run's ``config.json`` beside it, copied there (the first run's) when ``--out`` is in
-another directory that has none. User errors: one line, exit 2.
+another directory that has none. ``--alpha`` < 1 (fine-tunings only) writes ``alpha`` x the average
++ (1 - alpha) x the runs' common start, their ``model_0.pt`` (WiSE-FT). User errors: one line, exit 2.
 """
 
 from __future__ import annotations
@@ -34,7 +35,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ppo run directories of mugen-train (model_<i>.pt, config.json)")
     p.add_argument("--from", dest="first", type=int, required=True, help="first iteration averaged")
     p.add_argument("--to", dest="last", type=int, help="last iteration averaged (default: the run's last)")
-    p.add_argument("--out", help="the checkpoint to write (default DIR/model_swa<i>-<j>.pt)")
+    p.add_argument("--alpha", type=float, default=1.0,
+                   help="the average's weight against the fine-tuning's start, model_0.pt (WiSE-FT; default 1: "
+                        "the average alone)")
+    p.add_argument("--out", help="the checkpoint to write (default DIR/model_swa<i>-<j>[_a<alpha>].pt)")
     return p
 
 
@@ -46,7 +50,12 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.first < 0 or (args.last is not None and args.last < args.first):
             raise UserError(f"--from {args.first} --to {args.last}: iterations must satisfy 0 <= from <= to")
+        if not 0.0 < args.alpha <= 1.0:
+            raise UserError(f"--alpha {args.alpha}: the average's weight must be in (0, 1]")
         configs = [_run_config(run_dir) for run_dir in args.run]
+        if args.alpha != 1.0 and not configs[0].get("student_from"):
+            raise UserError(f"--alpha {args.alpha}: --run {args.run[0]} is not a fine-tuning (its config has no "
+                            f"student_from), so its model_0.pt is no trained student to interpolate toward")
         for run_dir, cfg in zip(args.run[1:], configs[1:]):
             for keys in SOUP_KEYS:
                 if _get(cfg, keys) != _get(configs[0], keys):
@@ -54,14 +63,15 @@ def main(argv: list[str] | None = None) -> int:
                                     f"(a soup averages runs of one start and network)")
         config = os.path.join(args.run[0], "config.json")
         beside = _check_config_beside(os.path.abspath(args.out), config) if args.out else None
-        out, its = write_run_average(args.run, args.first, args.last, args.out)
+        out, its = write_run_average(args.run, args.first, args.last, args.out, args.alpha)
         if beside is not None:
             from mugen_gym.files import atomic_path
 
             with atomic_path(beside) as tmp:
                 shutil.copyfile(config, tmp)
+        toward = f", weighted {args.alpha:g} against the runs' model_0.pt" if args.alpha != 1.0 else ""
         print(f"{PROG}: wrote {out}: the actor averaged over {len(its)} checkpoints, iterations "
-              f"{its[0]}..{its[-1]} ({' '.join(str(i) for i in its)})")
+              f"{its[0]}..{its[-1]} ({' '.join(str(i) for i in its)}){toward}")
         return 0
 
     return run_cli(PROG, run)

@@ -75,6 +75,39 @@ def test_runs_from_one_start_average_together_into_the_out_path(fake_run, tmp_pa
     assert "needs an output path (--out)" in capsys.readouterr().err
 
 
+def test_alpha_moves_the_average_toward_the_runs_common_start(fake_run, tmp_path_factory, capsys):
+    """WiSE-FT: alpha x average + (1 - alpha) x model_0.pt, where averaging changed an entry."""
+    other = tmp_path_factory.mktemp("seed1")
+    for it, w in ((0, 9.0), (50, 3.0), (100, 4.0), (150, 5.0)):
+        torch.save(_fake(it, w, it), other / f"model_{it}.pt")
+    out = tmp_path_factory.mktemp("wise") / "model.pt"
+    path, its = write_run_average([str(fake_run), str(other)], 50, out=str(out), alpha=0.25)
+    wise = torch.load(path, weights_only=True)
+    actor = wise["actor_state_dict"]
+    torch.testing.assert_close(actor["w"], torch.full((2, 3), 0.25 * 3.5 + 0.75 * 9.0))
+    assert torch.equal(actor["codebook"], torch.full((4,), 0.1))  # equal everywhere: kept
+    assert torch.equal(actor["obs_normalizer._mean"], torch.full((3,), 150.0))  # running statistics: the last's
+    assert wise["iter"] == 150 and wise["infos"]["start_weight"] == 0.75 and its == [50, 100, 150] * 2
+    assert write_run_average([str(fake_run)], 50, alpha=0.5)[0] == str(fake_run / "model_swa50-150_a0.5.pt")
+    for bad in (0.0, 1.5):
+        with pytest.raises(CheckpointError, match=r"must be in \(0, 1\]"):
+            write_run_average([str(fake_run)], 50, alpha=bad)
+    torch.save(_fake(0, 8.0, 0), other / "model_0.pt")  # another start
+    with pytest.raises(CheckpointError, match="seed1.*model_0.pt: its actor is not .*model_0.pt's"):
+        write_run_average([str(fake_run), str(other)], 50, out=str(out), alpha=0.5)
+    os.remove(other / "model_0.pt")
+    with pytest.raises(CheckpointError, match="no model_0.pt"):
+        write_run_average([str(fake_run), str(other)], 50, out=str(out), alpha=0.5)
+    (fake_run / "config.json").write_text("{}")
+    assert average_main(["--run", str(fake_run), "--from", "50", "--alpha", "0.5"]) == 2
+    assert "not a fine-tuning" in capsys.readouterr().err
+    (fake_run / "config.json").write_text('{"student_from": "student.pt"}')
+    assert average_main(["--run", str(fake_run), "--from", "50", "--alpha", "2"]) == 2
+    assert "must be in (0, 1]" in capsys.readouterr().err
+    assert average_main(["--run", str(fake_run), "--from", "50", "--alpha", "0.5"]) == 0
+    assert "weighted 0.5 against the runs' model_0.pt" in capsys.readouterr().out
+
+
 def test_bad_input_is_named(fake_run, tmp_path_factory, capsys):
     with pytest.raises(CheckpointError, match="at least two checkpoints"):
         average_checkpoints(run_checkpoints(str(fake_run), 150))

@@ -99,7 +99,7 @@ def test_lafan1_teacher_walks_a_lafan1_clip(shared_dir):
 #: the PPO fine-tuning of MuGen's students (--student-from), and weight averages of them (mugen-average)
 PPO_DIRS = [LAFAN1_CHECKPOINT.parent / name
             for name in ("ppo", "ppo_wall", "finetune", "finetune_estimator", "finetune_estimator_swa",
-                         "finetune_estimator_soup")]
+                         "finetune_estimator_soup", "finetune_estimator_wise")]
 
 
 @pytest.mark.parametrize("ppo_dir", PPO_DIRS, ids=lambda d: d.name)
@@ -120,9 +120,14 @@ def test_ppo_row_matches_its_card_and_report(ppo_dir):
     steps = iterations * config["num_envs"] * config["num_steps_per_env"]
     assert f"{steps:,} env steps" in card
     averaged = (ckpt.get("infos") or {}).get("averaged_iterations")
-    assert bool(averaged) == ppo_dir.name.endswith(("_swa", "_soup")), "averaged actors ship in *_swa / *_soup"
+    assert bool(averaged) == ppo_dir.name.endswith(("_swa", "_soup", "_wise")), \
+        "averaged actors ship in *_swa / *_soup / *_wise"
     if averaged:  # an actor averaged by mugen-average: the card's command names the same checkpoints
         assert "mugen-average --run" in card and f"--from {averaged[0]} --to {averaged[-1]}" in card
+    start_weight = ckpt["infos"].get("start_weight") if averaged else None
+    assert (start_weight is not None) == ppo_dir.name.endswith("_wise"), "WiSE-FT actors ship in *_wise"
+    if start_weight is not None:  # and its weight against the fine-tuning's start
+        assert f"--alpha {1 - start_weight:g}" in card
     report = json.loads((ppo_dir / "eval_paper_table.json").read_text())["rows"][0]["reports"]
     assert [r["model"]["rsl_rl_iter"] for r in report] == [ckpt["iter"]] * 2
     for key in ("seen", "unseen", "unseen_disjoint"):
