@@ -83,8 +83,9 @@ def average_checkpoints(paths: list[str]) -> dict:
 
 def interpolate_toward_start(averaged: dict, start: dict, alpha: float) -> dict:
     """`averaged` (an `average_checkpoints` dict) with each floating-point actor entry that differs
-    from the start's (running statistics excepted) replaced by ``alpha * averaged + (1 - alpha) * start`` (WiSE-FT; `start` an actor state dict
-    of the same network); ``infos`` records the start's weight."""
+    from the start's (running statistics excepted) replaced by ``alpha * averaged + (1 - alpha) *
+    start`` (WiSE-FT; `start` an actor state dict of the same network); ``infos`` records the
+    start's weight."""
     if not 0.0 < alpha <= 1.0:
         raise CheckpointError(f"the average's weight against the start must be in (0, 1], got {alpha}")
     actor = dict(averaged["actor_state_dict"])
