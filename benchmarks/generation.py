@@ -1,25 +1,29 @@
 """Reference-free generation (paper Sec. "Generation Ability"): does the student walk from the
 code prior alone?
 
-    python benchmarks/generation.py [--checkpoint PATH] [--num-envs 64] [--seconds 20] [--seed 0]
+    python benchmarks/generation.py [--checkpoint PATH] [--num-envs 64] [--seconds 20] [--seed 0] [--track-seconds 0]
                                     [--greedy | --command VX,VY,YAW_RATE [--candidates 8]]
                                     [--motion-dir DIR] [--no-randomization] [--json OUT]
 
 N envs start from frame 0 of the checkpoint's longest training clip (the only use of a
-reference: its goal part of the observation is ignored) and act by the code prior ->
-codebook -> student decoder (`LoadedPolicy.generate`) for ``--seconds``, under Tab. domain
-randomization. An env has fallen once a non-foot link is below h_0 (``termination_height``;
-the reference plays no part) or its simulation blew up; it is not reset. Per env, up to its
-fall or the end: distance (straight line in the ground plane between start and end, m), mean
-speed (path length / time, m/s), heading change (summed |yaw rate| dt, rad), distinct codes,
-and steps (changes of the lower foot). The last line is ``survival: X distance_m: Y``.
+reference: its goal part of the observation is ignored) and act by the code prior -> codebook
+-> student decoder (`LoadedPolicy.generate`) for ``--seconds``, under Tab. domain
+randomization; ``--track-seconds T`` first lets the student track that clip for T s (a start in
+motion rather than standing; not measured). An env has fallen once a non-foot link is below h_0
+(``termination_height``; the reference plays no part) or its simulation blew up; it is not
+reset. Per env, up to its fall or the end: distance (straight line in the ground plane between
+start and end, m), mean speed (path length / time, m/s), heading change (summed |yaw rate| dt,
+rad), distinct codes, and steps (changes of the lower foot). The last line is ``survival: X
+distance_m: Y``.
 
 ``--command`` steers the generated motion (`LoadedPolicy.steer`: among the prior's
 ``--candidates`` likeliest codes, the one whose world-model prediction best follows the
-command); the report adds, per env averaged over its time up, the root's forward and leftward
-speed in its heading frame and its yaw rate, and ``command_error``: the mean over envs of the
-distance between that average and the command (m/s and rad/s in one norm); envs down at their
-first step are left out of both (``envs_up`` counts the others).
+command; or, for the checkpoint of a skills run, ``mugen-train --algo skills``, its policy's
+code for the command, `mugen_rl.skills.SkillLoadedPolicy`, which needs ``--command``); the
+report adds, per env averaged over its time up, the root's forward and leftward speed in its
+heading frame and its yaw rate, and ``command_error``: the mean over envs of the distance
+between that average and the command (m/s and rad/s in one norm); envs down at their first step
+are left out of both (``envs_up`` counts the others).
 """
 
 from __future__ import annotations
@@ -54,9 +58,13 @@ def run(args) -> dict:
     from mugen_gym.rotations import quat_to_yaw
     from mugen_rl.checkpoints import load_policy, root_velocity_command
     from mugen_rl.evaluation import eval_env_config
+    from mugen_rl.skills import SkillLoadedPolicy
     from runners.eval import motion_sets
 
     policy = load_policy(args.checkpoint, "student")
+    if isinstance(policy, SkillLoadedPolicy) and not args.command:
+        raise SystemExit(f"generation.py: error: {args.checkpoint} is a skill policy (algo skills): it follows a "
+                         f"velocity command; pass --command VX,VY,YAW_RATE")
     if policy.prior is None:
         raise SystemExit(f"generation.py: error: {args.checkpoint} has no code prior (algo "
                          f"{policy.config.get('algo')!r}); generation needs a MuGen (VQ) checkpoint")
@@ -64,7 +72,8 @@ def run(args) -> dict:
                                                checkpoint=args.checkpoint), policy).values()
     clip = lib.names[int(lib.clip_length.argmax())]
     steps = int(round(args.seconds / policy.env_config().control_dt))
-    cfg = eval_env_config(policy, steps + 1, randomize=not args.no_randomization)
+    track_steps = int(round(args.track_seconds / policy.env_config().control_dt))
+    cfg = eval_env_config(policy, track_steps + steps + 1, randomize=not args.no_randomization)
     env = MuGenG1TrackingVecEnv(num_envs=args.num_envs, motion_lib=lib, cfg=cfg, autoreset=False)
     n, dt = args.num_envs, cfg.control_dt
     feet = [env.robot.body_names.index(f) for f in FEET]
@@ -72,6 +81,8 @@ def run(args) -> dict:
     try:
         with torch.inference_mode():
             env.reset(seed=args.seed, options={"clip": clip})
+            for _ in range(track_steps):  # --track-seconds: the student tracks the clip, then the prior acts
+                env.step_tensors(policy.act(env.observations())[0])
             s = env.sim_state()
             start = s["pos"][:, 0, :2].clone()
             last_xy, last_yaw = start.clone(), quat_to_yaw(s["quat"][:, 0])
@@ -113,8 +124,8 @@ def run(args) -> dict:
     report = summarize(alive_steps, (end - start).norm(dim=-1), path, turning, seen_codes.sum(-1).double(),
                        foot_changes, steps, dt)
     report.update({"checkpoint": os.path.abspath(args.checkpoint), "start_clip": clip, "seed": args.seed,
-                   "greedy": args.greedy, "randomization": not args.no_randomization,
-                   "distinct_codes": int(seen_codes.any(0).sum())})
+                   "greedy": args.greedy, "track_seconds": args.track_seconds,
+                   "randomization": not args.no_randomization, "distinct_codes": int(seen_codes.any(0).sum())})
     if args.command:
         up = alive_steps > 0  # an env down at its first step has no velocity to report
         mean = (achieved / alive_steps.clamp_min(1)[:, None])[up]
@@ -132,6 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--track-seconds", type=float, default=0.0,
+                   help="start in motion: the student first tracks the start clip for this long (not measured)")
     p.add_argument("--greedy", action="store_true", help="the prior's most likely code instead of a sample")
     from runners.common import parse_command
 
@@ -147,8 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.num_envs < 1 or not args.seconds > 0 or args.candidates < 1:
-        raise SystemExit("generation.py: error: --num-envs, --seconds and --candidates must be positive")
+    if args.num_envs < 1 or not args.seconds > 0 or args.candidates < 1 or args.track_seconds < 0:
+        raise SystemExit("generation.py: error: --num-envs, --seconds and --candidates must be positive "
+                         "(--track-seconds not negative)")
     if args.command and args.greedy:
         raise SystemExit("generation.py: error: --greedy and --command exclude each other (--command picks the code)")
     if not os.path.isfile(args.checkpoint):

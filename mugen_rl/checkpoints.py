@@ -266,7 +266,8 @@ def load_policy(path: str, role: str = "student", device: str | torch.device = "
                 ) -> LoadedPolicy | RslRlLoadedPolicy:
     """Rebuild a checkpoint's networks for inference: `mugen_rl.algorithm.MuGen` (on `device`)
     from a MuGen checkpoint's config (algos mugen / mlp / vae), or rsl-rl's actor (on the CPU)
-    from a ppo checkpoint (`load_rsl_rl_policy`). Raises `CheckpointError` with a one-line
+    from a ppo checkpoint (`load_rsl_rl_policy`), or a skill policy from a skills run's
+    (`mugen_rl.skills.load_skill_policy`). Raises `CheckpointError` with a one-line
     message for a missing or unreadable file, another observation layout or joint set, or
     mismatched networks."""
     from mugen_rl.algorithm import MuGen
@@ -275,6 +276,16 @@ def load_policy(path: str, role: str = "student", device: str | torch.device = "
         raise ValueError(f"role must be one of {', '.join(ROLES)}, got {role!r}")
     raw = read_checkpoint_file(path)
     if is_rsl_rl_checkpoint(raw):
+        from mugen_rl.ppo import config_beside
+
+        run_cfg = config_beside(path)
+        if run_cfg["algo"] == "skills":  # a skill policy over a MuGen codebook (mugen_rl.skills)
+            from mugen_rl.skills import load_skill_policy
+
+            if role != "student":
+                raise CheckpointError(f"{path}: a skill policy acts through its codebook checkpoint's student "
+                                      f"decoder; --role {role} is not available")
+            return load_skill_policy(path, raw, run_cfg)
         return load_rsl_rl_policy(path, role)
     ckpt = check_checkpoint(raw, path)
     try:

@@ -108,6 +108,7 @@ def _validate(cfg: dict) -> dict:
             raise ConfigError(f"algo {cfg['algo']!r} has bottleneck {want!r}, the config says "
                               f"policy.bottleneck {cfg['policy']['bottleneck']!r} (set algo instead)")
     _validate_ppo(cfg["ppo"])
+    _validate_skills(cfg)
     ms = cfg["schedule"]["milestones"]
     if len(ms) != 3 or not all(isinstance(m, int) for m in ms) or not 0 <= ms[0] <= ms[1] < ms[2]:
         raise ConfigError(f"schedule.milestones must be 3 integers 0 <= ms1 <= ms2 < ms3, got {ms}")
@@ -193,6 +194,19 @@ def _validate(cfg: dict) -> dict:
     return cfg
 
 
+def _validate_skills(cfg: dict) -> None:
+    if (cfg["algo"] == "skills") != bool(cfg["skills_from"]):
+        raise ConfigError("algo 'skills' trains over a MuGen checkpoint's codebook: it needs skills_from "
+                          "(mugen-train --algo skills --skills-from CK), and skills_from needs algo 'skills'")
+    s = cfg["skills"]
+    for key in ("lin_vel_x", "lin_vel_y", "yaw_rate"):
+        r = s["commands"][key]
+        if not (isinstance(r, list) and len(r) == 2 and all(isinstance(v, (int, float)) for v in r) and r[0] <= r[1]):
+            raise ConfigError(f"skills.commands.{key} must be [low, high] with low <= high, got {r!r}")
+    if not (s["commands"]["resample_s"] > 0 and s["episode_s"] > 0 and s["reward"]["sigma"] > 0):
+        raise ConfigError("skills.commands.resample_s, skills.episode_s and skills.reward.sigma must be > 0")
+
+
 def _validate_ppo(p: dict) -> None:
     groups = p["obs_groups"]
     for role in ("actor", "critic"):
@@ -245,7 +259,7 @@ def env_steps_per_iteration(cfg: dict) -> int:
 
 def first_iteration_steps(cfg: dict) -> int:
     """Steps per env of the first iteration of a fresh run (MuGen: at least the longest clip)."""
-    if cfg["algo"] == "ppo":
+    if cfg["algo"] in ("ppo", "skills"):
         return int(cfg["num_steps_per_env"])
     a = cfg["algorithm"]
     return max(int(cfg["num_steps_per_env"]), a["wm_horizon"] + 1, a["teacher_horizon"], a["student_horizon"])

@@ -25,9 +25,11 @@ from mugen_gym.env_config import EnvConfig
 #: model-free baseline, rsl-rl's own `OnPolicyRunner` / `PPO` on the same env and reward
 #: (`mugen_rl.ppo`), configured by the ``ppo`` section. The top-level ``num_envs``,
 #: ``num_steps_per_env``, ``max_iterations``, ``save_interval``, ``seed``, ``env`` are shared, so
-#: the defaults give every algorithm the same env-step budget.
+#: the defaults give every algorithm the same env-step budget. "skills" (beyond the paper): rsl-rl's
+#: PPO trains a command-following policy over a MuGen checkpoint's codebook (`mugen_rl.skills`),
+#: configured by the ``skills`` section and ``ppo.algorithm`` / ``ppo.critic``.
 ALGO_BOTTLENECK = {"mugen": "vq", "vae": "vae", "mlp": "none"}
-KNOWN_ALGOS = (*ALGO_BOTTLENECK, "ppo")
+KNOWN_ALGOS = (*ALGO_BOTTLENECK, "ppo", "skills")
 
 
 def _mutable(value):
@@ -320,6 +322,40 @@ class PpoConfig:
     average_from: int | None = None
 
 
+@dataclass
+class SkillCommandConfig:
+    """algo skills: uniform ranges of the commands (heading-frame v_x, v_y in m/s, yaw rate in
+    rad/s), redrawn per env every ``resample_s`` seconds and at each episode's start. v_x up to
+    2 m/s: LAFAN1's walks go at 1-1.5 m/s, its runs faster."""
+
+    lin_vel_x: list[float] = _mutable([-0.3, 2.0])
+    lin_vel_y: list[float] = _mutable([-0.3, 0.3])
+    yaw_rate: list[float] = _mutable([-0.8, 0.8])
+    resample_s: float = 5.0
+
+
+@dataclass
+class SkillRewardConfig:
+    """algo skills: legged_gym's velocity-tracking terms, weight x exp(-error^2 / sigma)
+    (``tracking_lin_vel`` 1.0, ``tracking_ang_vel`` 0.5, sigma 0.25), and a penalty on a fall."""
+
+    lin_vel_weight: float = 1.0
+    yaw_rate_weight: float = 0.5
+    sigma: float = 0.25
+    fall_penalty: float = -2.0
+
+
+@dataclass
+class SkillsConfig:
+    """algo skills (`mugen_rl.skills`): episodes of ``episode_s`` from random frames of the
+    checkpoint's training clips, its commands and reward. PPO's own settings are
+    ``ppo.algorithm`` and the critic ``ppo.critic``; the actor is the checkpoint's prior."""
+
+    episode_s: float = 20.0
+    commands: SkillCommandConfig = field(default_factory=SkillCommandConfig)
+    reward: SkillRewardConfig = field(default_factory=SkillRewardConfig)
+
+
 def _trainer_env() -> EnvConfig:
     """`EnvConfig`'s defaults, with the trainer's two differences: the per-step tensor work
     compiled (it pays over a training run) and no final observations (no runner reads them)."""
@@ -339,6 +375,7 @@ class TrainConfig:
     motion_lib: str | None = None  # a saved MotionLibrary .npz to train on instead of the task's motions
     teacher_from: str | None = None  # mugen-train --teacher-from: the checkpoint whose teacher this run started from
     student_from: str | None = None  # mugen-train --student-from: the MuGen checkpoint a ppo run fine-tunes
+    skills_from: str | None = None  # mugen-train --skills-from: the MuGen checkpoint whose codebook algo skills uses
     # 64 envs x 24 steps = 1536 transitions per iteration: the "1-2 k newly collected
     # transitions" per round of updates of MoConVQ-style training; 64 MuJoCo envs step at ~3000 steps/s on
     # 2 cores, so collection is ~0.5 s of an iteration (the updates are the cost).
@@ -362,6 +399,7 @@ class TrainConfig:
     prior: PriorConfig = field(default_factory=PriorConfig)
     algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
     ppo: PpoConfig = field(default_factory=PpoConfig)
+    skills: SkillsConfig = field(default_factory=SkillsConfig)
     # "tensorboard" or "wandb" (rsl-rl's WandbLogWriter: TensorBoard events and a W&B run), both
     # algorithms (mugen_rl.logger); wandb_project names the W&B project
     logger: str = "tensorboard"

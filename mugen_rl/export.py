@@ -80,8 +80,12 @@ class OnnxRslRlStudent(nn.Module):
 
 def export_module(loaded) -> nn.Module:
     """The ONNX-exportable module of a loaded checkpoint (`mugen_rl.checkpoints.load_policy`)."""
-    from mugen_rl.checkpoints import RslRlLoadedPolicy
+    from mugen_rl.checkpoints import CheckpointError, RslRlLoadedPolicy
+    from mugen_rl.skills import SkillLoadedPolicy
 
+    if isinstance(loaded, SkillLoadedPolicy):  # its graph (policy -> codebook -> decoder) is not written yet
+        raise CheckpointError(f"{loaded.skills_path}: a skill policy (algo skills) has no ONNX export yet; export its "
+                              f"codebook checkpoint {loaded.path} for tracking")
     if isinstance(loaded, RslRlLoadedPolicy):
         if loaded.config["ppo"]["actor"]["network_cfg"] is not None:  # a fine-tuned MuGen student
             return OnnxStudent(loaded.actor.mlp.policy, loaded.codebook is not None).eval()

@@ -66,9 +66,11 @@ class StudentActorNetwork(nn.Module):
 
 def load_student(path: str) -> LoadedPolicy:
     """The MuGen checkpoint whose student a run fine-tunes, or a `CheckpointError` saying why not."""
+    from mugen_rl.skills import SkillLoadedPolicy
+
     loaded = load_policy(path, "student")
-    if not isinstance(loaded, LoadedPolicy):
-        raise CheckpointError(f"--student-from {path}: a ppo checkpoint; a fine-tuning run starts from a MuGen "
+    if not isinstance(loaded, LoadedPolicy) or isinstance(loaded, SkillLoadedPolicy):
+        raise CheckpointError(f"--student-from {path}: an rsl-rl checkpoint; a fine-tuning run starts from a MuGen "
                               f"(mugen / mlp) checkpoint's student (use --resume to continue a ppo run)")
     if type(loaded.policy) not in (LatentPolicy, EstimatingPolicy) or loaded.bottleneck not in FINETUNE_BOTTLENECKS:
         raise CheckpointError(f"--student-from {path}: its student ({type(loaded.policy).__name__}, bottleneck "

@@ -46,10 +46,12 @@ PANELS = [("mean episode reward (tracking reward)", ["reward"], False),
           ("mean action std", ["action_std"], False), ("learning rate (adaptive)", ["learning_rate"], True)]
 
 
-def make_runner(env, cfg: dict, log_dir: str | None = None, device: str = "cpu"):
-    """rsl-rl's `OnPolicyRunner` on `env` for a resolved ``algo: ppo`` config, whose checkpoints
-    are written atomically (`atomic_runner_class`)."""
-    runner = atomic_runner_class()(env, rsl_rl_runner_config(cfg), log_dir=log_dir, device=device)
+def make_runner(env, cfg: dict, log_dir: str | None = None, device: str = "cpu", train_cfg: dict | None = None):
+    """rsl-rl's `OnPolicyRunner` on `env` for a resolved ``algo: ppo`` config (or the given
+    `train_cfg`: a skills run's, `mugen_rl.skills.runner_config`), whose checkpoints are
+    written atomically (`atomic_runner_class`)."""
+    train_cfg = rsl_rl_runner_config(cfg) if train_cfg is None else train_cfg
+    runner = atomic_runner_class()(env, train_cfg, log_dir=log_dir, device=device)
     runner.add_git_repo_to_log(project_repository())  # rsl-rl writes git/<repo>.diff for each
     return runner
 

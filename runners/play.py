@@ -15,7 +15,9 @@ prior samples a code from the student's proprioception (``--greedy``: its most l
 code), the codebook gives the latent, the student's decoder the action; no ghost, and
 the codes it walks through are printed. ``--command`` steers it (beyond the paper): each
 step, among the prior's likeliest codes, the one whose world-model prediction best follows
-the heading-frame velocity command (`LoadedPolicy.steer`). User errors: one line, exit 2.
+the heading-frame velocity command (`LoadedPolicy.steer`); a skills run's checkpoint
+(``mugen-train --algo skills``) picks the codes with its trained policy instead and needs
+``--command`` (`mugen_rl.skills.SkillLoadedPolicy`). User errors: one line, exit 2.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """``mugen-train``: train MuGen (paper Alg. 1) or a baseline on a task and write a run directory.
 
-    mugen-train --task g1_walk [--algo mugen|mlp|vae|ppo] [--num-envs N] [--max-iterations N]
+    mugen-train --task g1_walk [--algo mugen|mlp|vae|ppo|skills] [--num-envs N] [--max-iterations N]
                 [--seed S] [--device cpu|cuda] [--physics mujoco|warp] [--run-name X]
-                [--resume PATH|latest] [--teacher-from PATH] [--student-from PATH]
+                [--resume PATH|latest] [--teacher-from PATH] [--student-from PATH] [--skills-from PATH]
                 [--teacher-history N] [--student-history N]
                 [--log-dir DIR] [--motion-dir DIR] [--motion-lib FILE] [--config FILE.json] [--set KEY=VALUE ...]
                 [--logger tensorboard|wandb] [--wandb-project NAME]
@@ -27,7 +27,10 @@ checkpoint's iteration or the first milestone if that is earlier (Tab. ablation:
 ``--student-history`` 0 and 5 distilled from one teacher; a finished run's teacher distilled
 again). ``--student-from`` (with ``--algo ppo``) starts a ppo run whose actor is a MuGen
 checkpoint's distilled student, fine-tuned by PPO (`mugen_rl.finetune`; beyond the paper), with
-the checkpoint's student observation (#HS, last action). ``--config`` merges a JSON file
+the checkpoint's student observation (#HS, last action). ``--skills-from`` (with ``--algo
+skills``) trains, by rsl-rl's PPO, a velocity-command-following policy over a MuGen checkpoint's
+codebook, its actor starting as the checkpoint's code prior (`mugen_rl.skills`; beyond the
+paper). ``--config`` merges a JSON file
 shaped like ``config.json`` (any subset of its keys, ``env`` included) over the task's
 defaults (or the checkpoint's config with ``--resume`` / ``--teacher-from``); then each ``--set KEY=VALUE``
 (``KEY`` dotted, e.g. ``algorithm.num_student_updates``; ``VALUE`` JSON, else a string), then
@@ -62,8 +65,9 @@ from runners.common import EXIT_USAGE, UserError, check_writable, first_line, is
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mugen-train", description="Train a MuGen teacher-student controller.")
     p.add_argument("--task", required=True, help="task name (mugen_gym.tasks), e.g. g1_walk")
-    p.add_argument("--algo", choices=["mugen", "mlp", "vae", "ppo"],
-                   help="mugen (VQ), the ablation baselines mlp / vae, or rsl-rl's PPO (default: mugen)")
+    p.add_argument("--algo", choices=["mugen", "mlp", "vae", "ppo", "skills"],
+                   help="mugen (VQ), the ablation baselines mlp / vae, rsl-rl's PPO, or a command-following "
+                        "policy over a MuGen codebook (skills, with --skills-from) (default: mugen)")
     p.add_argument("--teacher-history", type=int, metavar="N", help="#HT: past state frames the teacher sees")
     p.add_argument("--student-history", type=int, metavar="N", help="#HS: past state frames the student sees")
     p.add_argument("--num-envs", type=int, help="parallel envs (default: the task's config)")
@@ -80,6 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--student-from", metavar="PATH",
                    help="with --algo ppo: a new run whose actor is this MuGen checkpoint's student, fine-tuned by "
                         "PPO after a critic warm-up (ppo.finetune)")
+    p.add_argument("--skills-from", metavar="PATH",
+                   help="with --algo skills: a new run whose PPO policy picks this MuGen checkpoint's codes to follow "
+                        "velocity commands, starting as its code prior (mugen_rl.skills)")
     p.add_argument("--log-dir", default="runs", help="root of run directories (default: runs/)")
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
     p.add_argument("--motion-lib", help="a saved MotionLibrary .npz to train on instead of the task's motions")
@@ -145,6 +152,8 @@ def run(args: argparse.Namespace) -> int:
                               "seed": args.seed, "device": args.device, "run_name": args.run_name,
                               "motion_dir": args.motion_dir, "motion_lib": args.motion_lib, "logger": args.logger,
                               "wandb_project": args.wandb_project}.items() if v is not None}
+    if args.skills_from:  # before validation: algo skills and skills_from go together
+        cli["skills_from"] = os.path.abspath(args.skills_from)
     histories = {k: v for k, v in {"teacher_history": args.teacher_history,
                                     "student_history": args.student_history}.items() if v is not None}
     env_flags = {**histories, **({"physics": args.physics} if args.physics else {})}
@@ -170,8 +179,8 @@ def run(args: argparse.Namespace) -> int:
             if ckpt_cfg.get("env", {}).get(k, v) != v:
                 raise UserError(f"{source} was trained with {k} {ckpt_cfg['env'][k]}; {run_kind} keeps it")
         if args.teacher_from:
-            if ckpt_cfg.get("algo", "mugen") == "ppo":
-                raise UserError(f"--teacher-from {source}: a ppo checkpoint has no MuGen teacher")
+            if ckpt_cfg.get("algo", "mugen") in ("ppo", "skills"):
+                raise UserError(f"--teacher-from {source}: a {ckpt_cfg['algo']} checkpoint has no MuGen teacher")
             cli["teacher_from"] = os.path.abspath(source)
         # defaults first: keys added since the checkpoint was written get their default values
         cfg = default_config()
@@ -189,6 +198,8 @@ def run(args: argparse.Namespace) -> int:
         run_dir = None
     if args.student_from:
         cfg = finetune_config(cfg, args)
+    if args.skills_from:
+        cfg = skills_config(cfg, args)
     if cfg["device"].startswith("cuda") and not torch.cuda.is_available():
         raise UserError("--device cuda: no CUDA device is available")
     # under torchrun (WORLD_SIZE > 1): this process is rank `rank`, on cuda:LOCAL_RANK with --device cuda
@@ -196,7 +207,7 @@ def run(args: argparse.Namespace) -> int:
     rank = distributed.rank() if ranks > 1 else 0
     device = str(distributed.device_for(cfg["device"]))
     if ranks > 1:
-        if cfg["algo"] == "ppo" and not device.startswith("cuda"):
+        if cfg["algo"] in ("ppo", "skills") and not device.startswith("cuda"):
             raise UserError("--algo ppo under torchrun needs --device cuda: rsl-rl's multi-GPU PPO runs NCCL on "
                             "cuda:LOCAL_RANK (the algos mugen, vae and mlp also train distributed on the CPU)")
         if device.startswith("cuda") and distributed.local_rank() >= torch.cuda.device_count():
@@ -217,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"mugen-train: task {args.task}, algo {cfg['algo']}{on}, run dir {run_dir}", flush=True)
         else:
             run_dir = None
-        if cfg["algo"] == "ppo":
+        if cfg["algo"] in ("ppo", "skills"):
             return train_ppo(env, cfg, run_dir, resume_path, device, rank)
         return train_mugen(env, cfg, run_dir, resume_path, args.teacher_from, device, rank)
     finally:
@@ -244,6 +255,27 @@ def finetune_config(cfg: dict, args: argparse.Namespace) -> dict:
     return validate_config(deep_merge(cfg, finetune_overrides(loaded, cfg["ppo"]["finetune"]["init_std"])))
 
 
+def skills_config(cfg: dict, args: argparse.Namespace) -> dict:
+    """The config of a skills run from ``--skills-from``: the checkpoint's path and its env
+    settings for reference-free episodes (`mugen_rl.skills.skill_env_config`), and its motions
+    where the command line names none."""
+    import dataclasses
+
+    from mugen_rl.config import deep_merge, validate_config
+    from mugen_rl.skills import load_codebook_policy, skill_env_config
+
+    if args.resume or args.teacher_from or args.student_from:
+        raise UserError("--skills-from starts a new skills run: not with --resume / --teacher-from / --student-from "
+                        "(a skills run resumes with --resume alone)")
+    loaded = load_codebook_policy(cfg["skills_from"])
+    if loaded.config.get("task") != cfg["task"]:
+        raise UserError(f"--skills-from {args.skills_from} is a checkpoint of task {loaded.config.get('task')!r}, "
+                        f"not {cfg['task']!r}")
+    env = dataclasses.asdict(skill_env_config(loaded, cfg["skills"]["episode_s"]))
+    motions = {k: loaded.config.get(k) for k in ("motion_dir", "motion_lib") if cfg[k] is None and loaded.config.get(k)}
+    return validate_config(deep_merge(cfg, {"skills_from": loaded.path, "env": env, **motions}))
+
+
 def checkpoint_config(path: str) -> dict:
     """The config a checkpoint was trained with: a MuGen checkpoint holds it; an rsl-rl (ppo)
     checkpoint has its run's ``config.json`` beside it."""
@@ -253,7 +285,7 @@ def checkpoint_config(path: str) -> dict:
     ckpt = read_checkpoint_file(path)
     if is_rsl_rl_checkpoint(ckpt):
         cfg = config_beside(path)
-        if cfg["algo"] != "ppo":
+        if cfg["algo"] not in ("ppo", "skills"):
             raise CheckpointError(f"{path}: an rsl-rl checkpoint, but its config.json is of algo {cfg['algo']!r}")
         return cfg
     return check_checkpoint(ckpt, path)["config"]
@@ -307,7 +339,13 @@ def train_ppo(env, cfg: dict, run_dir: str | None, resume_path: str | None, devi
     done = 0
     with torch.inference_mode():  # as MuGenRunner: env state tensors stay usable in rsl-rl's rollouts
         env.reset(seed=cfg["seed"] + rank)
-    runner = ppo.make_runner(env, cfg, log_dir=run_dir, device=device or cfg["device"])
+    skills = cfg["algo"] == "skills"
+    train_cfg = None
+    if skills:
+        from mugen_rl import skills as skill_policy
+
+        train_cfg = skill_policy.runner_config(cfg, env.policy)
+    runner = ppo.make_runner(env, cfg, log_dir=run_dir, device=device or cfg["device"], train_cfg=train_cfg)
     if resume_path:
         done = ppo.resume(runner, resume_path)
         with torch.inference_mode():
@@ -315,6 +353,9 @@ def train_ppo(env, cfg: dict, run_dir: str | None, resume_path: str | None, devi
         say(f"mugen-train: resumed {resume_path} after {done} iterations (rsl-rl iter {done - 1})", flush=True)
     if cfg["student_from"]:
         start_finetune(runner, cfg, done, fresh=not resume_path, say=say)
+    if skills and not resume_path:
+        skill_policy.init_actor(runner, env.policy)
+        say(f"mugen-train: the actor starts as the code prior of {cfg['skills_from']}", flush=True)
     remaining = cfg["max_iterations"] - done
     if remaining <= 0:
         say(f"mugen-train: already at {done} iterations (max_iterations {cfg['max_iterations']}); nothing to do",
@@ -462,6 +503,10 @@ def make_env(cfg: dict):
               flush=True)
     env = MuGenG1TrackingVecEnv(num_envs=cfg["num_envs"], task=cfg["task"], cfg=EnvConfig.from_dict(cfg["env"]),
                                 motion_lib=lib, motion_dir=cfg["motion_dir"])
+    if cfg["algo"] == "skills":  # codes in, the checkpoint's decoder acts, velocity commands rewarded
+        from mugen_rl.skills import SkillVecEnv, load_codebook_policy
+
+        return SkillVecEnv(env, load_codebook_policy(cfg["skills_from"]), cfg["skills"], seed=cfg["seed"])
     return RslRlVecEnv(env)
 
 

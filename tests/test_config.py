@@ -57,6 +57,11 @@ def test_resolved_configs_are_those_before_the_dataclasses():
         assert cfg["env"]["reward"].pop(f"weight_{term}") == 1.0
     assert cfg["env"].pop("physics") == "mujoco"
     assert cfg.pop("student_from") is None
+    assert cfg.pop("skills_from") is None
+    assert cfg.pop("skills") == {"episode_s": 20.0, "commands": {"lin_vel_x": [-0.3, 2.0], "lin_vel_y": [-0.3, 0.3],
+                                                                 "yaw_rate": [-0.8, 0.8], "resample_s": 5.0},
+                                 "reward": {"lin_vel_weight": 1.0, "yaw_rate_weight": 0.5, "sigma": 0.25,
+                                            "fall_penalty": -2.0}}
     assert cfg["ppo"]["actor"].pop("network_cfg") is None
     assert cfg["ppo"].pop("finetune") == {"critic_warmup_iterations": 50, "init_std": 0.05, "learning_rate": 1e-5,
                                           "teacher_bc_learning_rate": 0.0, "teacher_bc_epochs": 1}

@@ -389,6 +389,29 @@ def test_generation_benchmark_report(ckpt, capsys, tmp_path):
     assert 0.0 <= report["survival"] <= report["time_up"] <= 1.0
 
 
+def test_generation_benchmark_tracks_first_with_track_seconds(ckpt, monkeypatch, tmp_path):
+    from mugen_rl.checkpoints import LoadedPolicy
+
+    generation = benchmark_module("generation")
+    calls = {"act": 0, "generate": 0}
+    for name in calls:
+        original = getattr(LoadedPolicy, name)
+
+        def counted(self, *a, _original=original, _name=name, **k):
+            calls[_name] += 1
+            return _original(self, *a, **k)
+        monkeypatch.setattr(LoadedPolicy, name, counted)
+    out = tmp_path / "gen.json"
+    assert generation.main(["--checkpoint", str(ckpt), "--num-envs", "2", "--seconds", "0.2", "--track-seconds",
+                            "0.1", "--json", str(out)]) == 0
+    dt = load_policy(str(ckpt)).env_config().control_dt
+    # by hand: round(0.1 / dt) tracking steps by the student, then round(0.2 / dt) generated ones
+    assert calls == {"act": round(0.1 / dt), "generate": round(0.2 / dt)}
+    assert json.loads(out.read_text())["track_seconds"] == 0.1
+    with pytest.raises(SystemExit, match="must be positive"):
+        generation.main(["--checkpoint", str(ckpt), "--track-seconds", "-1"])
+
+
 def test_root_velocity_command_by_hand():
     from mugen_gym.kinematics import BodyState
     from mugen_rl.checkpoints import root_velocity_command

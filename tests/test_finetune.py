@@ -104,7 +104,7 @@ def test_student_from_errors_name_the_problem(runs, capsys):
     assert train_main([*base, *logs, "--algo", "ppo", "--student-from", mugen, "--student-history", "2"]) == 2
     assert "its student sees #HS 5; --student-history 2 would not fit it" in capsys.readouterr().err
     assert train_main([*base, *logs, "--algo", "ppo", "--student-from", str(runs["run"] / "model_3.pt")]) == 2
-    assert "a ppo checkpoint; a fine-tuning run starts from a MuGen" in capsys.readouterr().err
+    assert "an rsl-rl checkpoint; a fine-tuning run starts from a MuGen" in capsys.readouterr().err
     assert train_main([*base, *logs, "--algo", "ppo", "--student-from", str(runs["root"] / "nope.pt")]) == 2
     assert "nope.pt" in capsys.readouterr().err
     assert not (runs["root"] / "errors").exists()  # nothing half-made
