@@ -17,13 +17,15 @@ MODELS = Path(__file__).resolve().parents[1] / "models"
 MODEL_DIR = MODELS / "g1_walk"
 CHECKPOINT = MODEL_DIR / "mugen_g1_walk.pt"
 LAFAN1_CHECKPOINT = MODELS / "g1_lafan1_ablation" / "mugen.pt"
+LOCOMOTION_CHECKPOINT = MODELS / "g1_lafan1_locomotion" / "mugen_g1_lafan1_locomotion.pt"
 
 
 #: each shipped checkpoint and the folder of its model card and config.json
 CARDS = {CHECKPOINT: MODEL_DIR, LAFAN1_CHECKPOINT: LAFAN1_CHECKPOINT.parent,
          LAFAN1_CHECKPOINT.parent / "mugen_hs0.pt": LAFAN1_CHECKPOINT.parent / "vq_hs0",
          LAFAN1_CHECKPOINT.parent / "mlp_hs0.pt": LAFAN1_CHECKPOINT.parent / "mlp_hs0",
-         LAFAN1_CHECKPOINT.parent / "mugen_estimator.pt": LAFAN1_CHECKPOINT.parent / "estimator"}
+         LAFAN1_CHECKPOINT.parent / "mugen_estimator.pt": LAFAN1_CHECKPOINT.parent / "estimator",
+         LOCOMOTION_CHECKPOINT: LOCOMOTION_CHECKPOINT.parent}
 
 
 @pytest.mark.parametrize("path", [p for p in CARDS if p.exists()], ids=lambda p: p.name)
@@ -132,3 +134,40 @@ def test_ppo_row_matches_its_card_and_report(ppo_dir):
     assert [r["model"]["rsl_rl_iter"] for r in report] == [ckpt["iter"]] * 2
     for key in ("seen", "unseen", "unseen_disjoint"):
         assert f"**{sum(r[key]['SR'] for r in report) / 2:.3f}**" in card, key
+
+
+def test_the_generation_benchmark_defaults_to_the_shipped_locomotion_model():
+    from conftest import benchmark_module
+
+    generation = benchmark_module("generation")
+    assert Path(generation.DEFAULT_CHECKPOINT) == LOCOMOTION_CHECKPOINT
+    policy = load_policy(str(LOCOMOTION_CHECKPOINT))
+    assert policy.prior is not None and policy.num_codes == 256 and policy.config["task"] == "g1_lafan1_locomotion"
+
+
+SKILLS_DIR = LOCOMOTION_CHECKPOINT.parent / "skills"
+
+
+def test_skill_policy_matches_its_card_and_reports():
+    """The shipped skill policy (algo skills): rsl-rl's checkpoint over the shipped locomotion
+    codebook (named relative to itself), its card's command and env steps, and every survival
+    in its generation reports quoted by the card."""
+    from mugen_rl.skills import SkillLoadedPolicy
+
+    if not (SKILLS_DIR / "model.pt").exists():
+        pytest.skip("no shipped skill policy")
+    ckpt = torch.load(SKILLS_DIR / "model.pt", weights_only=True)
+    config = json.loads((SKILLS_DIR / "config.json").read_text())
+    card = (SKILLS_DIR / "README.md").read_text()
+    iterations = ckpt["iter"] + 1
+    assert config["algo"] == "skills" and config["skills_from"] == "../mugen_g1_lafan1_locomotion.pt"
+    for text in (f"iteration {iterations}", "--algo skills", f"--num-envs {config['num_envs']}",
+                 f"{iterations * config['num_envs'] * config['num_steps_per_env']:,} env steps"):
+        assert text in card, text
+    policy = load_policy(str(SKILLS_DIR / "model.pt"))
+    assert isinstance(policy, SkillLoadedPolicy) and Path(policy.path).resolve() == LOCOMOTION_CHECKPOINT
+    reports = sorted(SKILLS_DIR.glob("generation_*.json"))
+    assert reports
+    for path in reports:
+        r = json.loads(path.read_text())
+        assert f"{r['survival']:.3f}" in card and f"{r['command_error']:.3f}" in card, path.name
