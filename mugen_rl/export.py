@@ -2,7 +2,8 @@
 
 Any checkpoint of ``mugen-train``: MuGen's student (algos mugen / mlp / vae) or rsl-rl's
 actor of a ppo run (its observation normalization inside the graph), with the same inputs,
-outputs and metadata. The graph's inputs and outputs, the observation layout and the metadata
+outputs and metadata; or a skill policy (algo skills), whose graph takes a velocity command
+in place of the goal (`OnnxSkillPolicy`). The graph's inputs and outputs, the observation layout and the metadata
 keys are the ONNX policy format of `mugen_gym.deploy.policy_format` (torch-free: the robot
 side reads the same module).
 
@@ -78,14 +79,32 @@ class OnnxRslRlStudent(nn.Module):
         return self.actor(torch.cat([frames.flatten(1), goal], dim=-1)), frames[:, 1:]
 
 
+class OnnxSkillPolicy(nn.Module):
+    """(frame, command, history) -> (action, next_history, code) of a skill policy: the actor's
+    most likely code for (proprioception, command) (rsl-rl's `MLPModel.as_onnx`, an argmax),
+    its codebook row, the frozen student decoder; the computation of `SkillLoadedPolicy.steer`."""
+
+    def __init__(self, loaded):
+        super().__init__()
+        self.actor = loaded.actor.as_onnx()
+        self.decoder = loaded.alg.student_average
+        self.codebook = loaded.codebook
+
+    def forward(self, frame: Tensor, command: Tensor, history: Tensor):
+        frames = torch.cat([history, frame.unsqueeze(1)], dim=1)
+        state = frames.flatten(1)
+        code = self.actor(torch.cat([state, command], dim=-1)).squeeze(-1).long()
+        mean, _ = self.decoder.decode(state, self.codebook.lookup(code))
+        return mean, frames[:, 1:], code
+
+
 def export_module(loaded) -> nn.Module:
     """The ONNX-exportable module of a loaded checkpoint (`mugen_rl.checkpoints.load_policy`)."""
-    from mugen_rl.checkpoints import CheckpointError, RslRlLoadedPolicy
+    from mugen_rl.checkpoints import RslRlLoadedPolicy
     from mugen_rl.skills import SkillLoadedPolicy
 
-    if isinstance(loaded, SkillLoadedPolicy):  # its graph (policy -> codebook -> decoder) is not written yet
-        raise CheckpointError(f"{loaded.skills_path}: a skill policy (algo skills) has no ONNX export yet; export its "
-                              f"codebook checkpoint {loaded.path} for tracking")
+    if isinstance(loaded, SkillLoadedPolicy):
+        return OnnxSkillPolicy(loaded).eval()
     if isinstance(loaded, RslRlLoadedPolicy):
         if loaded.config["ppo"]["actor"]["network_cfg"] is not None:  # a fine-tuned MuGen student
             return OnnxStudent(loaded.actor.mlp.policy, loaded.codebook is not None).eval()
@@ -105,8 +124,10 @@ def policy_metadata(loaded, robot=None) -> dict:
     """Everything a deployment needs, JSON-able (see the module docstring)."""
     from mugen_gym.observation_layout import STUDENT_GOAL_DIM, ObservationLayout
     from mugen_gym.robot import DEFAULT_ROOT_HEIGHT, FOOT_LIKE_BODIES, Robot
+    from mugen_rl.skills import SkillLoadedPolicy
 
     robot = robot or Robot.default()
+    skill = isinstance(loaded, SkillLoadedPolicy)
     env = loaded.config["env"]
     frame = ObservationLayout(student_last_action=bool(env.get("student_last_action", False))).student_frame
     frame_dim = sum(s.size for s in frame)
@@ -131,11 +152,12 @@ def policy_metadata(loaded, robot=None) -> dict:
         "control_rate_hz": round(1.0 / float(env["control_dt"]), 6),
         "history_length": int(loaded.student_history),
         "history_order": "oldest first; next_history = history[1:] + [frame]; at start fill it with the first frame",
-        "observation": {**fmt.observation_metadata(frame),
+        "observation": {**fmt.observation_metadata(frame, command=skill),
                         "gravity_frame": "pelvis (IMU) frame", "ang_vel_frame": "pelvis (IMU) frame",
-                        "goal_frame": "the reference frame after the current one (t + 1)",
+                        **({} if skill else {"goal_frame": "the reference frame after the current one (t + 1)"}),
                         "normalization": _normalization(loaded)},
-        "inputs": {"frame": ["B", frame_dim], "goal": ["B", STUDENT_GOAL_DIM],
+        "inputs": {"frame": ["B", frame_dim],
+                   **({"command": ["B", fmt.COMMAND_DIM]} if skill else {"goal": ["B", STUDENT_GOAL_DIM]}),
                    "history": ["B", int(loaded.student_history), frame_dim]},
         "outputs": {"action": ["B", robot.num_joints],
                     "next_history": ["B", int(loaded.student_history), frame_dim],
@@ -149,7 +171,18 @@ def policy_metadata(loaded, robot=None) -> dict:
                    "algo": loaded.config.get("algo"), "bottleneck": loaded.bottleneck, "num_codes": loaded.num_codes,
                    "task": loaded.config.get("task")},
     }
+    if skill:
+        meta["command"] = _command_metadata(loaded.skills)
+        meta["source"] = {**meta["source"], "algo": "skills", "skills_checkpoint": os.path.abspath(loaded.skills_path)}
     return {**meta, **{k: v for k, v in fmt.mjlab_keys(meta).items() if k not in meta}}
+
+
+def _command_metadata(skills: dict | None) -> dict:
+    """A skill policy's ``command`` metadata: order, units, frame and the ranges it was trained on."""
+    ranges = (skills or {}).get("commands", {})
+    return {"order": ["v_x", "v_y", "yaw_rate"], "units": ["m/s", "m/s", "rad/s"],
+            "frame": "the root's heading frame (the pelvis's yaw): v_x forward, v_y leftward; yaw rate about world z",
+            "trained_ranges": {k: ranges[k] for k in ("lin_vel_x", "lin_vel_y", "yaw_rate") if k in ranges}}
 
 
 def export_onnx(checkpoint: str, out: str, opset: int = 18) -> dict:
@@ -168,7 +201,9 @@ def export_onnx(checkpoint: str, out: str, opset: int = 18) -> dict:
     hs = loaded.student_history
     b = 2
     frame_dim = meta["observation"]["frame_dim"]
-    args = (torch.zeros(b, frame_dim), torch.zeros(b, 55), torch.zeros(b, hs, frame_dim))
+    inputs = fmt.COMMAND_INPUTS if fmt.is_command_policy(meta) else fmt.INPUTS
+    middle = meta["inputs"][inputs[1]][1]  # the goal's or the command's width
+    args = (torch.zeros(b, frame_dim), torch.zeros(b, middle), torch.zeros(b, hs, frame_dim))
     outputs = list(fmt.OUTPUTS) + ([fmt.CODE_OUTPUT] if loaded.codebook is not None else [])
     batch = torch.export.Dim("batch", min=1)
     folder = os.path.dirname(os.path.abspath(out))
@@ -176,9 +211,9 @@ def export_onnx(checkpoint: str, out: str, opset: int = 18) -> dict:
     quiet = io.StringIO()
     with torch.no_grad(), warnings.catch_warnings(), contextlib.redirect_stdout(quiet), _quiet_loggers():
         warnings.simplefilter("ignore")
-        program = torch.onnx.export(module, args, None, input_names=list(fmt.INPUTS),
+        program = torch.onnx.export(module, args, None, input_names=list(inputs),
                                     output_names=outputs, dynamo=True, opset_version=opset, external_data=False,
-                                    dynamic_shapes={"frame": {0: batch}, "goal": {0: batch}, "history": {0: batch}})
+                                    dynamic_shapes={name: {0: batch} for name in inputs})
     model = program.model_proto
     for key, value in meta.items():
         entry = model.metadata_props.add()

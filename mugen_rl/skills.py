@@ -31,13 +31,12 @@ from tensordict import TensorDict
 from torch import Tensor, nn
 from torch.distributions import Categorical
 
+from mugen_gym.deploy.policy_format import COMMAND_DIM  # (v_x, v_y m/s; yaw rate rad/s), heading frame
 from mugen_gym.env import MuGenG1TrackingVecEnv
 from mugen_gym.kinematics import BodyState
 from mugen_rl.checkpoints import LoadedPolicy, root_velocity_command
 from mugen_rl.networks import PriorEncoder
 
-#: a command is (v_x m/s, v_y m/s, yaw rate rad/s) in the root's heading frame
-COMMAND_DIM = 3
 #: the classes a skills run's actor is made of (rsl-rl imports them by name)
 SKILL_ACTOR_NETWORK = "mugen_rl.skills:PriorActorNetwork"
 SKILL_DISTRIBUTION = "mugen_rl.skills:CategoricalDistribution"
@@ -295,6 +294,7 @@ class SkillLoadedPolicy(LoadedPolicy):
 
     actor: nn.Module | None = None
     skills_path: str = ""
+    skills: dict | None = None  # the skills run's ``skills`` section (its command ranges)
 
     def act(self, obs):
         from mugen_rl.checkpoints import CheckpointError
@@ -345,4 +345,4 @@ def load_skill_policy(path: str, ckpt: dict, cfg: dict) -> SkillLoadedPolicy:
                               f"{str(e).strip().splitlines()[0]}") from None
     fields = {f.name: getattr(loaded, f.name) for f in dataclasses.fields(LoadedPolicy)}
     fields["iteration"] = int(ckpt["iter"]) + 1
-    return SkillLoadedPolicy(**fields, actor=actor.eval(), skills_path=path)
+    return SkillLoadedPolicy(**fields, actor=actor.eval(), skills_path=path, skills=cfg.get("skills"))

@@ -1,6 +1,6 @@
 """``mugen-deploy``: sim2sim of an exported ONNX policy on a G1 MJCF (`mugen_gym.deploy.sim2sim`).
 
-    mugen-deploy --onnx policy.onnx (--motion FILE [--clip NAME] | --task T --clip NAME)
+    mugen-deploy --onnx policy.onnx (--motion FILE [--clip NAME] | --task T --clip NAME | --command VX,VY,YAW)
                  [--model PATH] [--seconds S] [--interp-seconds S] [--no-band]
                  [--armature motors|model] [--viewer] [--json OUT.json]
                  [--save-reference OUT.npz] [--motion-dir DIR]
@@ -11,8 +11,11 @@ LAFAN1 G1 ``.csv``; ``--task T --clip NAME`` takes a clip of a task's train or t
 motions. The last three are turned into a reference by our `MotionLibrary` (this needs
 torch; ``--save-reference`` keeps the result for a robot computer without it).
 ``--model`` is our MJCF by default; e.g. ``../shared/robots/unitree_g1/g1_23dof.xml``
-for Unitree's official one (the sim2sim gap). Prints SR, MJRE, MVE. User errors: one
-line, exit 2.
+for Unitree's official one (the sim2sim gap). Prints SR, MJRE, MVE. A skill policy
+(``mugen-export`` of an ``--algo skills`` checkpoint) takes ``--command VX,VY,YAW_RATE`` (m/s,
+m/s, rad/s; the root's heading frame) instead of a motion, starts standing and prints the time
+up, the distance, the mean velocity and the command error over ``--seconds`` (default 20).
+User errors: one line, exit 2.
 """
 
 from __future__ import annotations
@@ -34,9 +37,11 @@ def build_parser() -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--motion", help="reference .npz, motion library .npz or LAFAN1 G1 .csv")
     src.add_argument("--task", help="take --clip from this task's motions")
+    src.add_argument("--command", type=parse_command, metavar="VX,VY,YAW_RATE",
+                     help="a skill policy's velocity command (m/s, m/s, rad/s), instead of a motion")
     p.add_argument("--clip", help="clip name (a motion library's or a task's)")
     p.add_argument("--model", help="robot MJCF (default: ours; e.g. ../shared/robots/unitree_g1/g1_23dof.xml)")
-    p.add_argument("--seconds", type=float, help="track at most this long (default: the whole clip)")
+    p.add_argument("--seconds", type=float, help="track at most this long (default: the whole clip; a command: 20 s)")
     p.add_argument("--interp-seconds", type=float, default=1.0, help="standing pose -> first frame (default 1 s)")
     p.add_argument("--no-band", action="store_true", help="no elastic band holding the pelvis during interpolation")
     p.add_argument("--armature", choices=["motors", "model"], default="motors",
@@ -46,6 +51,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--save-reference", metavar="OUT.npz", help="write the reference used (numpy-only format)")
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
     return p
+
+
+def parse_command(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        values = tuple(float(v) for v in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected VX,VY,YAW_RATE (three numbers), got {text!r}")
+    return values
 
 
 def load_motion(args):
@@ -100,31 +116,46 @@ def run(args: argparse.Namespace) -> int:
                                                                   or os.environ.get("WAYLAND_DISPLAY")):
         raise UserError("--viewer needs a display (DISPLAY is not set); run without it for the numbers")
     policy = OnnxPolicy(args.onnx)
-    ref = load_motion(args)
+    if policy.command_policy != (args.command is not None):
+        raise UserError(f"{args.onnx} is a skill policy: give --command VX,VY,YAW_RATE, not a motion"
+                        if policy.command_policy else
+                        f"{args.onnx} tracks a reference motion: give --motion or --task/--clip, not --command")
+    ref = None if args.command else load_motion(args)
     if args.save_reference:
+        if ref is None:
+            raise UserError("--save-reference needs a reference motion (--motion or --task)")
         ref.save(args.save_reference)
         print(f"{PROG}: wrote {args.save_reference}")
     cfg = DeployConfig(seconds=args.seconds, interp_seconds=args.interp_seconds, band=not args.no_band,
                        armature=args.armature)
-    sim = Sim2Sim(policy, ref, args.model, cfg)
-    print(f"{PROG}: {ref.name} ({ref.num_frames} frames) on {sim.model_path}: PD {1 / cfg.pd_dt:.0f} Hz, "
+    sim = Sim2Sim(policy, ref, args.model, cfg, command=args.command)
+    what = f"command {args.command}" if ref is None else f"{ref.name} ({ref.num_frames} frames)"
+    print(f"{PROG}: {what} on {sim.model_path}: PD {1 / cfg.pd_dt:.0f} Hz, "
           f"policy {1 / (cfg.pd_dt * cfg.decimation):.0f} Hz, {cfg.interp_seconds:g} s interpolation"
           + "".join(f"; {n}" for n in sim.notes), flush=True)
     result = run_viewer_loop(sim) if args.viewer else sim.run()
     fps = 1 / (cfg.pd_dt * cfg.decimation)
-    fell = "no fall" if result.success else (f"fell after {result.tracked_steps / fps:.2f} s of tracking"
+    phase = "tracking" if ref is not None else "walking"
+    fell = "no fall" if result.success else (f"fell after {result.tracked_steps / fps:.2f} s of {phase}"
                                             if result.tracked_steps else "fell during the interpolation")
 
     def f(v):
         return "-" if not math.isfinite(v) else f"{v:.4f}"
 
-    print(f"{PROG}: SR {result.SR:.0f} ({fell}), tracked {result.tracked_steps}/{result.total_steps} steps, "
-          f"MJRE {f(result.MJRE)} rad, MVE {f(result.MVE)} m/s")
+    if ref is None:
+        vx, vy, yaw = result.achieved
+        print(f"{PROG}: SR {result.SR:.0f} ({fell}), up {result.tracked_steps}/{result.total_steps} steps, "
+              f"distance {result.distance_m:.2f} m, achieved ({f(vx)} m/s, {f(vy)} m/s, {f(yaw)} rad/s), "
+              f"command error {f(result.command_error)}")
+    else:
+        print(f"{PROG}: SR {result.SR:.0f} ({fell}), tracked {result.tracked_steps}/{result.total_steps} steps, "
+              f"MJRE {f(result.MJRE)} rad, MVE {f(result.MVE)} m/s")
     if result.codes:
         print(f"{PROG}: codes {code_walk(result.codes)}")
     if args.json:
         d = result.to_dict()
-        d = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+        finite = lambda v: None if isinstance(v, float) and not math.isfinite(v) else v  # noqa: E731
+        d = {k: ([finite(x) for x in v] if k == "achieved" else finite(v)) for k, v in d.items()}
         with open(args.json, "w") as fh:
             json.dump(d, fh, indent=2)
         print(f"{PROG}: wrote {args.json}")

@@ -74,6 +74,35 @@ def tiny_onnx(root: Path, algo: str = "mugen", student_history: int = 5, estimat
     return _CACHE[key]
 
 
+def tiny_skill_checkpoint(root: Path) -> Path:
+    """The checkpoint of a 2-iteration skills run (``mugen-train --algo skills``, 2 envs) over
+    `tiny_checkpoint`'s codebook; its run folder also holds ``model_0.pt``."""
+    key = ("skills",)
+    if key not in _CACHE:
+        from runners.train import main
+
+        logs = root / "skills_runs"
+        rc = main(["--task", "g1_walk", "--algo", "skills", "--skills-from", str(tiny_checkpoint(root)),
+                   "--num-envs", "2", "--log-dir", str(logs), "--set", "num_steps_per_env=4",
+                   "--max-iterations", "2", "--run-name", "sk"])
+        assert rc == 0, rc
+        (run,) = (logs / "g1_walk").glob("*_sk")
+        _CACHE[key] = run / "model_1.pt"
+    return _CACHE[key]
+
+
+def tiny_skill_onnx(root: Path) -> Path:
+    key = ("skills_onnx",)
+    if key not in _CACHE:
+        from mugen_rl.export import export_onnx
+
+        ckpt = tiny_skill_checkpoint(root)
+        path = ckpt.parent / "skills.onnx"
+        export_onnx(str(ckpt), str(path))
+        _CACHE[key] = path
+    return _CACHE[key]
+
+
 def session_root(tmp_path_factory) -> Path:
     key = ("root",)
     if key not in _CACHE:

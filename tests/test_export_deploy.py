@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 import torch
-from evalkit import tiny_checkpoint, tiny_library_file, tiny_onnx
+from evalkit import tiny_checkpoint, tiny_library_file, tiny_onnx, tiny_skill_checkpoint, tiny_skill_onnx
 
 from mugen_gym.deploy.reference import Reference, load_reference, reference_from_library
 from mugen_gym.deploy.sim2sim import DeployConfig, DeployError, OnnxPolicy, Sim2Sim
@@ -252,3 +252,82 @@ def test_deploy_bad_inputs(onnx_file, reference, tmp_path, capsys):
         Sim2Sim(OnnxPolicy(str(onnx_file)), Reference("x", 60.0, JOINT_NAMES, reference.joint_pos,
                                                       reference.joint_vel, reference.root_pos, reference.root_quat,
                                                       reference.root_lin_vel, reference.root_ang_vel))
+
+
+# ---------------------------------------------------------------------- a skill policy (a command, no reference)
+@pytest.fixture(scope="module")
+def skill_onnx(root):
+    return tiny_skill_onnx(root)
+
+
+def test_skill_policy_onnx_matches_pytorch(root, skill_onnx):
+    from mugen_gym.deploy import policy_format as fmt
+    from mugen_rl.checkpoints import load_policy
+
+    ckpt = tiny_skill_checkpoint(root)
+    policy = load_policy(str(ckpt))
+    session = ort.InferenceSession(str(skill_onnx))
+    assert [i.name for i in session.get_inputs()] == list(fmt.COMMAND_INPUTS)
+    gen = np.random.default_rng(1)
+    b, hs = 6, policy.student_history
+    frame, history = gen.normal(size=(b, 52)).astype(np.float32), gen.normal(size=(b, hs, 52)).astype(np.float32)
+    command = gen.uniform(-1, 1, size=(b, 3)).astype(np.float32)
+    out = dict(zip([o.name for o in session.get_outputs()],
+                   session.run(None, {"frame": frame, "command": command, "history": history})))
+    obs = torch.cat([torch.from_numpy(history).flatten(1), torch.from_numpy(frame), torch.zeros(b, 55)], -1)
+    action, codes = policy.steer(obs, None, torch.from_numpy(command))  # PyTorch, as generation.py drives it
+    np.testing.assert_array_equal(out["code"], codes.numpy())
+    np.testing.assert_allclose(out["action"], action.numpy(), atol=1e-5, rtol=0)
+    np.testing.assert_array_equal(out["next_history"], np.concatenate([history, frame[:, None]], 1)[:, 1:])
+    meta = json.loads(open(sidecar_path(str(skill_onnx))).read())
+    assert fmt.is_command_policy(meta) and "goal" not in meta["inputs"] and "goal" not in meta["observation"]
+    assert meta["inputs"]["command"] == ["B", 3] and meta["outputs"]["code"] == ["B"]
+    assert meta["command"]["order"] == ["v_x", "v_y", "yaw_rate"]
+    assert meta["command"]["trained_ranges"] == {k: policy.skills["commands"][k]
+                                                 for k in ("lin_vel_x", "lin_vel_y", "yaw_rate")}
+    assert meta["source"]["algo"] == "skills" and meta["source"]["iteration"] == 2
+    assert meta["source"]["skills_checkpoint"] == str(ckpt)
+    assert meta["source"]["checkpoint"] == str(tiny_checkpoint(root))
+    assert meta["observation_names"][-2:] == ["command", "history"]
+
+
+def test_root_velocity_command_by_hand(skill_onnx):
+    """A robot turned 90 degrees left moving along world +y at 1 m/s, spinning at 0.3 rad/s: in
+    its heading frame it walks forward at 1 m/s and turns at 0.3 rad/s."""
+    sim = Sim2Sim(OnnxPolicy(str(skill_onnx)), command=(0.5, 0.0, 0.0))
+    d, q = sim.data, sim.root_q
+    d.qpos[q + 3:q + 7] = (np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4))
+    d.qvel[sim.root_d:sim.root_d + 6] = (0.0, 1.0, 0.0, 0.0, 0.0, 0.3)
+    np.testing.assert_allclose(sim.root_velocity_command(), [1.0, 0.0, 0.3], atol=1e-12)
+
+
+def test_sim2sim_follows_a_command(skill_onnx, onnx_file):
+    policy = OnnxPolicy(str(skill_onnx))
+    assert policy.command_policy
+    result = Sim2Sim(policy, command=(0.5, 0.0, 0.1), cfg=DeployConfig(seconds=0.5)).run()
+    assert result.clip == "command" and result.command == [0.5, 0.0, 0.1] and result.total_steps == 15
+    assert result.tracked_steps >= 1 and result.success == (result.fell_at_tick is None)
+    assert len(result.codes) == result.tracked_steps and np.isnan(result.MJRE)
+    error = np.linalg.norm(np.asarray(result.achieved) - [0.5, 0.0, 0.1])
+    assert result.command_error == pytest.approx(error) and result.distance_m >= 0
+    with pytest.raises(DeployError, match="follows a velocity command"):
+        Sim2Sim(policy)
+    with pytest.raises(DeployError, match="takes no command"):
+        Sim2Sim(OnnxPolicy(str(onnx_file)), command=(0.5, 0.0, 0.0))
+
+
+def test_deploy_cli_with_a_command(skill_onnx, onnx_file, tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert deploy_main(["--onnx", str(skill_onnx), "--command", "0.5,0,0", "--seconds", "0.3",
+                        "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "command error" in printed and "distance" in printed
+    result = json.loads(out.read_text())
+    assert result["command"] == [0.5, 0.0, 0.0] and result["total_steps"] == 9 and result["MJRE"] is None
+    assert deploy_main(["--onnx", str(skill_onnx), "--task", "g1_walk", "--clip", "walk_fwd_0.6"]) == 2
+    assert "is a skill policy: give --command" in capsys.readouterr().err
+    assert deploy_main(["--onnx", str(onnx_file), "--command", "0.5,0,0"]) == 2
+    assert "tracks a reference motion" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        deploy_main(["--onnx", str(skill_onnx), "--command", "0.5,0"])
+    assert "expected VX,VY,YAW_RATE" in capsys.readouterr().err

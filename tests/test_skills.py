@@ -174,9 +174,6 @@ def test_mugen_train_skills_run_resumes_and_steers_the_generation_benchmark(root
         load_policy(str(run / "model_1.pt"), "teacher")
     with pytest.raises(CheckpointError, match="tracks no reference"):
         policy.act({"student": torch.zeros(1, 1)})
-    from mugen_rl.export import export_module
-    with pytest.raises(CheckpointError, match="no ONNX export yet"):
-        export_module(policy)
     from mugen_rl.finetune import load_student
     with pytest.raises(CheckpointError, match="an rsl-rl checkpoint"):
         load_student(str(run / "model_1.pt"))

@@ -16,6 +16,12 @@ The graph (dynamic batch dimension B; #HS = the checkpoint's student history):
 | ``next_history`` | (B, #HS, frame) | ``history[:, 1:] + frame``: feed it back next step |
 | ``code`` | (B,) int64 | the codebook index chosen (VQ checkpoints only) |
 
+A skill policy (``mugen-train --algo skills``, `mugen_rl.skills`) follows a velocity command
+instead of a reference: its graph takes ``command`` (B, 3) in place of ``goal`` (`COMMAND_INPUTS`;
+the root's forward and leftward speed in its heading frame, m/s, and its yaw rate, rad/s) and
+always outputs ``code``; its metadata's ``inputs`` name ``command`` (`is_command_policy`) and
+its ``command`` key gives the units and the ranges it was trained on.
+
 A student trained with ``env.student_last_action`` has frames of 75: the proprioception, then the
 previous control step's action as sent (`observation_layout.LAST_ACTION`; zero before the
 policy's first step), named in the ``observation`` metadata.
@@ -34,6 +40,9 @@ FORMAT = "mugen-onnx-policy-1"
 INPUTS = ("frame", "goal", "history")
 OUTPUTS = ("action", "next_history")
 CODE_OUTPUT = "code"
+#: a skill policy's graph inputs: the command in place of the goal
+COMMAND_INPUTS = ("frame", "command", "history")
+COMMAND_DIM = 3
 
 #: the metadata keys every policy file has (values: see ``mugen-export``'s `policy_metadata`)
 METADATA_KEYS = ("format", "joint_names", "default_joint_pos", "default_root_height", "action_scale", "action_clip",
@@ -42,13 +51,22 @@ METADATA_KEYS = ("format", "joint_names", "default_joint_pos", "default_root_hei
                  "termination", "source")
 
 
-def observation_metadata(frame: tuple = layout.STUDENT_FRAME) -> dict:
+def observation_metadata(frame: tuple = layout.STUDENT_FRAME, command: bool = False) -> dict:
     """The ``observation`` metadata of the student's layout (`frame`: its frame's segments,
-    `ObservationLayout.student_frame`): sizes, segment slices, meanings."""
+    `ObservationLayout.student_frame`): sizes, segment slices, meanings; with `command` (a
+    skill policy) no goal, whose place the command takes."""
+    if command:
+        return {"frame_dim": layout.size(frame), "command_dim": COMMAND_DIM, "frame": layout.slices(frame),
+                "meaning": {s.name: s.meaning for s in frame}}
     segments = frame + layout.STUDENT_GOAL
     return {"frame_dim": layout.size(frame), "goal_dim": layout.STUDENT_GOAL_DIM,
             "frame": layout.slices(frame), "goal": layout.slices(layout.STUDENT_GOAL),
             "meaning": {s.name: s.meaning for s in segments}}
+
+
+def is_command_policy(meta: dict) -> bool:
+    """Whether a policy file's metadata is a skill policy's (a ``command`` input, no ``goal``)."""
+    return "command" in meta["inputs"]
 
 
 def mjlab_keys(meta: dict) -> dict:
@@ -58,5 +76,7 @@ def mjlab_keys(meta: dict) -> dict:
     return {"joint_names": list(meta["joint_names"]), "joint_stiffness": list(meta["kp"]),
             "joint_damping": list(meta["kd"]), "default_joint_pos": list(meta["default_joint_pos"]),
             "action_scale": list(meta["action_scale"]),
-            "observation_names": [*meta["observation"]["frame"], *meta["observation"]["goal"], "history"]}
+            "observation_names": [*meta["observation"]["frame"],
+                                  *(["command"] if is_command_policy(meta) else meta["observation"]["goal"]),
+                                  "history"]}
 

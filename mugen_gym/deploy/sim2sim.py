@@ -29,6 +29,13 @@ Phases (paper Sec. "Real-World Deployment"):
    robot's heading at the start of tracking), and the fall rule (a non-foot link below
    0.2 m). SR is 1 if the robot reaches the clip's end (or ``seconds``) standing.
 
+A skill policy (``mugen-export`` of an ``--algo skills`` checkpoint; its graph takes a velocity
+command in place of the goal) runs with a ``command`` and no reference: it stands at the
+default pose through the interpolation (band on), then follows the command for ``seconds``
+(default 20 s); the result gives the time up, the distance (straight line in the ground plane),
+the root's mean forward / leftward speed in its heading frame and yaw rate, and the command
+error ``||mean - command||`` (as ``benchmarks/generation.py`` reports them).
+
 Unitree's official MJCF has no joint armature; the motors' reflected inertia (metadata
 ``armature``) is added where a model has none (``armature="motors"``, the default), since
 explicit PD on the armature-free wrists diverges at 480 Hz. ``armature="model"`` keeps
@@ -78,6 +85,12 @@ class OnnxPolicy:
             raise DeployError(f"{path}: policy metadata without {', '.join(missing)}")
         self.path = path
         self.outputs = [o.name for o in self.session.get_outputs()]
+        self.command_policy = policy_format.is_command_policy(self.meta)  # a skill policy: command, no goal
+        self.target_input = "command" if self.command_policy else "goal"
+        names = tuple(i.name for i in self.session.get_inputs())
+        expected = policy_format.COMMAND_INPUTS if self.command_policy else policy_format.INPUTS
+        if names != expected:
+            raise DeployError(f"{path}: graph inputs {list(names)}, its metadata says {list(expected)}")
         m = self.meta
         self.joint_names = tuple(m["joint_names"])
         self.history_length = int(m["history_length"])
@@ -91,9 +104,11 @@ class OnnxPolicy:
         for key in ("default_joint_pos", "action_scale", "kp", "kd", "effort_limit", "armature"):
             setattr(self, key, np.asarray(m[key], dtype=np.float64))
 
-    def __call__(self, frame: np.ndarray, goal: np.ndarray, history: np.ndarray):
-        """(action (23,), next_history (#HS, frame_dim), code or None) for one robot."""
-        out = self.session.run(None, {"frame": frame[None].astype(np.float32), "goal": goal[None].astype(np.float32),
+    def __call__(self, frame: np.ndarray, target: np.ndarray, history: np.ndarray):
+        """(action (23,), next_history (#HS, frame_dim), code or None) for one robot; `target` is
+        the goal (55,), or a skill policy's command (3,)."""
+        out = self.session.run(None, {"frame": frame[None].astype(np.float32),
+                                      self.target_input: target[None].astype(np.float32),
                                       "history": history[None].astype(np.float32)})
         res = dict(zip(self.outputs, out))
         code = int(res["code"][0]) if "code" in res else None
@@ -106,7 +121,7 @@ class DeployConfig:
     pd_dt: float = 1.0 / 480.0  # PD / physics rate 480 Hz
     decimation: int = 16  # policy every 16 PD steps: 30 Hz
     interp_seconds: float = 1.0  # standing pose -> first reference frame
-    seconds: float | None = None  # track at most this long (default: the whole clip)
+    seconds: float | None = None  # track at most this long (default: the whole clip; a command: 20 s)
     band: bool = True  # elastic band on the pelvis during the interpolation
     band_stiffness: tuple[float, float] = (3000.0, 600.0)  # N/m, N m/rad
     band_damping: tuple[float, float] = (600.0, 60.0)  # N s/m, N m s/rad
@@ -129,32 +144,44 @@ class DeployResult:
     interp_targets: np.ndarray = field(repr=False)  # (n_interp, 23) PD targets of the interpolation
     codes: list[int] = field(default_factory=list, repr=False)
     notes: list[str] = field(default_factory=list)
+    command: list[float] | None = None  # a skill policy's run: its command and what it achieved
+    achieved: list[float] | None = None  # mean (v_x, v_y, yaw rate) over the steps up
+    command_error: float | None = None  # ||achieved - command||
+    distance_m: float | None = None  # straight line in the ground plane from the start of the command
 
     def to_dict(self) -> dict:
-        return {"model": self.model, "clip": self.clip, "success": self.success, "SR": self.SR, "MJRE": self.MJRE,
-                "MVE": self.MVE, "tracked_steps": self.tracked_steps, "total_steps": self.total_steps,
-                "fell_at_tick": self.fell_at_tick, "notes": self.notes}
+        d = {"model": self.model, "clip": self.clip, "success": self.success, "SR": self.SR, "MJRE": self.MJRE,
+             "MVE": self.MVE, "tracked_steps": self.tracked_steps, "total_steps": self.total_steps,
+             "fell_at_tick": self.fell_at_tick, "notes": self.notes}
+        if self.command is not None:
+            d.update(command=self.command, achieved=self.achieved, command_error=self.command_error,
+                     distance_m=self.distance_m)
+        return d
 
 
 # ---------------------------------------------------------------------- the loop
 class Sim2Sim:
-    """One robot, one reference, one run (see the module docstring)."""
+    """One robot, one run: a tracking policy with a `reference`, or a skill policy with a
+    `command` (v_x, v_y, yaw rate) and no reference (see the module docstring)."""
 
-    def __init__(self, policy: OnnxPolicy, reference: Reference, model_path: str | None = None,
-                 cfg: DeployConfig | None = None):
+    def __init__(self, policy: OnnxPolicy, reference: Reference | None = None, model_path: str | None = None,
+                 cfg: DeployConfig | None = None, command: tuple[float, float, float] | None = None):
         self.policy, self.ref, self.cfg = policy, reference, cfg or DeployConfig()
         self.notes: list[str] = []
         self.last_action = np.zeros(len(policy.joint_names))  # the last action sent (`observe`)
-        if tuple(reference.joint_names) != policy.joint_names:
-            raise DeployError(f"reference {reference.name}: its joints {list(reference.joint_names)[:3]}... do not "
-                              f"match the policy's {len(policy.joint_names)} joints in order")
+        if policy.command_policy:
+            if reference is not None or command is None or len(command) != policy_format.COMMAND_DIM:
+                raise DeployError(f"{policy.path}: a skill policy follows a velocity command (vx, vy, yaw_rate) and "
+                                  f"takes no reference motion")
+            self.command = np.asarray(command, dtype=np.float64)
+        elif reference is None or command is not None:
+            raise DeployError(f"{policy.path}: a tracking policy needs a reference motion and takes no command")
         rate = 1.0 / (self.cfg.pd_dt * self.cfg.decimation)
         if abs(rate - policy.meta["control_rate_hz"]) > 1e-6:
             raise DeployError(f"pd_dt x decimation gives {rate:.3f} Hz, the policy runs at "
                               f"{policy.meta['control_rate_hz']} Hz")
-        if abs(reference.fps - policy.meta["control_rate_hz"]) > 1e-6:
-            raise DeployError(f"reference {reference.name} is at {reference.fps} fps, the policy runs at "
-                              f"{policy.meta['control_rate_hz']} Hz")
+        if reference is not None:
+            self._check_reference(reference)
         if model_path is None:
             from mugen_gym.robot import default_model_path
 
@@ -171,6 +198,15 @@ class Sim2Sim:
         self._setup_model()
 
     # -------------------------------------------------------------- setup
+    def _check_reference(self, reference: Reference) -> None:
+        p = self.policy
+        if tuple(reference.joint_names) != p.joint_names:
+            raise DeployError(f"reference {reference.name}: its joints {list(reference.joint_names)[:3]}... do not "
+                              f"match the policy's {len(p.joint_names)} joints in order")
+        if abs(reference.fps - p.meta["control_rate_hz"]) > 1e-6:
+            raise DeployError(f"reference {reference.name} is at {reference.fps} fps, the policy runs at "
+                              f"{p.meta['control_rate_hz']} Hz")
+
     def _setup_model(self) -> None:
         m, p = self.model, self.policy
         m.opt.timestep = self.cfg.pd_dt
@@ -305,77 +341,112 @@ class Sim2Sim:
             d.xfrc_applied[self.root_body, 3:] = kr * axis_angle - dr * omega_world
         mujoco.mj_step(m, d)
 
-    def run(self, on_tick: Callable[[Sim2Sim, int, str], None] | None = None) -> DeployResult:
-        """Interpolate, then track; `on_tick(self, tick, phase)` after each 30 Hz step (viewer, progress)."""
-        cfg, p, ref, d = self.cfg, self.policy, self.ref, self.data
-        fps = p.meta["control_rate_hz"]
-        n_interp = max(1, int(round(cfg.interp_seconds * fps)))
-        steps = ref.num_frames - 1
-        if cfg.seconds is not None:
-            steps = max(1, min(steps, int(round(cfg.seconds * fps))))
-        # standing pose at the origin, heading +x, feet on the ground
+    def _stand(self) -> None:
+        """The robot at the default pose, upright at the origin facing +x, feet on the ground."""
+        p, d = self.policy, self.data
         h = self.standing_height(p.default_joint_pos)
         mujoco.mj_resetData(self.model, d)
         d.qpos[self.root_q:self.root_q + 3] = (0.0, 0.0, h)
         d.qpos[self.root_q + 3:self.root_q + 7] = (1.0, 0.0, 0.0, 0.0)
         d.qpos[self.qadr] = p.default_joint_pos
         mujoco.mj_forward(self.model, d)
+        self.last_action = np.zeros(len(p.joint_names))  # as after an env reset: no action sent yet
 
+    def _act(self, frame: np.ndarray, target: np.ndarray, history: np.ndarray, tick: int):
+        """(PD targets, next history, code) of the policy's action for the goal or command `target`."""
+        p = self.policy
+        action, history, code = p(frame, target, history)
+        if not np.isfinite(action).all():
+            raise DeployError(f"the policy gave a non-finite action at control tick {tick}: {self.model_path} was "
+                              f"not stepped with it")
+        clip = float(p.meta["action_clip"])
+        self.last_action = np.clip(action, -clip, clip)  # the env's last_action: the clipped one
+        return p.default_joint_pos + p.action_scale * self.last_action, history, code
+
+    def run(self, on_tick: Callable[[Sim2Sim, int, str], None] | None = None) -> DeployResult:
+        """Interpolate, then track the reference or follow the command; `on_tick(self, tick,
+        phase)` after each 30 Hz step (viewer, progress)."""
+        cfg, p, ref, d = self.cfg, self.policy, self.ref, self.data
+        fps = p.meta["control_rate_hz"]
+        n_interp = max(1, int(round(cfg.interp_seconds * fps)))
+        if ref is None:  # a command: the default pose is the start, 20 s unless told
+            steps = max(1, int(round((20.0 if cfg.seconds is None else cfg.seconds) * fps)))
+            q_end, tilt, h_end = p.default_joint_pos, np.array([1.0, 0.0, 0.0, 0.0]), None
+        else:
+            steps = ref.num_frames - 1
+            if cfg.seconds is not None:
+                steps = max(1, min(steps, int(round(cfg.seconds * fps))))
+            q_end, h_end = ref.joint_pos[0], ref.root_pos[0, 2]
+            tilt = quat_mul(quat_conj(yaw_quat(ref.root_quat[0])), ref.root_quat[0])  # frame 0 without its heading
+        self._stand()
         q_start = d.qpos[self.qadr].copy()
         pos_start = d.qpos[self.root_q:self.root_q + 3].copy()
         yaw0 = yaw_quat(d.qpos[self.root_q + 3:self.root_q + 7])
-        tilt = quat_mul(quat_conj(yaw_quat(ref.root_quat[0])), ref.root_quat[0])  # frame 0 without its heading
-        pos_end = np.array([pos_start[0], pos_start[1], ref.root_pos[0, 2]])
+        pos_end = np.array([pos_start[0], pos_start[1], pos_start[2] if h_end is None else h_end])
         quat_end = quat_mul(yaw0, tilt)
         quat_end = quat_end if np.dot(quat_end, yaw0) >= 0 else -quat_end  # the short way round
-        self.last_action = np.zeros(len(p.joint_names))  # as after an env reset: no action sent yet
         history = np.tile(self.observe(), (p.history_length, 1))
         interp_targets, codes = np.zeros((n_interp, len(p.joint_names))), []
-        mjre, mve, fell_at, tracked, align = [], [], None, 0, None
+        mjre, mve, achieved, fell_at, tracked, align, xy0 = [], [], [], None, 0, None, None
         for tick in range(n_interp + steps):
             frame = self.observe()
+            band = None
             if tick < n_interp:
                 alpha = (tick + 1) / n_interp
-                q_target = q_start + alpha * (ref.joint_pos[0] - q_start)
+                q_target = q_start + alpha * (q_end - q_start)
                 interp_targets[tick] = q_target
-                band = None
                 if cfg.band:
                     quat = (1 - alpha) * yaw0 + alpha * quat_end
                     band = ((1 - alpha) * pos_start + alpha * pos_end, quat / np.linalg.norm(quat))
                 history = np.concatenate([history[1:], frame[None]]) if p.history_length else history
             else:
-                k = tick - n_interp  # the robot stands at reference frame k; the goal is frame k + 1
+                k = tick - n_interp  # tracking: the robot stands at reference frame k; the goal is frame k + 1
                 if k == 0:  # the reference turned to the robot's heading where tracking starts
-                    align = quat_mul(yaw_quat(self.root_quat()), quat_conj(yaw_quat(ref.root_quat[0])))
-                action, history, code = p(frame, ref.goal(k + 1, p.default_joint_pos), history)
+                    align = quat_mul(yaw_quat(self.root_quat()), quat_conj(yaw_quat(ref.root_quat[0]))) \
+                        if ref is not None else None
+                    xy0 = d.qpos[self.root_q:self.root_q + 2].copy()
+                target = self.command if ref is None else ref.goal(k + 1, p.default_joint_pos)
+                q_target, history, code = self._act(frame, target, history, tick)
                 if code is not None:
                     codes.append(code)
-                if not np.isfinite(action).all():
-                    raise DeployError(f"the policy gave a non-finite action at control tick {tick} "
-                                      f"(tracking step {k}): {self.model_path} was not stepped with it")
-                clip = float(p.meta["action_clip"])
-                self.last_action = np.clip(action, -clip, clip)  # the env's last_action: the clipped one
-                q_target = p.default_joint_pos + p.action_scale * self.last_action
-                band = None
             for _ in range(cfg.decimation):
                 self._pd_step(q_target, band)
             if tick >= n_interp:
                 k = tick - n_interp
-                mjre.append(float(np.abs(d.qpos[self.qadr] - ref.joint_pos[k + 1]).mean()))
-                v_ref = quat_rotate(align, ref.root_lin_vel[k + 1])
-                mve.append(float(np.linalg.norm(d.qvel[self.root_d:self.root_d + 3] - v_ref)))
+                if ref is None:
+                    achieved.append(self.root_velocity_command())
+                else:
+                    mjre.append(float(np.abs(d.qpos[self.qadr] - ref.joint_pos[k + 1]).mean()))
+                    v_ref = quat_rotate(align, ref.root_lin_vel[k + 1])
+                    mve.append(float(np.linalg.norm(d.qvel[self.root_d:self.root_d + 3] - v_ref)))
                 tracked = k + 1
             if on_tick is not None:
-                on_tick(self, tick, "interpolate" if tick < n_interp else "track")
+                on_tick(self, tick, "interpolate" if tick < n_interp else ("track" if ref is not None else "command"))
             if self.fallen():
                 fell_at = tick
                 break
         d.xfrc_applied[self.root_body] = 0.0
         ok = fell_at is None
-        return DeployResult(os.path.abspath(self.model_path), ref.name, ok, float(ok),
-                            float(np.mean(mjre)) if mjre else float("nan"),
-                            float(np.mean(mve)) if mve else float("nan"), tracked, steps, fell_at, interp_targets,
-                            codes, list(self.notes))
+        result = DeployResult(os.path.abspath(self.model_path), ref.name if ref is not None else "command", ok,
+                              float(ok), float(np.mean(mjre)) if mjre else float("nan"),
+                              float(np.mean(mve)) if mve else float("nan"), tracked, steps, fell_at, interp_targets,
+                              codes, list(self.notes))
+        if ref is None:
+            mean = np.mean(achieved, axis=0) if achieved else np.full(3, np.nan)
+            moved = d.qpos[self.root_q:self.root_q + 2] - xy0 if xy0 is not None else np.zeros(2)
+            result.command, result.achieved = self.command.tolist(), mean.tolist()
+            result.command_error = float(np.linalg.norm(mean - self.command))
+            result.distance_m = float(np.linalg.norm(moved))
+        return result
+
+    def root_velocity_command(self) -> np.ndarray:
+        """What a velocity command sets, measured: the root's forward and leftward speed in its
+        heading frame (m/s) and its yaw rate about world z (rad/s)."""
+        d = self.data
+        q = d.qpos[self.root_q + 3:self.root_q + 7]
+        v = quat_rotate_inv(yaw_quat(q), d.qvel[self.root_d:self.root_d + 3])  # a free joint's v: world frame
+        omega = quat_rotate(q, d.qvel[self.root_d + 3:self.root_d + 6])  # its angular velocity: body frame
+        return np.array([v[0], v[1], omega[2]])
 
 
 def run_viewer_loop(sim: Sim2Sim) -> DeployResult:
