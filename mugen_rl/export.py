@@ -2,8 +2,9 @@
 
 Any checkpoint of ``mugen-train``: MuGen's student (algos mugen / mlp / vae) or rsl-rl's
 actor of a ppo run (its observation normalization inside the graph), with the same inputs,
-outputs and metadata; or a skill policy (algo skills), whose graph takes a velocity command
-in place of the goal (`OnnxSkillPolicy`). The graph's inputs and outputs, the observation layout and the metadata
+outputs and metadata. A skill policy (algo skills, `OnnxSkillPolicy`) takes a velocity command
+in place of the goal; its metadata adds ``command`` (order, units, frame, trained ranges).
+The graph's inputs and outputs, the observation layout and the metadata
 keys are the ONNX policy format of `mugen_gym.deploy.policy_format` (torch-free: the robot
 side reads the same module).
 
@@ -173,7 +174,8 @@ def policy_metadata(loaded, robot=None) -> dict:
     }
     if skill:
         meta["command"] = _command_metadata(loaded.skills)
-        meta["source"] = {**meta["source"], "algo": "skills", "skills_checkpoint": os.path.abspath(loaded.skills_path)}
+        meta["source"] = {**meta["source"], "algo": "skills", "checkpoint": os.path.abspath(loaded.skills_path),
+                          "codebook_checkpoint": os.path.abspath(loaded.path)}
     return {**meta, **{k: v for k, v in fmt.mjlab_keys(meta).items() if k not in meta}}
 
 

@@ -13,7 +13,8 @@ torch; ``--save-reference`` keeps the result for a robot computer without it).
 ``--model`` is our MJCF by default; e.g. ``../shared/robots/unitree_g1/g1_23dof.xml``
 for Unitree's official one (the sim2sim gap). Prints SR, MJRE, MVE. A skill policy
 (``mugen-export`` of an ``--algo skills`` checkpoint) takes ``--command VX,VY,YAW_RATE`` (m/s,
-m/s, rad/s; the root's heading frame) instead of a motion, starts standing and prints the time
+m/s, rad/s; the root's heading frame; ``--command=-0.3,0,0`` for a negative first value)
+instead of a motion, starts standing and prints the time
 up, the distance, the mean velocity and the command error over ``--seconds`` (default 20).
 User errors: one line, exit 2.
 """
@@ -38,11 +39,14 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--motion", help="reference .npz, motion library .npz or LAFAN1 G1 .csv")
     src.add_argument("--task", help="take --clip from this task's motions")
     src.add_argument("--command", type=parse_command, metavar="VX,VY,YAW_RATE",
-                     help="a skill policy's velocity command (m/s, m/s, rad/s), instead of a motion")
+                     help="a skill policy's velocity command (m/s, m/s, rad/s), instead of a motion; a negative "
+                          "first value needs '=': --command=-0.3,0,0")
     p.add_argument("--clip", help="clip name (a motion library's or a task's)")
     p.add_argument("--model", help="robot MJCF (default: ours; e.g. ../shared/robots/unitree_g1/g1_23dof.xml)")
-    p.add_argument("--seconds", type=float, help="track at most this long (default: the whole clip; a command: 20 s)")
-    p.add_argument("--interp-seconds", type=float, default=1.0, help="standing pose -> first frame (default 1 s)")
+    p.add_argument("--seconds", type=float,
+                   help="track at most this long (default: the whole clip); follow --command this long (default 20 s)")
+    p.add_argument("--interp-seconds", type=float, default=1.0,
+                   help="standing pose -> first frame, or standing before a --command (default 1 s)")
     p.add_argument("--no-band", action="store_true", help="no elastic band holding the pelvis during interpolation")
     p.add_argument("--armature", choices=["motors", "model"], default="motors",
                    help="joint armature: the motors' where the model has none (default), or the model's")
@@ -120,6 +124,9 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{args.onnx} is a skill policy: give --command VX,VY,YAW_RATE, not a motion"
                         if policy.command_policy else
                         f"{args.onnx} tracks a reference motion: give --motion or --task/--clip, not --command")
+    if args.command and (args.clip or args.motion_dir):
+        flag = "--clip" if args.clip else "--motion-dir"
+        raise UserError(f"--command takes no {flag}: a skill policy tracks no motion")
     ref = None if args.command else load_motion(args)
     if args.save_reference:
         if ref is None:
@@ -135,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
           + "".join(f"; {n}" for n in sim.notes), flush=True)
     result = run_viewer_loop(sim) if args.viewer else sim.run()
     fps = 1 / (cfg.pd_dt * cfg.decimation)
-    phase = "tracking" if ref is not None else "walking"
+    phase = "tracking" if ref is not None else "following the command"
     fell = "no fall" if result.success else (f"fell after {result.tracked_steps / fps:.2f} s of {phase}"
                                             if result.tracked_steps else "fell during the interpolation")
 
@@ -154,12 +161,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"{PROG}: codes {code_walk(result.codes)}")
     if args.json:
         d = result.to_dict()
-        finite = lambda v: None if isinstance(v, float) and not math.isfinite(v) else v  # noqa: E731
-        d = {k: ([finite(x) for x in v] if k == "achieved" else finite(v)) for k, v in d.items()}
+        d = {k: ([_json_number(x) for x in v] if k == "achieved" else _json_number(v)) for k, v in d.items()}
         with open(args.json, "w") as fh:
             json.dump(d, fh, indent=2)
         print(f"{PROG}: wrote {args.json}")
     return 0
+
+
+def _json_number(v):
+    """None for a non-finite float (JSON has no NaN), else `v`."""
+    return None if isinstance(v, float) and not math.isfinite(v) else v
 
 
 def main(argv: list[str] | None = None) -> int:

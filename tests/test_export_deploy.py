@@ -260,44 +260,74 @@ def skill_onnx(root):
     return tiny_skill_onnx(root)
 
 
-def test_skill_policy_onnx_matches_pytorch(root, skill_onnx):
-    from mugen_gym.deploy import policy_format as fmt
-    from mugen_rl.checkpoints import load_policy
+def _skill_checkpoint_whose_actor_reads_the_command(root, tmp_path):
+    """A copy of `tiny_skill_checkpoint` (and its config) with random weights on the actor's
+    command inputs: a freshly trained actor starts with them at zero, so the command would not
+    change its codes."""
+    import shutil
 
-    ckpt = tiny_skill_checkpoint(root)
+    src = tiny_skill_checkpoint(root)
+    inputs = load_policy(str(src)).alg.student_dims[0] + 3  # proprioception, command
+    ckpt = torch.load(src, map_location="cpu", weights_only=True)
+    state = ckpt["actor_state_dict"]
+    (key,) = [k for k, v in state.items() if v.dim() == 2 and v.shape[1] == inputs]  # the first layer
+    gen = torch.Generator().manual_seed(0)
+    state[key][:, -3:] = 3.0 * torch.randn(state[key].shape[0], 3, generator=gen)
+    torch.save(ckpt, tmp_path / "model_1.pt")
+    shutil.copy(src.parent / "config.json", tmp_path / "config.json")
+    return tmp_path / "model_1.pt"
+
+
+def test_skill_policy_onnx_matches_pytorch(root, tmp_path):
+    from mugen_gym.deploy import policy_format as fmt
+    from mugen_rl.export import export_onnx
+
+    ckpt = _skill_checkpoint_whose_actor_reads_the_command(root, tmp_path)
+    export_onnx(str(ckpt), str(tmp_path / "skills.onnx"))
     policy = load_policy(str(ckpt))
-    session = ort.InferenceSession(str(skill_onnx))
+    session = ort.InferenceSession(str(tmp_path / "skills.onnx"))
     assert [i.name for i in session.get_inputs()] == list(fmt.COMMAND_INPUTS)
     gen = np.random.default_rng(1)
-    b, hs = 6, policy.student_history
+    b, hs = 16, policy.student_history
     frame, history = gen.normal(size=(b, 52)).astype(np.float32), gen.normal(size=(b, hs, 52)).astype(np.float32)
-    command = gen.uniform(-1, 1, size=(b, 3)).astype(np.float32)
-    out = dict(zip([o.name for o in session.get_outputs()],
-                   session.run(None, {"frame": frame, "command": command, "history": history})))
     obs = torch.cat([torch.from_numpy(history).flatten(1), torch.from_numpy(frame), torch.zeros(b, 55)], -1)
-    action, codes = policy.steer(obs, None, torch.from_numpy(command))  # PyTorch, as generation.py drives it
-    np.testing.assert_array_equal(out["code"], codes.numpy())
-    np.testing.assert_allclose(out["action"], action.numpy(), atol=1e-5, rtol=0)
-    np.testing.assert_array_equal(out["next_history"], np.concatenate([history, frame[:, None]], 1)[:, 1:])
-    meta = json.loads(open(sidecar_path(str(skill_onnx))).read())
+    codes_by_command = []
+    for command in (np.zeros((b, 3)), gen.uniform(-1, 1, size=(b, 3))):
+        command = command.astype(np.float32)
+        out = dict(zip([o.name for o in session.get_outputs()],
+                       session.run(None, {"frame": frame, "command": command, "history": history})))
+        action, codes = policy.steer(obs, None, torch.from_numpy(command))  # PyTorch, as generation.py drives it
+        np.testing.assert_array_equal(out["code"], codes.numpy())
+        np.testing.assert_allclose(out["action"], action.numpy(), atol=1e-5, rtol=0)
+        np.testing.assert_array_equal(out["next_history"], np.concatenate([history, frame[:, None]], 1)[:, 1:])
+        codes_by_command.append(out["code"])
+    assert (codes_by_command[0] != codes_by_command[1]).any()  # the command reaches the graph
+    meta = json.loads(open(sidecar_path(str(tmp_path / "skills.onnx"))).read())
     assert fmt.is_command_policy(meta) and "goal" not in meta["inputs"] and "goal" not in meta["observation"]
     assert meta["inputs"]["command"] == ["B", 3] and meta["outputs"]["code"] == ["B"]
     assert meta["command"]["order"] == ["v_x", "v_y", "yaw_rate"]
     assert meta["command"]["trained_ranges"] == {k: policy.skills["commands"][k]
                                                  for k in ("lin_vel_x", "lin_vel_y", "yaw_rate")}
     assert meta["source"]["algo"] == "skills" and meta["source"]["iteration"] == 2
-    assert meta["source"]["skills_checkpoint"] == str(ckpt)
-    assert meta["source"]["checkpoint"] == str(tiny_checkpoint(root))
+    assert meta["source"]["checkpoint"] == str(ckpt)
+    assert meta["source"]["codebook_checkpoint"] == str(tiny_checkpoint(root))
     assert meta["observation_names"][-2:] == ["command", "history"]
 
 
 def test_root_velocity_command_by_hand(skill_onnx):
-    """A robot turned 90 degrees left moving along world +y at 1 m/s, spinning at 0.3 rad/s: in
-    its heading frame it walks forward at 1 m/s and turns at 0.3 rad/s."""
+    """A robot turned 90 degrees left (and pitched 30 degrees forward) moving along world +y at
+    1 m/s and spinning about world z at 0.3 rad/s: in its heading frame it walks forward at
+    1 m/s and turns at 0.3 rad/s; MuJoCo gives a free joint's angular velocity in its body frame."""
+    from mugen_gym.deploy.reference import quat_mul, quat_rotate_inv
+
     sim = Sim2Sim(OnnxPolicy(str(skill_onnx)), command=(0.5, 0.0, 0.0))
     d, q = sim.data, sim.root_q
-    d.qpos[q + 3:q + 7] = (np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4))
-    d.qvel[sim.root_d:sim.root_d + 6] = (0.0, 1.0, 0.0, 0.0, 0.0, 0.3)
+    yaw = np.array([np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)])
+    pitch = np.array([np.cos(np.pi / 12), 0.0, np.sin(np.pi / 12), 0.0])
+    quat = quat_mul(yaw, pitch)
+    d.qpos[q + 3:q + 7] = quat
+    d.qvel[sim.root_d:sim.root_d + 3] = (0.0, 1.0, 0.0)
+    d.qvel[sim.root_d + 3:sim.root_d + 6] = quat_rotate_inv(quat, np.array([0.0, 0.0, 0.3]))
     np.testing.assert_allclose(sim.root_velocity_command(), [1.0, 0.0, 0.3], atol=1e-12)
 
 
@@ -306,28 +336,38 @@ def test_sim2sim_follows_a_command(skill_onnx, onnx_file):
     assert policy.command_policy
     result = Sim2Sim(policy, command=(0.5, 0.0, 0.1), cfg=DeployConfig(seconds=0.5)).run()
     assert result.clip == "command" and result.command == [0.5, 0.0, 0.1] and result.total_steps == 15
-    assert result.tracked_steps >= 1 and result.success == (result.fell_at_tick is None)
-    assert len(result.codes) == result.tracked_steps and np.isnan(result.MJRE)
-    error = np.linalg.norm(np.asarray(result.achieved) - [0.5, 0.0, 0.1])
-    assert result.command_error == pytest.approx(error) and result.distance_m >= 0
+    assert result.tracked_steps >= 1 and len(result.codes) == result.tracked_steps and np.isnan(result.MJRE)
+    assert len(result.achieved) == 3 and np.isfinite(result.command_error) and result.distance_m < 0.5
+    sim = Sim2Sim(policy, command=(3.0, 0.0, 0.0))
+    assert any("lin_vel_x 3 outside the trained range" in n for n in sim.notes)
     with pytest.raises(DeployError, match="follows a velocity command"):
         Sim2Sim(policy)
+    with pytest.raises(DeployError, match="three finite numbers"):
+        Sim2Sim(policy, command=(0.5, float("nan"), 0.0))
     with pytest.raises(DeployError, match="takes no command"):
         Sim2Sim(OnnxPolicy(str(onnx_file)), command=(0.5, 0.0, 0.0))
 
 
 def test_deploy_cli_with_a_command(skill_onnx, onnx_file, tmp_path, capsys):
     out = tmp_path / "r.json"
-    assert deploy_main(["--onnx", str(skill_onnx), "--command", "0.5,0,0", "--seconds", "0.3",
+    assert deploy_main(["--onnx", str(skill_onnx), "--command=-0.3,0,0", "--seconds", "0.3",
                         "--json", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "command error" in printed and "distance" in printed
     result = json.loads(out.read_text())
-    assert result["command"] == [0.5, 0.0, 0.0] and result["total_steps"] == 9 and result["MJRE"] is None
-    assert deploy_main(["--onnx", str(skill_onnx), "--task", "g1_walk", "--clip", "walk_fwd_0.6"]) == 2
-    assert "is a skill policy: give --command" in capsys.readouterr().err
-    assert deploy_main(["--onnx", str(onnx_file), "--command", "0.5,0,0"]) == 2
-    assert "tracks a reference motion" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        deploy_main(["--onnx", str(skill_onnx), "--command", "0.5,0"])
-    assert "expected VX,VY,YAW_RATE" in capsys.readouterr().err
+    assert result["command"] == [-0.3, 0.0, 0.0] and result["total_steps"] == 9 and result["MJRE"] is None
+
+    def user_error(argv, match):
+        assert deploy_main(argv) == 2
+        assert match in capsys.readouterr().err
+
+    user_error(["--onnx", str(skill_onnx), "--task", "g1_walk", "--clip", "walk_fwd_0.6"],
+               "is a skill policy: give --command")
+    user_error(["--onnx", str(onnx_file), "--command", "0.5,0,0"], "tracks a reference motion")
+    user_error(["--onnx", str(skill_onnx), "--command", "0.5,0,0", "--clip", "walk"], "--command takes no --clip")
+    user_error(["--onnx", str(skill_onnx), "--command", "0.5,0,0", "--save-reference", str(tmp_path / "r.npz")],
+               "--save-reference needs a reference motion")
+    for bad in ("0.5,0", "0.5,nan,0"):
+        with pytest.raises(SystemExit) as exit_info:
+            deploy_main(["--onnx", str(skill_onnx), "--command", bad])
+        assert exit_info.value.code == 2 and "expected VX,VY,YAW_RATE" in capsys.readouterr().err

@@ -170,10 +170,13 @@ class Sim2Sim:
         self.notes: list[str] = []
         self.last_action = np.zeros(len(policy.joint_names))  # the last action sent (`observe`)
         if policy.command_policy:
-            if reference is not None or command is None or len(command) != policy_format.COMMAND_DIM:
+            if reference is not None or command is None:
                 raise DeployError(f"{policy.path}: a skill policy follows a velocity command (vx, vy, yaw_rate) and "
                                   f"takes no reference motion")
             self.command = np.asarray(command, dtype=np.float64)
+            if self.command.shape != (policy_format.COMMAND_DIM,) or not np.isfinite(self.command).all():
+                raise DeployError(f"the command must be three finite numbers (vx, vy, yaw_rate), got {list(command)}")
+            self.notes += _outside_trained_ranges(self.command, policy.meta.get("command", {}))
         elif reference is None or command is not None:
             raise DeployError(f"{policy.path}: a tracking policy needs a reference motion and takes no command")
         rate = 1.0 / (self.cfg.pd_dt * self.cfg.decimation)
@@ -387,7 +390,7 @@ class Sim2Sim:
         quat_end = quat_end if np.dot(quat_end, yaw0) >= 0 else -quat_end  # the short way round
         history = np.tile(self.observe(), (p.history_length, 1))
         interp_targets, codes = np.zeros((n_interp, len(p.joint_names))), []
-        mjre, mve, achieved, fell_at, tracked, align, xy0 = [], [], [], None, 0, None, None
+        mjre, mve, achieved, fell_at, tracked, align, xy0, xy_up = [], [], [], None, 0, None, None, None
         for tick in range(n_interp + steps):
             frame = self.observe()
             band = None
@@ -401,10 +404,10 @@ class Sim2Sim:
                 history = np.concatenate([history[1:], frame[None]]) if p.history_length else history
             else:
                 k = tick - n_interp  # tracking: the robot stands at reference frame k; the goal is frame k + 1
-                if k == 0:  # the reference turned to the robot's heading where tracking starts
-                    align = quat_mul(yaw_quat(self.root_quat()), quat_conj(yaw_quat(ref.root_quat[0]))) \
-                        if ref is not None else None
-                    xy0 = d.qpos[self.root_q:self.root_q + 2].copy()
+                if k == 0 and ref is not None:  # the reference turned to the robot's heading where tracking starts
+                    align = quat_mul(yaw_quat(self.root_quat()), quat_conj(yaw_quat(ref.root_quat[0])))
+                if k == 0 and ref is None:  # the command's start: where the distance is measured from
+                    xy0 = xy_up = d.qpos[self.root_q:self.root_q + 2].copy()
                 target = self.command if ref is None else ref.goal(k + 1, p.default_joint_pos)
                 q_target, history, code = self._act(frame, target, history, tick)
                 if code is not None:
@@ -413,8 +416,10 @@ class Sim2Sim:
                 self._pd_step(q_target, band)
             if tick >= n_interp:
                 k = tick - n_interp
-                if ref is None:
-                    achieved.append(self.root_velocity_command())
+                if ref is None:  # as benchmarks/generation.py: the steps up, not the one that fell
+                    if not self.fallen():
+                        achieved.append(self.root_velocity_command())
+                        xy_up = d.qpos[self.root_q:self.root_q + 2].copy()
                 else:
                     mjre.append(float(np.abs(d.qpos[self.qadr] - ref.joint_pos[k + 1]).mean()))
                     v_ref = quat_rotate(align, ref.root_lin_vel[k + 1])
@@ -432,8 +437,8 @@ class Sim2Sim:
                               float(np.mean(mve)) if mve else float("nan"), tracked, steps, fell_at, interp_targets,
                               codes, list(self.notes))
         if ref is None:
-            mean = np.mean(achieved, axis=0) if achieved else np.full(3, np.nan)
-            moved = d.qpos[self.root_q:self.root_q + 2] - xy0 if xy0 is not None else np.zeros(2)
+            mean = np.mean(achieved, axis=0) if achieved else np.full(3, np.nan)  # NaN: down at its first step
+            moved = xy_up - xy0 if xy0 is not None else np.zeros(2)
             result.command, result.achieved = self.command.tolist(), mean.tolist()
             result.command_error = float(np.linalg.norm(mean - self.command))
             result.distance_m = float(np.linalg.norm(moved))
@@ -447,6 +452,14 @@ class Sim2Sim:
         v = quat_rotate_inv(yaw_quat(q), d.qvel[self.root_d:self.root_d + 3])  # a free joint's v: world frame
         omega = quat_rotate(q, d.qvel[self.root_d + 3:self.root_d + 6])  # its angular velocity: body frame
         return np.array([v[0], v[1], omega[2]])
+
+
+def _outside_trained_ranges(command: np.ndarray, meta: dict) -> list[str]:
+    """Notes on the command's components outside the ranges the skill policy was trained on."""
+    ranges = meta.get("trained_ranges", {})
+    names = ("lin_vel_x", "lin_vel_y", "yaw_rate")
+    return [f"command {name} {v:g} outside the trained range {ranges[name]}" for name, v in zip(names, command)
+            if name in ranges and not ranges[name][0] <= v <= ranges[name][1]]
 
 
 def run_viewer_loop(sim: Sim2Sim) -> DeployResult:
