@@ -318,6 +318,15 @@ class SkillLoadedPolicy(LoadedPolicy):
         return self.alg.student_average.decode(state, self.codebook.lookup(codes))[0], codes
 
 
+def skills_source(path: str, cfg: dict) -> str:
+    """The MuGen checkpoint under the skills run's checkpoint at `path` (its run config `cfg`):
+    ``skills_from``, a relative path taken from `path`'s folder (a shipped model's config.json
+    names its codebook's file so), an absolute one as it is."""
+    import os
+
+    return os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(path)), cfg["skills_from"]))
+
+
 def load_skill_policy(path: str, ckpt: dict, cfg: dict) -> SkillLoadedPolicy:
     """A skills run's rsl-rl checkpoint `ckpt` (at `path`, its run config `cfg`) with the MuGen
     checkpoint it was trained over (``skills_from``, which must still be there; a relative path
@@ -329,7 +338,7 @@ def load_skill_policy(path: str, ckpt: dict, cfg: dict) -> SkillLoadedPolicy:
 
     from mugen_rl.checkpoints import CheckpointError
 
-    source = os.path.join(os.path.dirname(os.path.abspath(path)), cfg["skills_from"])  # kept if absolute
+    source = skills_source(path, cfg)
     if not os.path.isfile(source):
         raise CheckpointError(f"{path}: a skill policy over the codebook of {source}, which is not there")
     loaded = load_codebook_policy(source)

@@ -277,8 +277,8 @@ def skills_config(cfg: dict, args: argparse.Namespace) -> dict:
 
 
 def checkpoint_config(path: str) -> dict:
-    """The config a checkpoint was trained with: a MuGen checkpoint holds it; an rsl-rl (ppo)
-    checkpoint has its run's ``config.json`` beside it."""
+    """The config a checkpoint was trained with: a MuGen checkpoint holds it; an rsl-rl (ppo,
+    skills) checkpoint has its run's ``config.json`` beside it."""
     from mugen_rl.checkpoints import CheckpointError, check_checkpoint, is_rsl_rl_checkpoint, read_checkpoint_file
     from mugen_rl.ppo import config_beside
 
@@ -287,6 +287,10 @@ def checkpoint_config(path: str) -> dict:
         cfg = config_beside(path)
         if cfg["algo"] not in ("ppo", "skills"):
             raise CheckpointError(f"{path}: an rsl-rl checkpoint, but its config.json is of algo {cfg['algo']!r}")
+        if cfg.get("skills_from"):  # a shipped skill policy names its codebook's file relative to itself
+            from mugen_rl.skills import skills_source
+
+            cfg = {**cfg, "skills_from": skills_source(path, cfg)}
         return cfg
     return check_checkpoint(ckpt, path)["config"]
 

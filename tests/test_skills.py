@@ -182,7 +182,11 @@ def test_mugen_train_skills_run_resumes_and_steers_the_generation_benchmark(root
     (shipped / "model.pt").write_bytes((run / "model_1.pt").read_bytes())
     (tmp_path / "models" / "codebook.pt").write_bytes(ckpt.read_bytes())
     (shipped / "config.json").write_text(json.dumps({**config, "skills_from": "../codebook.pt"}))
-    assert load_policy(str(shipped / "model.pt")).path == str(shipped / "../codebook.pt")
+    assert load_policy(str(shipped / "model.pt")).path == str(tmp_path / "models" / "codebook.pt")
+    # resuming the shipped copy (a new run folder) finds its codebook from the copy's folder, not the cwd
+    assert main([*base, "--resume", str(shipped / "model.pt"), "--max-iterations", "3", "--run-name", "again"]) == 0
+    (again,) = (logs / "g1_walk").glob("*_again")
+    assert json.loads((again / "config.json").read_text())["skills_from"] == str(tmp_path / "models" / "codebook.pt")
     (tmp_path / "models" / "codebook.pt").unlink()
     with pytest.raises(CheckpointError, match="which is not there"):
         load_policy(str(shipped / "model.pt"))
