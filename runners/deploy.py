@@ -27,7 +27,7 @@ import math
 import os
 import sys
 
-from runners.common import UserError, check_writable, code_walk, run_cli, task_clip
+from runners.common import UserError, check_writable, code_walk, parse_command, run_cli, task_clip
 
 PROG = "mugen-deploy"
 
@@ -55,17 +55,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--save-reference", metavar="OUT.npz", help="write the reference used (numpy-only format)")
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
     return p
-
-
-def parse_command(text: str) -> tuple[float, float, float]:
-    parts = text.split(",")
-    try:
-        values = tuple(float(v) for v in parts)
-    except ValueError:
-        values = ()
-    if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise argparse.ArgumentTypeError(f"expected VX,VY,YAW_RATE (three numbers), got {text!r}")
-    return values
 
 
 def load_motion(args):
