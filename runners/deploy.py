@@ -150,16 +150,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"{PROG}: codes {code_walk(result.codes)}")
     if args.json:
         d = result.to_dict()
-        d = {k: ([_json_number(x) for x in v] if k == "achieved" else _json_number(v)) for k, v in d.items()}
         with open(args.json, "w") as fh:
             json.dump(d, fh, indent=2)
         print(f"{PROG}: wrote {args.json}")
     return 0
-
-
-def _json_number(v):
-    """None for a non-finite float (JSON has no NaN), else `v`."""
-    return None if isinstance(v, float) and not math.isfinite(v) else v
 
 
 def main(argv: list[str] | None = None) -> int:

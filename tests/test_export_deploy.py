@@ -371,3 +371,28 @@ def test_deploy_cli_with_a_command(skill_onnx, onnx_file, tmp_path, capsys):
         with pytest.raises(SystemExit) as exit_info:
             deploy_main(["--onnx", str(skill_onnx), "--command", bad])
         assert exit_info.value.code == 2 and "expected VX,VY,YAW_RATE" in capsys.readouterr().err
+
+
+def test_sim2sim_table_runs_every_clip_on_every_model(shared_dir, onnx_file, skill_onnx, tmp_path, capsys):
+    from conftest import benchmark_module
+
+    table = benchmark_module("sim2sim_table")
+    official = str(shared_dir / "robots/unitree_g1/g1_23dof.xml")
+    out = tmp_path / "t.json"
+    assert table.main(["--onnx", str(onnx_file), "--task", "g1_walk", "--sets", "unseen", "--model", "ours",
+                       "--model", official, "--seconds", "0.2", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    report = json.loads(out.read_text())
+    clips = ["walk_fwd_0.9", "turn_right"]  # g1_walk's unseen clips, each on both models
+    assert [(r["clip"], r["model_name"]) for r in report["runs"]] == [(c, m) for c in clips for m in ("ours", official)]
+    assert all(r["total_steps"] == 6 for r in report["runs"])
+    for s, m in zip(report["summaries"], ("ours", official)):
+        mine = [r for r in report["runs"] if r["model_name"] == m]
+        assert s["SR"] == pytest.approx(np.mean([r["SR"] for r in mine]))
+        assert s["frames_tracked"] == pytest.approx(sum(r["tracked_steps"] for r in mine) / 12)
+        assert s["up_at_15s"] == sum(r["tracked_steps"] == 6 for r in mine)  # 0.2 s: the whole run is the window
+    assert sum(line.startswith("| unseen |") for line in printed) == 2
+    assert printed[-1] == f"SR: ours {report['summaries'][0]['SR']:.3f} {official} {report['summaries'][1]['SR']:.3f}"
+    with pytest.raises(SystemExit):
+        table.main(["--onnx", str(skill_onnx), "--task", "g1_walk"])
+    assert "is a skill policy" in capsys.readouterr().err

@@ -150,13 +150,18 @@ class DeployResult:
     distance_m: float | None = None  # straight line in the ground plane from the start of the command
 
     def to_dict(self) -> dict:
+        """JSON-able: a non-finite number (an MJRE with no step tracked, say) becomes None."""
         d = {"model": self.model, "clip": self.clip, "success": self.success, "SR": self.SR, "MJRE": self.MJRE,
              "MVE": self.MVE, "tracked_steps": self.tracked_steps, "total_steps": self.total_steps,
              "fell_at_tick": self.fell_at_tick, "notes": self.notes}
         if self.command is not None:
-            d.update(command=self.command, achieved=self.achieved, command_error=self.command_error,
-                     distance_m=self.distance_m)
-        return d
+            d.update(command=self.command, achieved=[_json_number(v) for v in self.achieved],
+                     command_error=self.command_error, distance_m=self.distance_m)
+        return {k: _json_number(v) for k, v in d.items()}
+
+
+def _json_number(v):
+    return None if isinstance(v, float) and not np.isfinite(v) else v
 
 
 # ---------------------------------------------------------------------- the loop
