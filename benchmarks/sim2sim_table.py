@@ -31,18 +31,20 @@ QUICK_CHECK_STEPS = 450  # 15 s at 30 Hz: `mugen-eval --max-frames 450`
 
 
 def references(task_name: str, sets: list[str], motion_dir: str | None) -> list[tuple[str, object]]:
-    """(set, `Reference`) of every clip of the task's `sets` (mugen-eval's set names)."""
+    """(set, `Reference`) of every clip of the task's `sets` (mugen-eval's set names); a set the
+    task does not have is skipped, with a line saying so."""
     from mugen_gym.deploy.reference import reference_from_library
-    from mugen_gym.motion.library import MotionLibrary, default_cache_dir
     from mugen_gym.robot import Robot
     from mugen_gym.tasks import get_task
     from mugen_rl.evaluation import SET_SPLITS
 
     task, robot, out = get_task(task_name), Robot.default(), []
     for name in sets:
-        clips = task.clips(SET_SPLITS[name], motion_dir)
-        lib = MotionLibrary.from_clips(clips, robot, cache_dir=default_cache_dir())
-        out += [(name, reference_from_library(lib, c.name)) for c in clips]
+        if not task.motions(SET_SPLITS[name]):
+            print(f"task {task_name} has no {name} set: skipped")
+            continue
+        lib = task.build_library(robot, motion_dir, split=SET_SPLITS[name])
+        out += [(name, reference_from_library(lib, clip)) for clip in lib.names]
     return out
 
 

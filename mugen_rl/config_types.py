@@ -2,7 +2,7 @@
 `mugen_gym.env_config.EnvConfig`), with their defaults and the reason for each value.
 
 `TrainConfig` holds the shared settings, one dataclass a section (`ScheduleConfig`,
-`PolicyConfig`, `WorldModelConfig`, `PriorConfig`, `AlgorithmConfig`, `PpoConfig`) and the env's
+`PolicyConfig`, `WorldModelConfig`, `PriorConfig`, `AlgorithmConfig`, `PpoConfig`, `SkillsConfig`) and the env's
 `EnvConfig`. The runtime reads them as a plain dict: `mugen_rl.config.default_config()` is
 ``dataclasses.asdict(TrainConfig())``, which `mugen_rl.config.resolve_config` merges overrides into.
 

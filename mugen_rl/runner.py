@@ -181,7 +181,7 @@ class MuGenRunner:
                 if self.teacher_selection.is_candidate(it + 1):
                     selection = self._select_teacher(it + 1)
                     notes.append(self._selection_note(it + 1, selection))
-                scalars = self._scalars(it, stage, p, teacher_frac, losses, steps, collect_time, learn_time)
+                scalars = self._scalars(stage, p, teacher_frac, losses, steps, collect_time, learn_time)
                 scalars.update(selection)
                 self.logger.write(scalars, it)
                 self._record_history(it, scalars)
@@ -355,7 +355,7 @@ class MuGenRunner:
             torch.cuda.synchronize(self.device)
         return time.perf_counter()
 
-    def _scalars(self, it, stage, p, teacher_frac, losses, steps, collect_time, learn_time) -> dict[str, float]:
+    def _scalars(self, stage, p, teacher_frac, losses, steps, collect_time, learn_time) -> dict[str, float]:
         names = {"wm_error_h1": "WorldModel/error_h1", "wm_error_h8": "WorldModel/error_h8",
                  "wm_error_h24": "WorldModel/error_h24", "wm_error_last": "WorldModel/error_horizon",
                  "wm_pos_error_last": "WorldModel/pos_error_last",

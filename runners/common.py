@@ -44,12 +44,13 @@ def first_line(err: BaseException) -> str:
     return lines[0] if lines else type(err).__name__
 
 
-def run_cli(prog: str, fn: Callable[[], int]) -> int:
-    """Run `fn`; user errors become one line on stderr and exit status 2."""
+def run_cli(prog: str, fn: Callable[[], int], interrupted: str = "interrupted") -> int:
+    """Run `fn`; user errors become one line on stderr and exit status 2; Ctrl-C prints
+    ``<prog>: <interrupted>`` and exits with 130."""
     try:
         return fn()
     except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
+        print(f"{prog}: {interrupted}", file=sys.stderr)
         return 130
     except Exception as e:  # noqa: BLE001 - re-raised unless it is a user error
         if isinstance(e, _user_error_types()) or is_disk_error(e):

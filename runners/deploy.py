@@ -62,11 +62,10 @@ def load_motion(args):
     from mugen_gym.deploy.reference import is_reference_file, load_reference
 
     if args.motion and args.motion.endswith(".npz") and is_reference_file(args.motion):
-        if args.clip:
-            ref = load_reference(args.motion)
-            if args.clip != ref.name:
-                raise UserError(f"{args.motion} holds the clip {ref.name!r}, not {args.clip!r}")
-        return load_reference(args.motion)
+        ref = load_reference(args.motion)
+        if args.clip and args.clip != ref.name:
+            raise UserError(f"{args.motion} holds the clip {ref.name!r}, not {args.clip!r}")
+        return ref
     from mugen_gym.deploy.reference import reference_from_library
     from mugen_gym.motion.library import MotionLibrary, default_cache_dir
     from mugen_gym.robot import Robot

@@ -3,7 +3,7 @@
     mugen-eval --checkpoint PATH [--task T] [--role student|teacher] [--motions FILE ...]
                [--num-envs N] [--seed S] [--json OUT.json] [--markdown OUT.md] [--plot DIR]
                [--motion-dir DIR] [--sets seen unseen unseen_disjoint] [--max-frames N] [--name NAME]
-               [--no-randomization] [--max-batch-envs N]
+               [--no-randomization] [--max-batch-envs N] [--physics mujoco|warp]
 
 Each clip is tracked by N envs (default 64; the paper uses 1024), each with its own
 domain-randomization draw, from frame 0 to the clip's end, no reset noise, no resets

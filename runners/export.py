@@ -2,9 +2,10 @@
 
     mugen-export --checkpoint PATH --out policy.onnx [--opset N]
 
-Any checkpoint of ``mugen-train`` (MuGen's student or a ppo run's actor); the graph and its
-metadata are `mugen_rl.export`'s, the format `mugen_gym.deploy.policy_format`'s. Writes
-``<out>.onnx`` and ``<out>.json`` (the metadata). User errors: one line, exit 2.
+Any checkpoint of ``mugen-train`` (MuGen's student, a ppo run's actor, or a skills run's
+command-following policy); the graph and its metadata are `mugen_rl.export`'s, the format
+`mugen_gym.deploy.policy_format`'s. Writes ``--out`` (a ``.onnx`` file) and the metadata beside
+it (``policy.onnx`` -> ``policy.json``). User errors: one line, exit 2.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ PROG = "mugen-export"
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Export a checkpoint's student policy to ONNX.")
-    p.add_argument("--checkpoint", required=True, help="a model_<iter>.pt of mugen-train (any algo)")
-    p.add_argument("--out", required=True, help="the ONNX file to write (metadata also in <out>.json)")
+    p.add_argument("--checkpoint", required=True, help="a model_<iter>.pt of mugen-train (any algo, skills included)")
+    p.add_argument("--out", required=True, help="the .onnx file to write (its metadata also beside it as .json)")
     p.add_argument("--opset", type=int, default=18, help="ONNX opset (default 18)")
     return p
 

@@ -59,7 +59,7 @@ import numpy as np
 import torch
 
 from mugen_gym.env_config import PHYSICS
-from runners.common import EXIT_USAGE, UserError, check_writable, first_line, is_disk_error
+from runners.common import UserError, check_writable, run_cli
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -103,27 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from mugen_gym.motion.clip import MotionFormatError
-    from mugen_gym.tasks import UnknownTaskError
-    from mugen_rl.checkpoints import CheckpointError
-    from mugen_rl.config import ConfigError
-
     previous = signal.signal(signal.SIGTERM, _interrupt)  # a scheduler's kill saves the last iteration, as Ctrl-C
     try:
-        return run(args)
-    except (UserError, ConfigError, CheckpointError, UnknownTaskError, MotionFormatError,
-            FileNotFoundError) as e:
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        print(f"mugen-train: error: {msg}", file=sys.stderr)
-        return EXIT_USAGE
-    except OSError as e:
-        if not is_disk_error(e):
-            raise
-        print(f"mugen-train: error: {first_line(e)}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("mugen-train: interrupted (the last completed iteration was checkpointed)", file=sys.stderr)
-        return 130
+        return run_cli("mugen-train", lambda: run(args),
+                       interrupted="interrupted (the last completed iteration was checkpointed)")
     finally:
         signal.signal(signal.SIGTERM, previous)
 

@@ -46,10 +46,6 @@ def write_rows(path: Path, rows) -> Path:
     return path
 
 
-def row_re(row: int) -> str:
-    return rf"row {row}\b"
-
-
 # ---- format and round trip ----
 
 def test_joint_constant():

@@ -5,7 +5,8 @@
 - `sim2sim`: the deployment loop of unitree_rl_gym's ``deploy_mujoco`` on any G1 MJCF
   (ours or Unitree's official one): PD torques at 480 Hz computed in numpy, the exported
   ONNX policy at 30 Hz, observations from `MjData` only, a linear interpolation from the
-  standing pose to the first reference frame, then tracking; SR, MJRE and MVE.
+  standing pose to the first reference frame, then tracking; SR, MJRE and MVE. A skill policy
+  follows a velocity command instead (no reference): time up, distance, velocity, command error.
 
 Nothing here imports torch or `mugen_rl`.
 """
