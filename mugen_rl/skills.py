@@ -25,7 +25,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from rsl_rl.env import VecEnv
 from rsl_rl.modules.distribution import Distribution
 from tensordict import TensorDict
 from torch import Tensor, nn
@@ -34,6 +33,7 @@ from torch.distributions import Categorical
 from mugen_gym.deploy.policy_format import COMMAND_DIM  # (v_x, v_y m/s; yaw rate rad/s), heading frame
 from mugen_gym.env import MuGenG1TrackingVecEnv
 from mugen_gym.kinematics import BodyState
+from mugen_gym.rsl_rl_env import RslRlVecEnv
 from mugen_rl.checkpoints import LoadedPolicy, root_velocity_command
 from mugen_rl.networks import PriorEncoder
 
@@ -163,46 +163,29 @@ class PriorActorNetwork(nn.Module):
                 target.zero_()[:, :self.state_dim] = value
 
 
-class SkillVecEnv(VecEnv):
-    """rsl-rl's `VecEnv`: observations ``skill`` (the student's proprioception and the command)
-    and ``critic`` (the teacher's privileged state and the command); an action is a code index
-    (N, 1); the frozen student decoder of `policy` acts; `cfg` is a config's ``skills``
-    section; the reward is `command_reward`, plus
-    ``fall_penalty`` on a fall. A step that ends an episode earns no tracking reward: with
-    SAME_STEP autoreset its end state is already the next episode's first. Extras ``log``
-    adds ``Skills/command_error`` (the mean ||achieved - command|| of the step) to the env's."""
+class SkillVecEnv(RslRlVecEnv):
+    """rsl-rl's `VecEnv` (our `RslRlVecEnv` with other observations and actions): observations
+    ``skill`` (the student's proprioception and the command) and ``critic`` (the teacher's
+    privileged state and the command); an action is a code index (N, 1); the frozen student
+    decoder of `policy` acts; `cfg` is a config's ``skills`` section; the reward is
+    `command_reward`, plus ``fall_penalty`` on a fall. A step that ends an episode earns no
+    tracking reward: with SAME_STEP autoreset its end state is already the next episode's first.
+    Extras ``log`` adds ``Skills/command_error`` (the mean ||achieved - command|| of the step) to
+    the env's."""
 
     def __init__(self, env: MuGenG1TrackingVecEnv, policy: LoadedPolicy, cfg: dict, seed: int = 0):
         if policy.prior is None or policy.codebook is None:
             raise ValueError(f"SkillVecEnv: {policy.path} has no codebook and code prior (a MuGen VQ checkpoint)")
-        self.env, self.policy, self.task = env, policy, cfg
-        self.num_envs, self.num_actions = env.num_envs, 1
-        self.max_episode_length = env.cfg.max_episode_length
-        self.device, self.cfg = env.device, env.cfg
+        super().__init__(env)
+        self.policy, self.task, self.num_actions = policy, cfg, 1
         self.generator = torch.Generator().manual_seed(seed)
         self.command = torch.zeros(self.num_envs, COMMAND_DIM, device=self.device)
         self.command_steps = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self.resample_steps = max(1, round(cfg["commands"]["resample_s"] / env.cfg.control_dt))
-        self._obs: TensorDict | None = None
-
-    @property
-    def episode_length_buf(self) -> Tensor:
-        return self.env.episode_length
-
-    @episode_length_buf.setter
-    def episode_length_buf(self, value: Tensor) -> None:
-        self.env.episode_length[:] = value
-
-    @property
-    def unwrapped(self) -> MuGenG1TrackingVecEnv:
-        return self.env
 
     def reset(self, seed: int | None = None) -> TensorDict:
         self._redraw(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
         return self._observe(self.env.reset_tensors(seed=seed))
-
-    def get_observations(self) -> TensorDict:
-        return self.reset() if self._obs is None else self._obs
 
     def decode(self, codes: Tensor) -> Tensor:
         """Joint actions (N, 23) of the frozen student decoder for code indices (N,)."""
@@ -227,9 +210,6 @@ class SkillVecEnv(VecEnv):
         self._redraw(done | (self.command_steps >= self.resample_steps))
         return self._observe(obs), reward, done, {"time_outs": truncated, "log": log}
 
-    def close(self) -> None:
-        self.env.close()
-
     def _redraw(self, which: Tensor) -> None:
         fresh = sample_commands(self.num_envs, self.task["commands"], self.generator).to(self.device)
         self.command = torch.where(which[:, None], fresh, self.command)
@@ -238,9 +218,8 @@ class SkillVecEnv(VecEnv):
     def _observe(self, obs: dict[str, Tensor]) -> TensorDict:
         alg = self.policy.alg
         student, teacher = alg.split_student(obs["student"])[0], alg.split_teacher(obs["teacher"])[0]
-        self._obs = TensorDict({"skill": torch.cat([student, self.command], -1),
-                                "critic": torch.cat([teacher, self.command], -1)},
-                               batch_size=[self.num_envs], device=self.device)
+        self._obs = self._wrap({"skill": torch.cat([student, self.command], -1),
+                                "critic": torch.cat([teacher, self.command], -1)})
         return self._obs
 
 
