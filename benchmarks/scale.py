@@ -31,10 +31,10 @@ from mugen_rl.config import resolve_config  # noqa: E402
 
 def training_rate(cfg: dict, iterations: int) -> float:
     """Mean seconds per MuGen iteration over `iterations` iterations after the first."""
-    from mugen_rl.runner import MuGenRunner
-    from runners.train import make_env, seed_everything
+    from mugen_rl.runner import MuGenRunner, seed_all
+    from runners.train import make_env
 
-    seed_everything(cfg["seed"])
+    seed_all(cfg["seed"])
     env = make_env(cfg)
     runner = MuGenRunner(env, cfg, device=cfg["device"])
     runner.sync_timing = True

@@ -28,8 +28,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from env_throughput import raw_limit  # noqa: E402
 
 from mugen_rl.config import resolve_config  # noqa: E402
-from mugen_rl.runner import MuGenRunner  # noqa: E402
-from runners.train import make_env, seed_everything  # noqa: E402
+from mugen_rl.runner import MuGenRunner, seed_all  # noqa: E402
+from runners.train import make_env  # noqa: E402
 
 PARTS = ("collect", "world_model", "teacher", "student", "prior")
 
@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         overrides["num_envs"] = args.num_envs
     files = [json.load(open(args.config))] if args.config else []
     cfg = resolve_config(args.task, *files, overrides)
-    seed_everything(cfg["seed"])
+    seed_all(cfg["seed"])
     env = make_env(cfg)
     runner = MuGenRunner(env, cfg, device=cfg["device"])
     runner.sync_timing = True

@@ -184,7 +184,7 @@ def _command_metadata(skills: dict | None) -> dict:
     ranges = (skills or {}).get("commands", {})
     return {"order": ["v_x", "v_y", "yaw_rate"], "units": ["m/s", "m/s", "rad/s"],
             "frame": "the root's heading frame (the pelvis's yaw): v_x forward, v_y leftward; yaw rate about world z",
-            "trained_ranges": {k: ranges[k] for k in ("lin_vel_x", "lin_vel_y", "yaw_rate") if k in ranges}}
+            "trained_ranges": {k: ranges[k] for k in fmt.COMMAND_RANGES if k in ranges}}
 
 
 def export_onnx(checkpoint: str, out: str, opset: int = 18) -> dict:

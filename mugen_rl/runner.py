@@ -487,7 +487,7 @@ class MuGenRunner:
         self.history = {k: list(v) for k, v in ckpt.get("history", {}).items()} or self.history
         _set_rng_state(ckpt["rng"])
         if self.rank > 0:  # the checkpoint holds rank 0's RNG states: the others draw their own streams
-            _seed_all(int(np.random.SeedSequence([self.cfg["seed"], self.rank, self.current_learning_iteration])
+            seed_all(int(np.random.SeedSequence([self.cfg["seed"], self.rank, self.current_learning_iteration])
                           .generate_state(1)[0]))
         self._reset_env(self.cfg["seed"] + self.current_learning_iteration + self.rank)
 
@@ -518,7 +518,8 @@ def _rng_state() -> dict:
     return state
 
 
-def _seed_all(seed: int) -> None:
+def seed_all(seed: int) -> None:
+    """Python's, numpy's and torch's generators (torch's on every device)."""
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)  # all devices, CUDA included

@@ -30,7 +30,7 @@ from tensordict import TensorDict
 from torch import Tensor, nn
 from torch.distributions import Categorical
 
-from mugen_gym.deploy.policy_format import COMMAND_DIM  # (v_x, v_y m/s; yaw rate rad/s), heading frame
+from mugen_gym.deploy.policy_format import COMMAND_DIM, COMMAND_RANGES  # (v_x, v_y m/s; yaw rate rad/s), heading frame
 from mugen_gym.env import MuGenG1TrackingVecEnv
 from mugen_gym.kinematics import BodyState
 from mugen_gym.rsl_rl_env import RslRlVecEnv
@@ -53,8 +53,7 @@ def command_reward(achieved: Tensor, command: Tensor, cfg: dict) -> Tensor:
 
 def sample_commands(n: int, cfg: dict, generator: torch.Generator) -> Tensor:
     """(n, 3) commands drawn uniformly from ``skills.commands``' ranges."""
-    low = torch.tensor([cfg["lin_vel_x"][0], cfg["lin_vel_y"][0], cfg["yaw_rate"][0]])
-    high = torch.tensor([cfg["lin_vel_x"][1], cfg["lin_vel_y"][1], cfg["yaw_rate"][1]])
+    low, high = torch.tensor([cfg[k] for k in COMMAND_RANGES]).T
     return low + (high - low) * torch.rand(n, COMMAND_DIM, generator=generator)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from collections.abc import Callable
 
@@ -32,6 +33,13 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
         mod = sys.modules.get(module)
         types += [getattr(mod, n) for n in names if mod is not None and hasattr(mod, n)]
     return tuple(types)
+
+
+def check_display(instead: str) -> None:
+    """A `UserError` (ending with `instead`, what to do without one) where Linux has no display
+    for MuJoCo's viewer."""
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise UserError(f"--viewer needs a display (DISPLAY is not set); {instead}")
 
 
 def first_line(err: BaseException) -> str:

@@ -27,7 +27,7 @@ import math
 import os
 import sys
 
-from runners.common import UserError, check_writable, code_walk, parse_command, run_cli, task_clip
+from runners.common import UserError, check_display, check_writable, code_walk, parse_command, run_cli, task_clip
 
 PROG = "mugen-deploy"
 
@@ -104,9 +104,8 @@ def run(args: argparse.Namespace) -> int:
     for flag, path in (("--json", args.json), ("--save-reference", args.save_reference)):
         if path:
             check_writable(os.path.dirname(os.path.abspath(path)), flag)
-    if args.viewer and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
-                                                                  or os.environ.get("WAYLAND_DISPLAY")):
-        raise UserError("--viewer needs a display (DISPLAY is not set); run without it for the numbers")
+    if args.viewer:
+        check_display("run without it for the numbers")
     policy = OnnxPolicy(args.onnx)
     if policy.command_policy != (args.command is not None):
         raise UserError(f"{args.onnx} is a skill policy: give --command VX,VY,YAW_RATE, not a motion"

@@ -27,7 +27,7 @@ import os
 import sys
 import time
 
-from runners.common import UserError, check_writable, code_walk, parse_command, run_cli, task_clip
+from runners.common import UserError, check_display, check_writable, code_walk, parse_command, run_cli, task_clip
 
 PROG = "mugen-play"
 
@@ -105,9 +105,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--viewer and --video: choose one")
     if not args.viewer:
         check_writable(os.path.dirname(os.path.abspath(args.video or "play.mp4")), "--video")
-    if args.viewer and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
-                                                                  or os.environ.get("WAYLAND_DISPLAY")):
-        raise UserError("--viewer needs a display (DISPLAY is not set); use --video out.mp4 to record offscreen")
+    if args.viewer:
+        check_display("use --video out.mp4 to record offscreen")
     if args.command and not args.generate:
         raise UserError("--command steers reference-free generation: add --generate")
     if args.command and args.greedy:

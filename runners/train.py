@@ -50,15 +50,14 @@ import datetime
 import glob
 import json
 import os
-import random
 import re
 import signal
 import sys
 
-import numpy as np
 import torch
 
 from mugen_gym.env_config import PHYSICS
+from mugen_rl.runner import seed_all
 from runners.common import UserError, check_writable, run_cli
 
 
@@ -198,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
                             f"{torch.cuda.device_count()} CUDA device(s)")
     check_writable(run_dir or args.log_dir, "--log-dir")  # before the motions are built and the run starts
 
-    seed_everything(cfg["seed"] + rank)
+    seed_all(cfg["seed"] + rank)
     env = make_env(cfg)  # before the run dir: a missing motion set leaves nothing behind
     try:
         if rank == 0:  # the other ranks write nothing
@@ -468,14 +467,6 @@ def find_latest_checkpoint(log_root: str, task: str) -> str:
             except CheckpointError as e:  # truncated by a crash before atomic saves, or corrupted
                 print(f"mugen-train: warning: skipping unreadable {e}", file=sys.stderr)
     raise UserError(f"--resume latest: no readable checkpoint of task {task!r} under {task_dir}")
-
-
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-    if torch.cuda.is_available():
-        torch.cuda.manual_seed_all(seed)
 
 
 def make_env(cfg: dict):

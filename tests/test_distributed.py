@@ -134,7 +134,7 @@ def _run(lib_path: str, seed: int, torch_seed: int, log_dir: str | None) -> dict
     from mugen_gym.rsl_rl_env import RslRlVecEnv
     from mugen_rl.runner import MuGenRunner
 
-    torch.manual_seed(torch_seed)  # as mugen-train's seed_everything(seed + rank)
+    torch.manual_seed(torch_seed)  # as mugen-train's seed_all(seed + rank)
     env = RslRlVecEnv(MuGenG1TrackingVecEnv(num_envs=4, motion_lib=MotionLibrary.load(lib_path), robot=Robot.default()))
     try:
         cfg = tiny_train_config(seed=seed)

@@ -306,8 +306,9 @@ def test_skill_policy_onnx_matches_pytorch(root, tmp_path):
     assert fmt.is_command_policy(meta) and "goal" not in meta["inputs"] and "goal" not in meta["observation"]
     assert meta["inputs"]["command"] == ["B", 3] and meta["outputs"]["code"] == ["B"]
     assert meta["command"]["order"] == ["v_x", "v_y", "yaw_rate"]
-    assert meta["command"]["trained_ranges"] == {k: policy.skills["commands"][k]
-                                                 for k in ("lin_vel_x", "lin_vel_y", "yaw_rate")}
+    assert meta["command"]["trained_ranges"] == {"lin_vel_x": policy.skills["commands"]["lin_vel_x"],
+                                                 "lin_vel_y": policy.skills["commands"]["lin_vel_y"],
+                                                 "yaw_rate": policy.skills["commands"]["yaw_rate"]}
     assert meta["source"]["algo"] == "skills" and meta["source"]["iteration"] == 2
     assert meta["source"]["checkpoint"] == str(ckpt)
     assert meta["source"]["codebook_checkpoint"] == str(tiny_checkpoint(root))

@@ -43,6 +43,8 @@ CODE_OUTPUT = "code"
 #: a skill policy's graph inputs: the command in place of the goal
 COMMAND_INPUTS = ("frame", "command", "history")
 COMMAND_DIM = 3
+#: the command's components in order, as a skills run's config names their ranges (``skills.commands``)
+COMMAND_RANGES = ("lin_vel_x", "lin_vel_y", "yaw_rate")
 
 #: the metadata keys every policy file has (values: see ``mugen-export``'s `policy_metadata`)
 METADATA_KEYS = ("format", "joint_names", "default_joint_pos", "default_root_height", "action_scale", "action_clip",

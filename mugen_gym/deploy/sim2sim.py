@@ -462,8 +462,8 @@ class Sim2Sim:
 def _outside_trained_ranges(command: np.ndarray, meta: dict) -> list[str]:
     """Notes on the command's components outside the ranges the skill policy was trained on."""
     ranges = meta.get("trained_ranges", {})
-    names = ("lin_vel_x", "lin_vel_y", "yaw_rate")
-    return [f"command {name} {v:g} outside the trained range {ranges[name]}" for name, v in zip(names, command)
+    return [f"command {name} {v:g} outside the trained range {ranges[name]}"
+            for name, v in zip(policy_format.COMMAND_RANGES, command)
             if name in ranges and not ranges[name][0] <= v <= ranges[name][1]]
 
 
