@@ -68,8 +68,7 @@ def run(args) -> dict:
     if policy.prior is None:
         raise SystemExit(f"generation.py: error: {args.checkpoint} has no code prior (algo "
                          f"{policy.config.get('algo')!r}); generation needs a MuGen (VQ) checkpoint")
-    (lib, _), = motion_sets(argparse.Namespace(task=None, motions=None, sets=["seen"], motion_dir=args.motion_dir,
-                                               checkpoint=args.checkpoint), policy).values()
+    (lib, _), = motion_sets(policy, ["seen"], motion_dir=args.motion_dir).values()
     clip = lib.names[int(lib.clip_length.argmax())]
     steps = int(round(args.seconds / policy.env_config().control_dt))
     track_steps = int(round(args.track_seconds / policy.env_config().control_dt))

@@ -94,8 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for iterations, path in checkpoints(args.run, args.every):
         policy = load_policy(path, args.role)
-        sets = motion_sets(argparse.Namespace(task=None, motions=None, sets=args.sets, motion_dir=args.motion_dir,
-                                              checkpoint=path), policy)
+        sets = motion_sets(policy, args.sets, motion_dir=args.motion_dir)
         report = evaluate(policy, sets, args.num_envs, args.seed, args.max_frames)
         env_steps, minutes = training_cost(scalars, iterations, per_iteration)
         row = {"checkpoint": path, "iterations": iterations, "env_steps": env_steps, "minutes": minutes}

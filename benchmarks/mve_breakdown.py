@@ -59,8 +59,7 @@ def run(args) -> dict:
     from runners.eval import motion_sets
 
     policy = load_policy(args.checkpoint, args.role)
-    (lib, _), = motion_sets(argparse.Namespace(task=None, motions=None, sets=[args.set], motion_dir=args.motion_dir,
-                                               checkpoint=args.checkpoint), policy).values()
+    (lib, _), = motion_sets(policy, [args.set], motion_dir=args.motion_dir).values()
     if args.clip not in lib.names:
         raise SystemExit(f"mve_breakdown.py: error: no clip {args.clip!r} in the {args.set} set; "
                          f"known: {', '.join(lib.names)}")

@@ -28,7 +28,6 @@ skips the SR evaluation of the students (the held-out errors only).
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 
@@ -130,9 +129,7 @@ def run(args) -> dict:
     if policy.codebook is None:
         raise SystemExit(f"offline_bc.py: error: {args.checkpoint} has no codebook (algo "
                          f"{policy.config.get('algo')!r}); expected a MuGen (VQ) checkpoint")
-    (lib, source), = motion_sets(argparse.Namespace(task=None, motions=None, sets=[args.set],
-                                                    motion_dir=args.motion_dir, checkpoint=args.checkpoint),
-                                 policy).values()
+    (lib, source), = motion_sets(policy, [args.set], motion_dir=args.motion_dir).values()
     recorder = Recorder(policy)
     evaluate_library(recorder, lib, args.num_envs, args.seed, args.max_frames, noise_off=SENSOR_NOISE_TERMS)
     rec = recorder.records()

@@ -103,9 +103,7 @@ def evaluate_row(row: Row, args) -> list[dict]:
     from runners.eval import motion_sets
 
     policy = load_policy(row.checkpoint, row.role)
-    sets_args = argparse.Namespace(task=TASK, motions=None, sets=list(SETS), motion_dir=args.motion_dir,
-                                   checkpoint=row.checkpoint)
-    sets = motion_sets(sets_args, policy)
+    sets = motion_sets(policy, list(SETS), TASK, motion_dir=args.motion_dir)
     return [evaluate(policy, sets, args.num_envs, seed, args.max_frames) for seed in args.seeds]
 
 

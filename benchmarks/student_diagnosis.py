@@ -182,9 +182,7 @@ def run(args) -> dict:
     from runners.eval import motion_sets
 
     policy = load_policy(args.checkpoint, "student")
-    (lib, source), = motion_sets(argparse.Namespace(task=None, motions=None, sets=[args.set],
-                                                    motion_dir=args.motion_dir, checkpoint=args.checkpoint),
-                                 policy).values()
+    (lib, source), = motion_sets(policy, [args.set], motion_dir=args.motion_dir).values()
     report = {"checkpoint": args.checkpoint, "set": args.set, "split": SET_SPLITS[args.set], "source": source,
               "num_envs_per_clip": args.num_envs, "seed": args.seed, "noise_off": list(args.noise_off),
               "max_frames": args.max_frames, "teacher_probability": args.teacher_probability,

@@ -63,8 +63,11 @@ def main(argv: list[str] | None = None) -> int:
     return run_cli(PROG, lambda: run(args))
 
 
-def motion_sets(args, policy) -> dict[str, tuple]:
-    """{"seen": (MotionLibrary, source), "unseen": ..., "unseen_disjoint": ...} as the module docstring says."""
+def motion_sets(policy, sets: list[str] | None = None, task: str | None = None, motions: list[str] | None = None,
+                motion_dir: str | None = None) -> dict[str, tuple]:
+    """{"seen": (MotionLibrary, source), "unseen": ..., "unseen_disjoint": ...} of `policy` (a
+    loaded checkpoint) as the module docstring says: ``--sets``, ``--task``, ``--motions`` and
+    ``--motion-dir`` are `sets`, `task`, `motions`, `motion_dir` (None: the checkpoint's)."""
     from mugen_gym.motion.library import MotionLibrary
     from mugen_gym.robot import Robot
     from mugen_gym.tasks import get_task
@@ -72,38 +75,38 @@ def motion_sets(args, policy) -> dict[str, tuple]:
 
     robot = Robot.default()
     cfg = policy.config
-    task_name = args.task or cfg.get("task")
-    task = get_task(task_name) if task_name else None
-    motion_dir = args.motion_dir or cfg.get("motion_dir")
-    wanted = args.sets or list(SET_SPLITS)
-    sets = {}
+    task_name = task or cfg.get("task")
+    found = get_task(task_name) if task_name else None
+    motion_dir = motion_dir or cfg.get("motion_dir")
+    wanted = sets or list(SET_SPLITS)
+    out = {}
     if "seen" in wanted:
-        if args.task or not cfg.get("motion_lib"):
-            if task is None:
-                raise UserError(f"{args.checkpoint} names no task: pass --task T")
-            sets["seen"] = (task.build_library(robot, motion_dir=motion_dir, split="train"),
-                            f"task {task.name} train motions")
+        if task or not cfg.get("motion_lib"):
+            if found is None:
+                raise UserError(f"{policy.path} names no task: pass --task T")
+            out["seen"] = (found.build_library(robot, motion_dir=motion_dir, split="train"),
+                           f"task {found.name} train motions")
         else:
             path = cfg["motion_lib"]
             if not os.path.isfile(path):
                 raise UserError(f"the checkpoint was trained on the motion library {path}, which is not there; "
                                 f"pass --task T to evaluate on a task's train motions")
-            sets["seen"] = (MotionLibrary.load(path), f"training motion library {path}")
+            out["seen"] = (MotionLibrary.load(path), f"training motion library {path}")
     if "unseen" in wanted:
-        if args.motions:
-            sets["unseen"] = (load_motion_files(args.motions, robot), "files " + ", ".join(args.motions))
-        elif task is not None and task.test_motions:
-            sets["unseen"] = (task.build_library(robot, motion_dir=motion_dir, split="test"),
-                              f"task {task.name} test motions")
-        elif args.sets == ["unseen"]:
+        if motions:
+            out["unseen"] = (load_motion_files(motions, robot), "files " + ", ".join(motions))
+        elif found is not None and found.test_motions:
+            out["unseen"] = (found.build_library(robot, motion_dir=motion_dir, split="test"),
+                             f"task {found.name} test motions")
+        elif sets == ["unseen"]:
             raise UserError(f"no unseen motions: task {task_name!r} has no test motions; pass --motions FILE ...")
     if "unseen_disjoint" in wanted:
-        if task is not None and task.disjoint_motions:
-            sets["unseen_disjoint"] = (task.build_library(robot, motion_dir=motion_dir, split="disjoint"),
-                                       f"task {task.name} disjoint test motions")
-        elif args.sets and "unseen_disjoint" in args.sets:
+        if found is not None and found.disjoint_motions:
+            out["unseen_disjoint"] = (found.build_library(robot, motion_dir=motion_dir, split="disjoint"),
+                                      f"task {found.name} disjoint test motions")
+        elif sets and "unseen_disjoint" in sets:
             raise UserError(f"task {task_name!r} has no disjoint test set (unseen_disjoint)")
-    return sets
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -125,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     from runners.progress import progress
 
     policy = load_policy(args.checkpoint, args.role)
-    sets = motion_sets(args, policy)
+    sets = motion_sets(policy, args.sets, args.task, args.motions, args.motion_dir)
     console = Console()
     if not console.is_terminal:
         console = Console(width=120)  # logs: room for clip names

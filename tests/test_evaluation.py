@@ -1,6 +1,5 @@
 """mugen_rl.evaluation and mugen-eval: metric definitions, the protocol, reports, bad input."""
 
-import argparse
 import json
 import math
 import subprocess
@@ -518,8 +517,7 @@ def test_student_diagnosis_variants(ckpt, capsys, tmp_path):
     assert sd.main([str(ckpt), "--num-envs", "2", "--max-frames", "20", "--variants", "student", "teacher",
                     "--json", str(out)]) == 0
     report = json.loads(out.read_text())
-    (lib, _), = motion_sets(argparse.Namespace(task=None, motions=None, sets=["seen"], motion_dir=None,
-                                               checkpoint=str(ckpt)), student).values()
+    (lib, _), = motion_sets(student, ["seen"]).values()
     for role, policy in (("student", student), ("teacher", teacher)):
         want = {r.name: r.SR for r in evaluate_library(policy, lib, 2, 0, 20)}
         assert report["variants"][role]["clips"] == want
@@ -664,8 +662,7 @@ def test_offline_bc_report(ckpt, tmp_path, capsys):
         assert math.isfinite(row["held_out_error_clean"]) and math.isfinite(row["held_out_error_noisy"])
         assert 0 <= row["SR"] <= 1
     # the checkpoint's row is the deployed student by the protocol
-    (lib, _), = motion_sets(argparse.Namespace(task=None, motions=None, sets=["seen"], motion_dir=None,
-                                               checkpoint=str(ckpt)), student).values()
+    (lib, _), = motion_sets(student, ["seen"]).values()
     want = [x.to_dict() for x in evaluate_library(student, lib, 2, 0, 12)]
     assert report["students"]["checkpoint"]["SR"] == aggregate(want)["SR"]
     lines = capsys.readouterr().out.splitlines()
