@@ -117,6 +117,15 @@ def parse_command(text: str) -> tuple[float, float, float]:
     return values
 
 
+def task_clip_library(task_name: str, clip: str, motion_dir: str | None = None):
+    """(MotionLibrary of that one clip, its name): a task's clip as `task_clip` finds it."""
+    from mugen_gym.motion.library import MotionLibrary, default_cache_dir
+    from mugen_gym.robot import Robot
+
+    found, _ = task_clip(task_name, clip, motion_dir)
+    return MotionLibrary.from_clips([found], Robot.default(), cache_dir=default_cache_dir()), found.name
+
+
 def task_clip(task_name: str, clip: str, motion_dir: str | None = None):
     """(MotionClip, split) of a task's clip named by its spec (``walk_straight``, as in
     `mugen_gym.tasks`) or by its clip name (``walk_straight[0:1590]``)."""

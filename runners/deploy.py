@@ -27,7 +27,15 @@ import math
 import os
 import sys
 
-from runners.common import UserError, check_display, check_writable, code_walk, parse_command, run_cli, task_clip
+from runners.common import (
+    UserError,
+    check_display,
+    check_writable,
+    code_walk,
+    parse_command,
+    run_cli,
+    task_clip_library,
+)
 
 PROG = "mugen-deploy"
 
@@ -67,28 +75,18 @@ def load_motion(args):
             raise UserError(f"{args.motion} holds the clip {ref.name!r}, not {args.clip!r}")
         return ref
     from mugen_gym.deploy.reference import reference_from_library
-    from mugen_gym.motion.library import MotionLibrary, default_cache_dir
-    from mugen_gym.robot import Robot
 
-    robot = Robot.default()
     if args.motion:
+        from mugen_rl.evaluation import load_motion_files
+
         if not os.path.isfile(args.motion):
             raise FileNotFoundError(2, "motion file not found", args.motion)
-        if args.motion.endswith(".npz"):
-            lib = MotionLibrary.load(args.motion)
-        elif args.motion.endswith(".csv"):
-            from mugen_gym.motion.csv_io import load_lafan1_csv
-
-            lib = MotionLibrary.from_clips([load_lafan1_csv(args.motion)], robot, cache_dir=default_cache_dir())
-        else:
-            raise UserError(f"{args.motion}: expected a reference / motion library .npz or a LAFAN1 G1 .csv")
+        lib = load_motion_files([args.motion])  # a motion library .npz or a LAFAN1 G1 .csv
         clip = args.clip or lib.names[0]
     else:
         if not args.clip:
             raise UserError("--task needs --clip NAME")
-        found, _ = task_clip(args.task, args.clip, args.motion_dir)
-        lib = MotionLibrary.from_clips([found], robot, cache_dir=default_cache_dir())
-        clip = found.name
+        lib, clip = task_clip_library(args.task, args.clip, args.motion_dir)
     if clip not in lib.names:
         raise UserError(f"no clip {clip!r} in {args.motion}; it has: {', '.join(lib.names)}")
     return reference_from_library(lib, clip)

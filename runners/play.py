@@ -27,7 +27,15 @@ import os
 import sys
 import time
 
-from runners.common import UserError, check_display, check_writable, code_walk, parse_command, run_cli, task_clip
+from runners.common import (
+    UserError,
+    check_display,
+    check_writable,
+    code_walk,
+    parse_command,
+    run_cli,
+    task_clip_library,
+)
 
 PROG = "mugen-play"
 
@@ -63,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def motion_library(args, policy):
     """(MotionLibrary, clip name) that the arguments ask for."""
-    from mugen_gym.motion.library import MotionLibrary, default_cache_dir
+    from mugen_gym.motion.library import MotionLibrary
     from mugen_gym.robot import Robot
     from mugen_gym.tasks import get_task
     from mugen_rl.evaluation import load_motion_files
@@ -79,9 +87,7 @@ def motion_library(args, policy):
         if not name:
             raise UserError(f"{args.checkpoint} names no task: pass --task T or --motion FILE")
         if args.clip:
-            found, _ = task_clip(name, args.clip, motion_dir)
-            lib = MotionLibrary.from_clips([found], Robot.default(), cache_dir=default_cache_dir())
-            return lib, found.name
+            return task_clip_library(name, args.clip, motion_dir)
         lib = get_task(name).build_library(Robot.default(), motion_dir=motion_dir, split="train")
     clip = args.clip or lib.names[0]
     if clip not in lib.names:
