@@ -17,26 +17,19 @@ minutes to SR 0.8").
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import math
 import os
-import re
 import sys
 
 
 def checkpoints(run_dir: str, every: int) -> list[tuple[int, str]]:
     """(finished iterations, path) of the run's checkpoints, every `every`-th iteration, and the last."""
-    from mugen_rl.checkpoints import is_rsl_rl_checkpoint, read_checkpoint_file
+    from mugen_rl.checkpoints import checkpoint_index, is_rsl_rl_checkpoint, read_checkpoint_file, run_checkpoints
 
-    found = []
-    for path in glob.glob(os.path.join(run_dir, "model_*.pt")):
-        m = re.fullmatch(r"model_(\d+)\.pt", os.path.basename(path))
-        if m:
-            found.append((int(m.group(1)), path))
+    found = [(checkpoint_index(path), path) for path in run_checkpoints(run_dir)] if os.path.isdir(run_dir) else []
     if not found:
         raise SystemExit(f"learning_curve.py: error: no model_<iter>.pt in {run_dir}")
-    found.sort()
     # rsl-rl names a checkpoint by its last finished iteration's index
     shift = 1 if is_rsl_rl_checkpoint(read_checkpoint_file(found[-1][1])) else 0
     # (and saves every save_interval-th index): pick by the name, report finished iterations

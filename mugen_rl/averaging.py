@@ -28,31 +28,21 @@ are read with ``weights_only=True``.
 
 from __future__ import annotations
 
-import glob
 import os
-import re
 
 import torch
 
 from mugen_gym.files import atomic_path
-from mugen_rl.checkpoints import CheckpointError, is_rsl_rl_checkpoint, read_checkpoint_file
+from mugen_rl.checkpoints import (
+    CheckpointError,
+    checkpoint_index,
+    is_rsl_rl_checkpoint,
+    read_checkpoint_file,
+    run_checkpoints,
+)
 
-_NAME = re.compile(r"model_(\d+)\.pt")
 #: actor entries that are running statistics, taken as a set from the last checkpoint
 _RUNNING_STATS = "obs_normalizer."
-
-
-def run_checkpoints(run_dir: str, first: int, last: int | None = None) -> list[str]:
-    """The ``model_<i>.pt`` of `run_dir` with ``first <= i <= last`` (``last`` None: no bound),
-    by iteration."""
-    if not os.path.isdir(run_dir):
-        raise CheckpointError(f"run directory not found: {run_dir}")
-    found = {}
-    for path in glob.glob(os.path.join(run_dir, "model_*.pt")):
-        m = _NAME.fullmatch(os.path.basename(path))
-        if m and first <= int(m.group(1)) and (last is None or int(m.group(1)) <= last):
-            found[int(m.group(1))] = path
-    return [found[i] for i in sorted(found)]
 
 
 def average_checkpoints(paths: list[str]) -> dict:
@@ -157,7 +147,7 @@ def write_run_average(run_dirs: list[str], first: int, last: int | None = None, 
     may not be named like a checkpoint of a run (``model_<i>.pt``)."""
     if len(run_dirs) > 1 and out is None:
         raise CheckpointError(f"averaging {len(run_dirs)} runs needs an output path (--out)")
-    if out is not None and _NAME.fullmatch(os.path.basename(out)):
+    if out is not None and checkpoint_index(out) is not None:
         raise CheckpointError(f"{out}: named like a run's checkpoint (model_<i>.pt), which --resume latest and "
                               f"later averages would take for one; choose another name")
     paths = select_checkpoints(run_dirs, first, last)

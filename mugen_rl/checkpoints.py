@@ -9,7 +9,9 @@ restores its actor (`RslRlLoadedPolicy`). Errors are one-line `CheckpointError`s
 
 from __future__ import annotations
 
+import glob
 import os
+import re
 from dataclasses import dataclass
 
 import torch
@@ -77,6 +79,29 @@ def root_velocity_command(state) -> Tensor:
     leftward speed in its heading frame (m/s) and its yaw rate (rad/s)."""
     v = quat_rotate_inv(state.heading(), state.lin_vel[..., 0, :])
     return torch.stack([v[..., 0], v[..., 1], state.ang_vel[..., 0, 2]], dim=-1)
+
+
+# ---------------------------------------------------------------------- a run's files
+_CHECKPOINT_NAME = re.compile(r"model_(\d+)\.pt")
+
+
+def checkpoint_index(path: str) -> int | None:
+    """i of a ``model_<i>.pt`` file (MuGen's: iterations done; rsl-rl's: the last finished index), else None."""
+    m = _CHECKPOINT_NAME.fullmatch(os.path.basename(path))
+    return int(m.group(1)) if m else None
+
+
+def run_checkpoints(run_dir: str, first: int = 0, last: int | None = None) -> list[str]:
+    """The ``model_<i>.pt`` of `run_dir` with ``first <= i <= last`` (``last`` None: no bound),
+    by iteration."""
+    if not os.path.isdir(run_dir):
+        raise CheckpointError(f"run directory not found: {run_dir}")
+    found = {}
+    for path in glob.glob(os.path.join(run_dir, "model_*.pt")):
+        i = checkpoint_index(path)
+        if i is not None and first <= i and (last is None or i <= last):
+            found[i] = path
+    return [found[i] for i in sorted(found)]
 
 
 # ---------------------------------------------------------------------- policies

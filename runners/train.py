@@ -50,7 +50,6 @@ import datetime
 import glob
 import json
 import os
-import re
 import signal
 import sys
 
@@ -447,20 +446,14 @@ def make_run_dir(log_root: str, task: str, run_name: str) -> str:
     return path
 
 
-def _checkpoint_iteration(path: str) -> int:
-    m = re.fullmatch(r"model_(\d+)\.pt", os.path.basename(path))
-    return int(m.group(1)) if m else -1
-
-
 def find_latest_checkpoint(log_root: str, task: str) -> str:
     """The newest checkpoint (highest iteration) of the newest run (by name: timestamps) with one."""
     task_dir = os.path.join(log_root, task)
     runs = sorted(d for d in glob.glob(os.path.join(task_dir, "*")) if os.path.isdir(d))
-    from mugen_rl.checkpoints import CheckpointError, read_checkpoint_file
+    from mugen_rl.checkpoints import CheckpointError, read_checkpoint_file, run_checkpoints
 
     for run in reversed(runs):
-        ckpts = [c for c in glob.glob(os.path.join(run, "model_*.pt")) if _checkpoint_iteration(c) >= 0]
-        for ckpt in sorted(ckpts, key=_checkpoint_iteration, reverse=True):
+        for ckpt in reversed(run_checkpoints(run)):
             try:
                 read_checkpoint_file(ckpt)
                 return ckpt

@@ -11,8 +11,8 @@ import pytest
 import torch
 from conftest import tiny_run_files
 
-from mugen_rl.averaging import average_checkpoints, run_checkpoints, write_run_average
-from mugen_rl.checkpoints import CheckpointError, RslRlLoadedPolicy, load_policy
+from mugen_rl.averaging import average_checkpoints, write_run_average
+from mugen_rl.checkpoints import CheckpointError, RslRlLoadedPolicy, load_policy, run_checkpoints
 from mugen_rl.config import ConfigError, resolve_config
 from runners.average import main as average_main
 from runners.train import main as train_main
