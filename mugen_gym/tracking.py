@@ -104,6 +104,3 @@ def reward_terms(err: dict[str, Tensor], action: Tensor, last_action: Tensor, cf
     return terms
 
 
-def tracking_reward(err: dict[str, Tensor], action: Tensor, last_action: Tensor, cfg: RewardConfig) -> Tensor:
-    """Sum of the exponential tracking terms minus the action-rate penalty, (N,)."""
-    return torch.stack(list(reward_terms(err, action, last_action, cfg).values())).sum(0)

@@ -13,12 +13,12 @@ from conftest import tiny_run_files
 from test_env import quiet_cfg
 
 from mugen_gym.env import MuGenG1TrackingVecEnv
-from mugen_gym.tracking import REWARD_TERMS, RewardConfig, reward_terms, tracking_reward
+from mugen_gym.tracking import REWARD_TERMS, RewardConfig, reward_terms
 from mugen_rl.ppo import read_scalars
 from runners.train import main as train_main
 
 
-def test_reward_terms_sum_to_the_reward():
+def test_reward_terms_by_hand():
     err = {"anchor_pos": torch.tensor([0.0, 0.3]), "anchor_ori": torch.tensor([0.0, 0.4]),
            "body_pos_sq": torch.tensor([0.0, 0.09]), "body_ori_sq": torch.zeros(2),
            "body_lin_vel_sq": torch.zeros(2), "body_ang_vel_sq": torch.zeros(2)}
@@ -29,7 +29,6 @@ def test_reward_terms_sum_to_the_reward():
     assert torch.allclose(terms["anchor_pos"], torch.tensor([1.0, float(np.exp(-1))]))
     assert torch.allclose(terms["body_pos"], torch.tensor([1.0, float(np.exp(-1))]))
     assert torch.allclose(terms["action_rate"], torch.tensor([-0.3, -0.3]))
-    assert torch.allclose(tracking_reward(err, a, last, RewardConfig()), torch.stack(list(terms.values())).sum(0))
     # each term's weight from the config: 2 x exp(-1) at one sigma, the others as before
     weighted = reward_terms(err, a, last, RewardConfig(weight_anchor_pos=2.0, action_rate_weight=0.2))
     assert torch.allclose(weighted["anchor_pos"], torch.tensor([2.0, 2 * float(np.exp(-1))]))
