@@ -42,6 +42,18 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _same(keys: tuple, a, b) -> bool:
+    """Whether two runs agree on a `SOUP_KEYS` entry; the start (``student_from``) also where two
+    paths name files of the same bytes (a run's checkpoint and its copy under models/)."""
+    if a == b:
+        return True
+    if keys == ("student_from",) and a and b and os.path.isfile(a) and os.path.isfile(b):
+        import filecmp
+
+        return filecmp.cmp(a, b, shallow=False)
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
@@ -58,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                             f"student_from), so its model_0.pt is no trained student to interpolate toward")
         for run_dir, cfg in zip(args.run[1:], configs[1:]):
             for keys in SOUP_KEYS:
-                if _get(cfg, keys) != _get(configs[0], keys):
+                if not _same(keys, _get(cfg, keys), _get(configs[0], keys)):
                     raise UserError(f"--run {run_dir}: its config's {'.'.join(keys)} is not {args.run[0]}'s "
                                     f"(a soup averages runs of one start and network)")
         config = os.path.join(args.run[0], "config.json")

@@ -192,3 +192,25 @@ def test_an_averaged_ppo_run_evaluates_like_its_checkpoints(tmp_path, tiny_libra
     assert average_main(["--run", run, "--from", "2", "--out", str(elsewhere)]) == 0
     assert (elsewhere.parent / "config.json").read_text() == Path(run, "config.json").read_text()
     assert load_policy(str(elsewhere)).iteration == 5
+
+
+def test_a_soup_start_may_be_named_by_two_paths_of_the_same_file(tmp_path, capsys):
+    """Runs fine-tuned from a run's checkpoint and from its byte-identical copy under models/ share
+    their start; a start of other bytes does not."""
+    start, copy, other = tmp_path / "model_1400.pt", tmp_path / "shipped.pt", tmp_path / "other.pt"
+    start.write_bytes(b"weights")
+    copy.write_bytes(b"weights")
+    other.write_bytes(b"other weights")
+    runs = []
+    for name, source in (("s0", start), ("s1", copy), ("s2", other)):
+        run = tmp_path / name
+        run.mkdir()
+        for it in (50, 100):
+            torch.save(_fake(it, 1.0, it), run / f"model_{it}.pt")
+        (run / "config.json").write_text(json.dumps({"student_from": str(source)}))
+        runs.append(str(run))
+    out = tmp_path / "soup" / "model.pt"
+    out.parent.mkdir()
+    assert average_main(["--run", runs[0], runs[1], "--from", "50", "--out", str(out)]) == 0 and out.exists()
+    assert average_main(["--run", runs[0], runs[2], "--from", "50", "--out", str(tmp_path / "x" / "m.pt")]) == 2
+    assert "student_from" in capsys.readouterr().err

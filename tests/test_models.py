@@ -171,3 +171,34 @@ def test_skill_policy_matches_its_card_and_reports():
     for path in reports:
         r = json.loads(path.read_text())
         assert f"{r['survival']:.3f}" in card and f"{r['command_error']:.3f}" in card, path.name
+
+
+LOCOMOTION_SOUP_DIR = LOCOMOTION_CHECKPOINT.parent / "finetune_estimator_soup"
+
+
+def test_locomotion_soup_matches_its_card_and_reports():
+    """The shipped locomotion soup: an average of rsl-rl checkpoints of two fine-tuning runs of
+    the shipped student (its card's commands, iterations and env steps), and its card's headline
+    SRs (all clips, walks, runs; mean of the two eval seeds) against the protocol reports beside it."""
+    if not (LOCOMOTION_SOUP_DIR / "model.pt").exists():
+        pytest.skip("no shipped locomotion soup")
+    ckpt = torch.load(LOCOMOTION_SOUP_DIR / "model.pt", weights_only=True)
+    config = json.loads((LOCOMOTION_SOUP_DIR / "config.json").read_text())
+    card = (LOCOMOTION_SOUP_DIR / "README.md").read_text()
+    iterations = ckpt["iter"] + 1
+    averaged = ckpt["infos"]["averaged_iterations"]
+    assert config["algo"] == "ppo" and config["task"] == "g1_lafan1_locomotion" and iterations == 1501
+    assert averaged == list(range(800, 1501, 50)) * 2  # each run's 800, 850, ..., 1500
+    runs = {c.split("/")[0] for c in ckpt["infos"]["averaged_checkpoints"]}
+    assert sorted(r.rsplit("_", 1)[1] for r in runs) == ["s0", "s1"]
+    for text in (f"iteration {iterations}", "--algo ppo", f"--num-envs {config['num_envs']}",
+                 f"--max-iterations {iterations}", "mugen-average --run", "--from 800 --to 1500",
+                 f"{iterations * config['num_envs'] * config['num_steps_per_env']:,} env steps"):
+        assert text in card, text
+    reports = [json.loads((LOCOMOTION_SOUP_DIR / f"eval_s{s}.json").read_text()) for s in (0, 1)]
+    assert [r["protocol"]["seed"] for r in reports] == [0, 1]
+    assert all(r["protocol"]["max_frames"] is None for r in reports)  # whole clips: the protocol
+    seen = [r["seen"] for r in reports]
+    for value in (sum(s["SR"] for s in seen) / 2, sum(s["gaits"]["walk"]["SR"] for s in seen) / 2,
+                  sum(s["gaits"]["run"]["SR"] for s in seen) / 2):
+        assert f"**{value:.3f}**" in card, value
