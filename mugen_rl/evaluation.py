@@ -16,6 +16,9 @@ Metrics (pure functions on tensors, `summarize`):
   same rollouts as MJRE). NaN when no env succeeded. World frame, the reference placed
   once at frame 0, so a robot whose heading drifts off the reference's path is charged for
   the drift at every step.
+- **falls_per_min** (not in the paper): a set's falls per minute of motion tracked (its envs'
+  time up summed), the rate behind SR on long clips: an env survives a clip of T minutes with
+  about exp(-rate * T). Each clip lists the frames its envs fell at (``fall_frames``).
 - **MVE_heading** (not in the paper): the same with each root velocity in its own root's
   heading frame (``root_vel_heading``), the error of the gait without the heading drift;
   reported beside MVE, since the paper's definition ("the average deviation of root velocity
@@ -158,6 +161,8 @@ class ClipResult:
     code_counts: list[int] | None = None  # (K,) codes chosen by envs still standing (VQ only)
     alive_fraction: float = math.nan  # mean fraction of the clip's steps the envs stayed up
     nonfinite_envs: int = 0  # envs failed because the policy gave a non-finite action
+    fall_frames: list[int] = field(default_factory=list)  # the frame each failed env fell at, sorted
+    seconds_up: float = 0.0  # env-seconds tracked before a fall or the clip's end, summed over its envs
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -281,8 +286,17 @@ def _rollout(env, policy: LoadedPolicy, names: list[str], frames: list[int], num
         jm = (joint_err[e][ok] / total).mean(0) if ok.any() else torch.full((nj,), math.nan)
         out.append(ClipResult(name, frames[c], s["SR"], s["MJRE"], s["MVE"], num_envs, s["num_success"],
                               s["MVE_heading"], jm.tolist(), codes[c].tolist() if codes is not None else None,
-                              float(alive_steps[e].mean()) / total, int(nonfinite[e].sum())))
+                              float(alive_steps[e].mean()) / total, int(nonfinite[e].sum()),
+                              sorted((alive_steps[e][~ok] + 1).long().tolist()),  # step t falls on frame t + 1
+                              float(alive_steps[e].sum()) * lib.dt))
     return out
+
+
+def falls_per_min(clips: list[dict]) -> float:
+    """Falls per minute of motion tracked, pooled over `clips` (`ClipResult` dicts); NaN when
+    none was tracked."""
+    minutes = sum(c["seconds_up"] for c in clips) / 60
+    return sum(c["num_envs"] - c["num_success"] for c in clips) / minutes if minutes else math.nan
 
 
 def gait(clip_name: str) -> str:
@@ -296,9 +310,10 @@ def set_report(results: list[ClipResult], source: str) -> dict:
     clips = [r.to_dict() for r in results]
     alive = sum(c["alive_fraction"] * c["num_envs"] for c in clips) / sum(c["num_envs"] for c in clips)
     gaits = sorted({gait(c["name"]) for c in clips})
-    groups = {g: aggregate([c for c in clips if gait(c["name"]) == g]) for g in gaits} if len(gaits) > 1 else {}
-    return {**aggregate(clips), "alive_fraction": alive, "nonfinite_envs": sum(c["nonfinite_envs"] for c in clips),
-            "source": source, **({"gaits": groups} if groups else {}), "clips": clips}
+    by_gait = {g: [c for c in clips if gait(c["name"]) == g] for g in gaits} if len(gaits) > 1 else {}
+    groups = {g: {**aggregate(cs), "falls_per_min": falls_per_min(cs)} for g, cs in by_gait.items()}
+    return {**aggregate(clips), "alive_fraction": alive, "falls_per_min": falls_per_min(clips),
+            "nonfinite_envs": sum(c["nonfinite_envs"] for c in clips), "source": source, **({"gaits": groups} if groups else {}), "clips": clips}
 
 
 def evaluate(policy: LoadedPolicy, sets: dict[str, tuple], num_envs: int = DEFAULT_NUM_ENVS, seed: int = 0,

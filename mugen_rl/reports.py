@@ -7,7 +7,7 @@ import json
 import math
 import os
 
-from mugen_rl.evaluation import SET_SPLITS
+from mugen_rl.evaluation import SET_SPLITS, falls_per_min
 
 
 def _clean(x):
@@ -72,18 +72,21 @@ def rich_table(report: dict):
     t = Table(title=f"{m['algo']} {m['role']} (iteration {m['iteration']}), "
                     f"{report['protocol']['num_envs_per_clip']} envs per clip")
     for col, just in (("set", "left"), ("clip", "left"), ("frames", "right"), ("envs", "right"), ("SR", "right"),
-                      ("MJRE (rad)", "right"), ("MVE (m/s)", "right"), ("MVE heading", "right"), ("time up", "right")):
+                      ("MJRE (rad)", "right"), ("MVE (m/s)", "right"), ("MVE heading", "right"), ("time up", "right"),
+                      ("falls/min", "right")):
         t.add_column(col, justify=just, overflow="fold")
     for key in report_sets(report):
         s = report[key]
         for c in s["clips"]:
             t.add_row(key, c["name"], str(c["frames"]), str(c["num_envs"]), _fmt(c["SR"], 3), _fmt(c["MJRE"]),
-                      _fmt(c["MVE"]), _fmt(c.get("MVE_heading")), _fmt(c["alive_fraction"], 3))
+                      _fmt(c["MVE"]), _fmt(c.get("MVE_heading")), _fmt(c["alive_fraction"], 3),
+                      _fmt(falls_per_min([c]) if "seconds_up" in c else None, 3))
         for g, a in s.get("gaits", {}).items():
             t.add_row(key, f"[italic]{g} clips[/]", "", str(a["num_envs"]), _fmt(a["SR"], 3), _fmt(a["MJRE"]),
-                      _fmt(a["MVE"]), _fmt(a.get("MVE_heading")), "")
+                      _fmt(a["MVE"]), _fmt(a.get("MVE_heading")), "", _fmt(a.get("falls_per_min"), 3))
         t.add_row(f"[bold]{key}[/]", "[bold]all[/]", str(sum(c["frames"] for c in s["clips"])), str(s["num_envs"]),
                   f"[bold]{_fmt(s['SR'], 3)}[/]", f"[bold]{_fmt(s['MJRE'])}[/]", f"[bold]{_fmt(s['MVE'])}[/]",
                   f"[bold]{_fmt(s.get('MVE_heading'))}[/]",
-                  f"[bold]{_fmt(s['alive_fraction'], 3)}[/]", end_section=True)
+                  f"[bold]{_fmt(s['alive_fraction'], 3)}[/]", f"[bold]{_fmt(s.get('falls_per_min'), 3)}[/]",
+                  end_section=True)
     return t

@@ -17,6 +17,7 @@ from mugen_rl.evaluation import (
     aggregate,
     eval_env_config,
     evaluate,
+    falls_per_min,
     gait,
     load_motion_files,
     set_report,
@@ -83,6 +84,18 @@ def test_set_report_splits_walks_and_runs():
     assert report["gaits"]["run"]["SR"] == 0.5 and report["gaits"]["walk"]["SR"] == 0.75
     assert report["gaits"]["walk"]["num_envs"] == 4 and report["gaits"]["walk"]["MJRE"] == pytest.approx(0.1)
     assert "gaits" not in set_report([result("walk1_subject1", [False])], "one gait")
+
+
+def test_falls_per_minute_pools_falls_over_time_up():
+    """Two clips at 30 fps: 3 falls over (60 + 30 + 30) s of tracking -> 1.5 falls per minute;
+    the runs alone: 2 falls over 30 s -> 4 per minute; nothing tracked: NaN."""
+    def clip(name, falls, seconds_up):
+        return {"name": name, "num_envs": 4, "num_success": 4 - falls, "seconds_up": seconds_up}
+
+    walk, run = clip("walk1_subject1", 1, 90.0), clip("run1_subject2", 2, 30.0)
+    assert falls_per_min([walk, run]) == pytest.approx(3 / 2.0)
+    assert falls_per_min([run]) == pytest.approx(4.0)
+    assert math.isnan(falls_per_min([clip("stand", 0, 0.0)]))
 
 
 def test_heading_frame_mve_does_not_charge_heading_drift():
@@ -161,6 +174,14 @@ def test_evaluate_is_deterministic_and_consistent(ckpt, root):
         assert c["num_success"] * 24 <= used <= 3 * 24  # one code per standing env and step
         # time up: survivors count the whole clip, so the fraction is at least the SR
         assert c["SR"] - 1e-9 <= c["alive_fraction"] <= 1.0
+        # one fall frame per failed env, inside the clip; time up is the steps before them
+        falls = c["fall_frames"]
+        assert len(falls) == c["num_envs"] - c["num_success"] and falls == sorted(falls)
+        assert all(1 <= f <= 24 for f in falls)
+        steps_up = sum(f - 1 for f in falls) + c["num_success"] * 24
+        assert c["seconds_up"] == pytest.approx(steps_up * lib.dt) and c["alive_fraction"] == pytest.approx(steps_up / 72)
+    falls = sum(c["num_envs"] - c["num_success"] for c in seen["clips"])
+    assert seen["falls_per_min"] == pytest.approx(falls / (sum(c["seconds_up"] for c in seen["clips"]) / 60))
     assert seen["SR"] == pytest.approx(np.mean([c["SR"] for c in seen["clips"]]))
 
 
