@@ -203,6 +203,10 @@ def _validate_skills(cfg: dict) -> None:
         r = s["commands"][key]
         if not (isinstance(r, list) and len(r) == 2 and all(isinstance(v, (int, float)) for v in r) and r[0] <= r[1]):
             raise ConfigError(f"skills.commands.{key} must be [low, high] with low <= high, got {r!r}")
+    shares = (s["commands"]["standing_ratio"], s["commands"]["turning_ratio"])
+    if not (min(shares) >= 0 and sum(shares) <= 1):
+        raise ConfigError(f"skills.commands.standing_ratio and turning_ratio must be >= 0 with a sum <= 1, got "
+                          f"{shares[0]!r} and {shares[1]!r}")
     if not (s["commands"]["resample_s"] > 0 and s["episode_s"] > 0 and s["reward"]["sigma"] > 0):
         raise ConfigError("skills.commands.resample_s, skills.episode_s and skills.reward.sigma must be > 0")
 

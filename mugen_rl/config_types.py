@@ -332,6 +332,10 @@ class SkillCommandConfig:
     lin_vel_y: list[float] = _mutable([-0.3, 0.3])
     yaw_rate: list[float] = _mutable([-0.8, 0.8])
     resample_s: float = 5.0
+    #: shares of the draws that stand, (0, 0, 0), and that turn in place, (0, 0, yaw rate from its
+    #: range): Isaac Lab's ``UniformVelocityCommandCfg.rel_standing_envs`` and the same for turns
+    standing_ratio: float = 0.0
+    turning_ratio: float = 0.0
 
 
 @dataclass

@@ -313,7 +313,8 @@ def set_report(results: list[ClipResult], source: str) -> dict:
     by_gait = {g: [c for c in clips if gait(c["name"]) == g] for g in gaits} if len(gaits) > 1 else {}
     groups = {g: {**aggregate(cs), "falls_per_min": falls_per_min(cs)} for g, cs in by_gait.items()}
     return {**aggregate(clips), "alive_fraction": alive, "falls_per_min": falls_per_min(clips),
-            "nonfinite_envs": sum(c["nonfinite_envs"] for c in clips), "source": source, **({"gaits": groups} if groups else {}), "clips": clips}
+            "nonfinite_envs": sum(c["nonfinite_envs"] for c in clips), "source": source,
+            **({"gaits": groups} if groups else {}), "clips": clips}
 
 
 def evaluate(policy: LoadedPolicy, sets: dict[str, tuple], num_envs: int = DEFAULT_NUM_ENVS, seed: int = 0,

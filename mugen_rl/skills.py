@@ -52,9 +52,17 @@ def command_reward(achieved: Tensor, command: Tensor, cfg: dict) -> Tensor:
 
 
 def sample_commands(n: int, cfg: dict, generator: torch.Generator) -> Tensor:
-    """(n, 3) commands drawn uniformly from ``skills.commands``' ranges."""
+    """(n, 3) commands drawn uniformly from ``skills.commands``' ranges; a ``standing_ratio``
+    share of them then stands (all zero) and a ``turning_ratio`` share turns in place (v_x =
+    v_y = 0), each draw independently."""
     low, high = torch.tensor([cfg[k] for k in COMMAND_RANGES]).T
-    return low + (high - low) * torch.rand(n, COMMAND_DIM, generator=generator)
+    command = low + (high - low) * torch.rand(n, COMMAND_DIM, generator=generator)
+    u = torch.rand(n, generator=generator)
+    standing = u < cfg["standing_ratio"]
+    in_place = u < cfg["standing_ratio"] + cfg["turning_ratio"]  # standing or turning in place
+    command[:, :2] *= ~in_place[:, None]
+    command[:, 2] *= ~standing
+    return command
 
 
 def skill_env_config(policy: LoadedPolicy, episode_s: float):

@@ -179,7 +179,8 @@ def test_evaluate_is_deterministic_and_consistent(ckpt, root):
         assert len(falls) == c["num_envs"] - c["num_success"] and falls == sorted(falls)
         assert all(1 <= f <= 24 for f in falls)
         steps_up = sum(f - 1 for f in falls) + c["num_success"] * 24
-        assert c["seconds_up"] == pytest.approx(steps_up * lib.dt) and c["alive_fraction"] == pytest.approx(steps_up / 72)
+        assert c["seconds_up"] == pytest.approx(steps_up * lib.dt)
+        assert c["alive_fraction"] == pytest.approx(steps_up / 72)
     falls = sum(c["num_envs"] - c["num_success"] for c in seen["clips"])
     assert seen["falls_per_min"] == pytest.approx(falls / (sum(c["seconds_up"] for c in seen["clips"]) / 60))
     assert seen["SR"] == pytest.approx(np.mean([c["SR"] for c in seen["clips"]]))

@@ -10,7 +10,7 @@ from evalkit import tiny_checkpoint
 from mugen_gym.env import MuGenG1TrackingVecEnv
 from mugen_gym.motion.library import MotionLibrary
 from mugen_rl.checkpoints import CheckpointError, load_policy
-from mugen_rl.config import deep_merge, default_config
+from mugen_rl.config import ConfigError, deep_merge, default_config, validate_config
 from mugen_rl.skills import (
     COMMAND_DIM,
     CategoricalDistribution,
@@ -82,10 +82,27 @@ def test_command_reward_by_hand():
 
 
 def test_commands_lie_in_their_ranges():
-    cfg = {"lin_vel_x": [0.5, 1.0], "lin_vel_y": [-0.1, 0.1], "yaw_rate": [0.0, 0.2]}
+    cfg = {"lin_vel_x": [0.5, 1.0], "lin_vel_y": [-0.1, 0.1], "yaw_rate": [0.1, 0.2], "standing_ratio": 0.0,
+           "turning_ratio": 0.0}
     c = sample_commands(1000, cfg, torch.Generator().manual_seed(0))
     for i, (lo, hi) in enumerate([cfg["lin_vel_x"], cfg["lin_vel_y"], cfg["yaw_rate"]]):
         assert lo <= c[:, i].min() and c[:, i].max() <= hi and c[:, i].max() - c[:, i].min() > 0.9 * (hi - lo)
+
+
+def test_standing_and_turning_shares_of_the_commands():
+    """20% stand (0, 0, 0), 30% turn in place (0, 0, yaw in range), the rest move: counted over
+    20000 draws (binomial std of a share ~0.003)."""
+    cfg = {"lin_vel_x": [0.5, 1.0], "lin_vel_y": [0.1, 0.2], "yaw_rate": [0.1, 0.2], "standing_ratio": 0.2,
+           "turning_ratio": 0.3}
+    c = sample_commands(20000, cfg, torch.Generator().manual_seed(0))
+    moving, yaw = c[:, :2].abs().sum(-1) > 0, c[:, 2] != 0
+    assert (~moving & ~yaw).float().mean() == pytest.approx(0.2, abs=0.015)
+    assert (~moving & yaw).float().mean() == pytest.approx(0.3, abs=0.015)
+    assert (moving & yaw).float().mean() == pytest.approx(0.5, abs=0.015) and not (moving & ~yaw).any()
+    assert c[yaw, 2].min() >= 0.1 and c[moving, 0].min() >= 0.5
+    with pytest.raises(ConfigError, match="standing_ratio and turning_ratio"):
+        validate_config(deep_merge(default_config(), {"skills": {"commands": {"standing_ratio": 0.6,
+                                                                              "turning_ratio": 0.5}}}))
 
 
 def test_skill_env_decodes_codes_rewards_commands_and_redraws_them(policy, monkeypatch):
