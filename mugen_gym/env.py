@@ -282,6 +282,21 @@ class MuGenG1TrackingVecEnv(VectorEnv):
                              "(EnvConfig.adaptive_sampling.enabled is False)")
         self.sampler.active = bool(active)
 
+    def sampler_state(self) -> dict | None:
+        """The adaptive sampler's fall statistics, for a trainer's checkpoint (None: no sampler)."""
+        return None if self.sampler is None else self.sampler.state_dict()
+
+    def load_sampler_state(self, state: dict | None) -> str | None:
+        """Restore `sampler_state`'s statistics; a line saying why not when they cannot be (none
+        saved, no sampler here, another motion library), else None."""
+        if self.sampler is None or state is None:
+            return None if self.sampler is None else "no adaptive-sampling statistics saved: they start afresh"
+        try:
+            self.sampler.load_state_dict(state)
+        except ValueError as e:
+            return f"adaptive-sampling statistics not restored ({e}): they start afresh"
+        return None
+
     def sim_state(self) -> dict[str, Tensor]:
         """Raw state s_t of every env: world-frame body states and joint positions / velocities."""
         body, jpos, jvel = self._robot_state()

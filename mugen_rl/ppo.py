@@ -59,7 +59,8 @@ def make_runner(env, cfg: dict, log_dir: str | None = None, device: str = "cpu",
 def atomic_runner_class():
     """rsl-rl's `OnPolicyRunner` with one change: ``save`` writes a temporary file and renames it
     (`mugen_gym.files.atomic_path`), so a crash mid-save leaves the previous checkpoint, not a
-    truncated one; the dict saved and the upload to W&B are rsl-rl's."""
+    truncated one; the dict saved (plus the env's ``adaptive_sampler`` statistics, which `resume`
+    restores) and the upload to W&B are rsl-rl's."""
     from rsl_rl.runners import OnPolicyRunner
 
     class AtomicOnPolicyRunner(OnPolicyRunner):
@@ -67,6 +68,7 @@ def atomic_runner_class():
             saved = self.alg.save()
             saved["iter"] = self.current_learning_iteration
             saved["infos"] = infos
+            saved["adaptive_sampler"] = self.env.unwrapped.sampler_state()
             with atomic_path(path) as tmp:
                 torch.save(saved, tmp)
             self.logger.save_model(path, self.current_learning_iteration)
@@ -92,6 +94,9 @@ def resume(runner, path: str) -> int:
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise CheckpointError(f"{path}: networks do not match this config: {first}") from None
     runner.current_learning_iteration = int(ckpt["iter"])
+    note = runner.env.unwrapped.load_sampler_state(ckpt.get("adaptive_sampler"))
+    if note:
+        print(f"mugen-train: {path}: {note}", flush=True)
     return completed_iterations(ckpt)
 
 

@@ -427,6 +427,7 @@ class MuGenRunner:
             "joint_names": list(JOINT_NAMES),
             "history": {k: list(v) for k, v in self.history.items()},
             "teacher_selection": self.teacher_selection.state_dict(),
+            "adaptive_sampler": self.env.unwrapped.sampler_state(),  # rank 0's
         }
         with atomic_path(path) as tmp:
             torch.save(ckpt, tmp)
@@ -445,6 +446,9 @@ class MuGenRunner:
         self._restore_progress(ckpt)
         if "teacher_selection" in ckpt and self.teacher_selection.iterations:
             self.teacher_selection.load_state_dict(ckpt["teacher_selection"])
+        note = self.env.unwrapped.load_sampler_state(ckpt.get("adaptive_sampler"))
+        if note and self.rank == 0:
+            print(f"mugen: {path}: {note}", flush=True)
         return ckpt
 
     def load_teacher(self, path: str) -> dict:

@@ -103,6 +103,32 @@ def test_interrupted_run_resumes_at_the_right_iteration(make_env, tmp_path):
     assert c.current_learning_iteration == b.current_learning_iteration
 
 
+def test_resume_restores_the_adaptive_sampler(make_env, tmp_path):
+    """The fall statistics travel in MuGen's and PPO's checkpoints, so a resumed run starts its
+    segments where the interrupted one would have."""
+    from mugen_rl import ppo
+    from mugen_rl.config import resolve_config
+
+    sampling = {"adaptive_sampling": {"enabled": True}}
+    a = quiet(MuGenRunner(make_env(**sampling), tiny_train_config()))
+    a.learn(1)
+    sampler = a.env.unwrapped.sampler  # its statistics are inference tensors (the env steps in inference mode)
+    sampler.failures = sampler.failures + torch.linspace(0, 1, sampler.num_bins, dtype=torch.float64)
+    a.save(str(tmp_path / "mugen.pt"))
+    b = quiet(MuGenRunner(make_env(**sampling), tiny_train_config()))
+    b.load(str(tmp_path / "mugen.pt"))
+    assert torch.equal(b.env.unwrapped.sampler.failures, a.env.unwrapped.sampler.failures)
+
+    cfg = resolve_config("g1_walk", {"algo": "ppo", "num_steps_per_env": 4})
+    p = ppo.make_runner(make_env(**sampling), cfg)
+    p.learn(1)
+    p.env.unwrapped.sampler.failures = p.env.unwrapped.sampler.failures + 0.5
+    p.save(str(tmp_path / "ppo.pt"))
+    q = ppo.make_runner(make_env(**sampling), cfg)
+    ppo.resume(q, str(tmp_path / "ppo.pt"))
+    assert torch.equal(q.env.unwrapped.sampler.failures, p.env.unwrapped.sampler.failures)
+
+
 def test_save_interval_and_rng_restore(make_env, tmp_path):
     r = quiet(MuGenRunner(make_env(), tiny_train_config(save_interval=2), log_dir=str(tmp_path)))
     r.learn(3)

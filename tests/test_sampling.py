@@ -146,3 +146,30 @@ def test_off_by_default_and_off_in_evaluation(tiny_library):
             return EnvConfig.from_dict({"adaptive_sampling": {"enabled": True}, **kw})
 
     assert eval_env_config(Policy(), 100).adaptive_sampling.enabled is False
+
+
+def test_statistics_round_trip_and_refuse_another_library():
+    a = sampler(alpha=0.5)
+    fall(a, 1, 15, times=2)
+    b = sampler(alpha=0.5)
+    b.load_state_dict(a.state_dict())
+    assert torch.equal(b.failures, a.failures) and torch.equal(b.probabilities(), a.probabilities())
+    fall(a, 0, 3)  # a copy: a's later falls do not reach b
+    assert float(b.failures[0]) == 0.0
+    with pytest.raises(ValueError, match="over 10 bins, this env's motions have 6"):
+        sampler((25, 30)).load_state_dict(a.state_dict())
+
+
+def test_env_restores_statistics_or_says_why_not(tiny_library):
+    cfg = EnvConfig.from_dict({"adaptive_sampling": {"enabled": True}})
+    env = MuGenG1TrackingVecEnv(2, motion_lib=tiny_library, cfg=cfg)
+    plain = MuGenG1TrackingVecEnv(2, motion_lib=tiny_library)
+    env.sampler.failures += 0.25
+    state = env.sampler_state()
+    env.sampler.failures.zero_()
+    assert env.load_sampler_state(state) is None and float(env.sampler.failures.min()) == 0.25
+    assert "start afresh" in env.load_sampler_state(None)  # a checkpoint written without them
+    assert "not restored (fall statistics over 3 bins" in env.load_sampler_state({"failures": torch.zeros(3)})
+    assert plain.sampler_state() is None and plain.load_sampler_state(state) is None  # no sampler: nothing to do
+    env.close()
+    plain.close()

@@ -13,8 +13,8 @@ earlier), u is the uniform share that keeps every motion in the data, and the st
 is uniform inside the bin. Before the first fall p is the uniform share over frames alone.
 
 The paper itself draws start states uniformly (Alg. 1, RSI); this is off by default. The
-statistics live in the env and are not checkpointed: after a resume they rebuild within
-about 1 / alpha steps.
+statistics live in the env; the trainers checkpoint them (`state_dict`), so a resumed run
+starts its segments where the interrupted one would have.
 """
 
 from __future__ import annotations
@@ -115,6 +115,18 @@ class AdaptiveSampler:
         frame = self.bin_start[b] + (u * self.bin_size[b]).long().clamp_max(self.bin_size[b] - 1)
         clip = self.bin_clip[b]
         return clip, torch.minimum(frame, (self.clip_length[clip] - 2).clamp_min(0))
+
+    def state_dict(self) -> dict:
+        """The fall statistics f_b (a checkpoint's ``adaptive_sampler``)."""
+        return {"failures": self.failures.clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore `state_dict`'s statistics; ValueError if they were counted over another
+        number of bins (another motion library or ``bin_seconds``)."""
+        failures = torch.as_tensor(state["failures"])
+        if failures.shape != self.failures.shape:
+            raise ValueError(f"fall statistics over {failures.numel()} bins, this env's motions have {self.num_bins}")
+        self.failures = failures.to(self.failures)
 
     def entropy(self) -> Tensor:
         """Entropy of `probabilities` over that of the uniform share (1: uniform over frames), a
