@@ -53,7 +53,8 @@ def plot_history(history: dict[str, list[float]], path: str, panels=None) -> Non
 
 
 def plot_report(report: dict, out_dir: str) -> list[str]:
-    """PNGs: per-clip SR / MJRE bars, a clip x joint error heat map, code usage (VQ)."""
+    """PNGs: per-clip SR / MJRE bars, a clip x joint error heat map, where the envs fell along
+    each clip, code usage (VQ)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -92,6 +93,22 @@ def plot_report(report: dict, out_dir: str) -> list[str]:
     fig.colorbar(im, ax=ax)
     fig.tight_layout()
     paths.append(os.path.join(out_dir, "joint_error_heatmap.png"))
+    fig.savefig(paths[-1], dpi=90)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(12, 0.35 * len(rows) + 1.5))
+    for i, (_, c) in enumerate(rows):  # where along each clip its envs fell (reports before fall_frames: none)
+        ax.hlines(i, 0, c["frames"], color="lightgray", lw=3)
+        falls = c.get("fall_frames") or []
+        ax.plot(falls, [i] * len(falls), "|", color=colors[i], ms=10, mew=1.5)
+    ax.set_yticks(y, [f"{lab}: {len(c.get('fall_frames') or [])} of {c['num_envs']}" for lab, (_, c) in
+                      zip(labels, rows)], fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlabel("frame")
+    ax.set_title("falls along each clip (a tick per env, at the frame it fell; grey: the clip)")
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    paths.append(os.path.join(out_dir, "falls.png"))
     fig.savefig(paths[-1], dpi=90)
     plt.close(fig)
 

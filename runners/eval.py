@@ -46,7 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="clips stepped side by side in one batch of at most this many envs (default 1024)")
     p.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")
     p.add_argument("--markdown", metavar="OUT.md", help="write the paper's Tab. baseline row as Markdown")
-    p.add_argument("--plot", metavar="DIR", help="write per-clip charts, a joint-error heat map, code usage (PNG)")
+    p.add_argument("--plot", metavar="DIR", help="write per-clip charts, a joint-error heat map, falls along "
+                   "each clip, code usage (PNG)")
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
     p.add_argument("--sets", nargs="+", choices=list(SET_SPLITS),
                    help="which motion sets to evaluate (default: every set the task has)")

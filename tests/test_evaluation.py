@@ -205,8 +205,8 @@ def test_eval_cli_writes_json_markdown_and_plots(ckpt, root, tmp_path, capsys):
     assert md[0].startswith("| Model | SR$_{seen}$ | MJRE$_{seen}$ (rad) | MVE$_{seen}$ (m/s) | SR$_{unseen}$")
     assert md[2].startswith("| tiny | ") and md[2].count("|") == 8
     assert "own heading frame (no charge for heading drift; not in the paper): seen " in md[4]
-    assert sorted(p.name for p in (out / "plots").iterdir()) == ["codebook_usage.png", "joint_error_heatmap.png",
-                                                                 "sr_mjre.png"]
+    assert sorted(p.name for p in (out / "plots").iterdir()) == ["codebook_usage.png", "falls.png",
+                                                                 "joint_error_heatmap.png", "sr_mjre.png"]
     assert "seen" in capsys.readouterr().out
 
 
