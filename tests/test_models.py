@@ -195,10 +195,43 @@ def test_locomotion_soup_matches_its_card_and_reports():
                  f"--max-iterations {iterations}", "mugen-average --run", "--from 800 --to 1500",
                  f"{iterations * config['num_envs'] * config['num_steps_per_env']:,} env steps"):
         assert text in card, text
-    reports = [json.loads((LOCOMOTION_SOUP_DIR / f"eval_s{s}.json").read_text()) for s in (0, 1)]
+    assert_headline_srs(LOCOMOTION_SOUP_DIR, card)
+
+
+def assert_headline_srs(folder, card: str) -> None:
+    """A locomotion card's headline SRs (seen: all clips, walks, runs; mean of eval seeds 0 and 1)
+    are those of the whole-clip protocol reports beside it."""
+    reports = [json.loads((folder / f"eval_s{s}.json").read_text()) for s in (0, 1)]
     assert [r["protocol"]["seed"] for r in reports] == [0, 1]
     assert all(r["protocol"]["max_frames"] is None for r in reports)  # whole clips: the protocol
     seen = [r["seen"] for r in reports]
     for value in (sum(s["SR"] for s in seen) / 2, sum(s["gaits"]["walk"]["SR"] for s in seen) / 2,
                   sum(s["gaits"]["run"]["SR"] for s in seen) / 2):
         assert f"**{value:.3f}**" in card, value
+
+
+LOCOMOTION_CONTINUED_DIR = LOCOMOTION_CHECKPOINT.parent / "finetune_continued"
+
+
+def test_locomotion_continued_matches_its_card_and_reports():
+    """The soup's continued fine-tuning: an average of one run's checkpoints 2300..last, resumed
+    from the shipped soup (its card's commands, iterations and env steps, its falls per minute)."""
+    if not (LOCOMOTION_CONTINUED_DIR / "model.pt").exists():
+        pytest.skip("no shipped continued fine-tuning")
+    ckpt = torch.load(LOCOMOTION_CONTINUED_DIR / "model.pt", weights_only=True)
+    config = json.loads((LOCOMOTION_CONTINUED_DIR / "config.json").read_text())
+    card = (LOCOMOTION_CONTINUED_DIR / "README.md").read_text()
+    iterations = ckpt["iter"] + 1
+    averaged = ckpt["infos"]["averaged_iterations"]
+    assert config["algo"] == "ppo" and config["task"] == "g1_lafan1_locomotion" and iterations == 2802
+    assert averaged == [*range(2300, 2801, 50), 2801]
+    assert len({c.split("/")[0] for c in ckpt["infos"]["averaged_checkpoints"]}) == 1  # one run
+    new_steps = (iterations - 1501) * config["num_envs"] * config["num_steps_per_env"]  # after the soup's 1501
+    for text in (f"iteration {iterations}", "--resume models/g1_lafan1_locomotion/finetune_estimator_soup/model.pt",
+                 f"{config['num_envs']} envs",
+                 "mugen-average --run <run> --from 2300", f"{new_steps:,} env steps"):
+        assert text in card, text
+    assert_headline_srs(LOCOMOTION_CONTINUED_DIR, card)
+    walks = [json.loads((LOCOMOTION_CONTINUED_DIR / f"eval_s{s}.json").read_text())["seen"]["gaits"]["walk"]
+             for s in (0, 1)]
+    assert f"{sum(w['falls_per_min'] for w in walks) / 2:.3f} falls per minute" in card
