@@ -59,7 +59,8 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     assert cfg.pop("student_from") is None
     assert cfg.pop("skills_from") is None
     assert cfg.pop("skills") == {"episode_s": 20.0, "commands": {"lin_vel_x": [-0.3, 2.0], "lin_vel_y": [-0.3, 0.3],
-                                                                 "yaw_rate": [-0.8, 0.8], "resample_s": 5.0},
+                                                                 "yaw_rate": [-0.8, 0.8], "resample_s": 5.0,
+                                                                 "standing_ratio": 0.0, "turning_ratio": 0.0},
                                  "reward": {"lin_vel_weight": 1.0, "yaw_rate_weight": 0.5, "sigma": 0.25,
                                             "fall_penalty": -2.0}}
     assert cfg["ppo"]["actor"].pop("network_cfg") is None
