@@ -176,18 +176,24 @@ def test_skill_policy_matches_its_card_and_reports():
 LOCOMOTION_SOUP_DIR = LOCOMOTION_CHECKPOINT.parent / "finetune_estimator_soup"
 
 
+def shipped_locomotion_average(folder, missing: str) -> tuple[dict, dict, str]:
+    """(checkpoint, config, card) of a shipped average of locomotion PPO fine-tunings (skips the
+    test with `missing` when it is not shipped); its config is a ppo run's on the task."""
+    if not (folder / "model.pt").exists():
+        pytest.skip(missing)
+    config = json.loads((folder / "config.json").read_text())
+    assert config["algo"] == "ppo" and config["task"] == "g1_lafan1_locomotion"
+    return torch.load(folder / "model.pt", weights_only=True), config, (folder / "README.md").read_text()
+
+
 def test_locomotion_soup_matches_its_card_and_reports():
     """The shipped locomotion soup: an average of rsl-rl checkpoints of two fine-tuning runs of
     the shipped student (its card's commands, iterations and env steps), and its card's headline
     SRs (all clips, walks, runs; mean of the two eval seeds) against the protocol reports beside it."""
-    if not (LOCOMOTION_SOUP_DIR / "model.pt").exists():
-        pytest.skip("no shipped locomotion soup")
-    ckpt = torch.load(LOCOMOTION_SOUP_DIR / "model.pt", weights_only=True)
-    config = json.loads((LOCOMOTION_SOUP_DIR / "config.json").read_text())
-    card = (LOCOMOTION_SOUP_DIR / "README.md").read_text()
+    ckpt, config, card = shipped_locomotion_average(LOCOMOTION_SOUP_DIR, "no shipped locomotion soup")
     iterations = ckpt["iter"] + 1
     averaged = ckpt["infos"]["averaged_iterations"]
-    assert config["algo"] == "ppo" and config["task"] == "g1_lafan1_locomotion" and iterations == 1501
+    assert iterations == 1501
     assert averaged == list(range(800, 1501, 50)) * 2  # each run's 800, 850, ..., 1500
     runs = {c.split("/")[0] for c in ckpt["infos"]["averaged_checkpoints"]}
     assert sorted(r.rsplit("_", 1)[1] for r in runs) == ["s0", "s1"]
@@ -216,14 +222,10 @@ LOCOMOTION_CONTINUED_DIR = LOCOMOTION_CHECKPOINT.parent / "finetune_continued"
 def test_locomotion_continued_matches_its_card_and_reports():
     """The soup's continued fine-tuning: an average of one run's checkpoints 2300..last, resumed
     from the shipped soup (its card's commands, iterations and env steps, its falls per minute)."""
-    if not (LOCOMOTION_CONTINUED_DIR / "model.pt").exists():
-        pytest.skip("no shipped continued fine-tuning")
-    ckpt = torch.load(LOCOMOTION_CONTINUED_DIR / "model.pt", weights_only=True)
-    config = json.loads((LOCOMOTION_CONTINUED_DIR / "config.json").read_text())
-    card = (LOCOMOTION_CONTINUED_DIR / "README.md").read_text()
+    ckpt, config, card = shipped_locomotion_average(LOCOMOTION_CONTINUED_DIR, "no shipped continued fine-tuning")
     iterations = ckpt["iter"] + 1
     averaged = ckpt["infos"]["averaged_iterations"]
-    assert config["algo"] == "ppo" and config["task"] == "g1_lafan1_locomotion" and iterations == 2802
+    assert iterations == 2802
     assert averaged == [*range(2300, 2801, 50), 2801]
     assert len({c.split("/")[0] for c in ckpt["infos"]["averaged_checkpoints"]}) == 1  # one run
     new_steps = (iterations - 1501) * config["num_envs"] * config["num_steps_per_env"]  # after the soup's 1501
