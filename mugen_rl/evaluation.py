@@ -19,6 +19,9 @@ Metrics (pure functions on tensors, `summarize`):
 - **falls_per_min** (not in the paper): a set's falls per minute of motion tracked (its envs'
   time up summed), the rate behind SR on long clips: an env survives a clip of T minutes with
   about exp(-rate * T). Each clip lists the frames its envs fell at (``fall_frames``).
+- **falls_by_band** (not in the paper): the same rate split by what the reference did in the
+  second before each frame (pelvis horizontal speed, |yaw rate|; `FALL_BANDS`), which says
+  whether a policy falls in the fast or the turning parts of its motions.
 - **MVE_heading** (not in the paper): the same with each root velocity in its own root's
   heading frame (``root_vel_heading``), the error of the gait without the heading drift;
   reported beside MVE, since the paper's definition ("the average deviation of root velocity
@@ -163,6 +166,7 @@ class ClipResult:
     nonfinite_envs: int = 0  # envs failed because the policy gave a non-finite action
     fall_frames: list[int] = field(default_factory=list)  # the frame each failed env fell at, sorted
     seconds_up: float = 0.0  # env-seconds tracked before a fall or the clip's end, summed over its envs
+    falls_by_band: dict = field(default_factory=dict)  # `FALL_BANDS` name -> {"seconds": [...], "falls": [...]}
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -288,7 +292,9 @@ def _rollout(env, policy: LoadedPolicy, names: list[str], frames: list[int], num
                               s["MVE_heading"], jm.tolist(), codes[c].tolist() if codes is not None else None,
                               float(alive_steps[e].mean()) / total, int(nonfinite[e].sum()),
                               sorted((alive_steps[e][~ok] + 1).long().tolist()),  # step t falls on frame t + 1
-                              float(alive_steps[e].sum()) * lib.dt))
+                              float(alive_steps[e].sum()) * lib.dt,
+                              band_counts(reference_bands(lib, lib.names.index(name), frames[c]),
+                                          alive_steps[e].long(), ~ok, lib.dt)))
     return out
 
 
@@ -297,6 +303,57 @@ def falls_per_min(clips: list[dict]) -> float:
     none was tracked."""
     minutes = sum(c["seconds_up"] for c in clips) / 60
     return sum(c["num_envs"] - c["num_success"] for c in clips) / minutes if minutes else math.nan
+
+
+#: falls per minute by what the reference does (not in the paper): name -> (band edges, unit); the
+#: bands are [0, e1), [e1, e2), [e2, inf)
+FALL_BANDS = {"ref_speed": ((1.0, 2.0), "m/s"), "ref_yaw_rate": ((0.5, 1.5), "rad/s")}
+
+
+def reference_bands(lib: MotionLibrary, clip: int, frames: int) -> dict[str, Tensor]:
+    """(frames,) band of each of `clip`'s first `frames` frames, per `FALL_BANDS` name: the
+    reference pelvis's horizontal speed and |yaw rate| (world z), each averaged over the second up
+    to that frame (a fall follows what the motion did just before it)."""
+    start, window = int(lib.clip_start[clip]), max(1, round(lib.fps))
+    root = slice(start, start + frames)
+    features = {"ref_speed": lib.body_lin_vel[root, 0, :2].norm(dim=-1),
+                "ref_yaw_rate": lib.body_ang_vel[root, 0, 2].abs()}
+    i = torch.arange(frames)
+    first = (i + 1 - window).clamp_min(0)
+    bands = {}
+    for name, x in features.items():
+        total = torch.cat([x.new_zeros(1, dtype=torch.float64), x.double().cpu().cumsum(0)])
+        trailing_mean = (total[i + 1] - total[first]) / (i + 1 - first)
+        bands[name] = torch.bucketize(trailing_mean, torch.tensor(FALL_BANDS[name][0], dtype=torch.float64), right=True)
+    return bands
+
+
+def band_counts(bands: dict[str, Tensor], up: Tensor, fell: Tensor, dt: float) -> dict:
+    """Seconds tracked and falls per band of one clip's envs (`reference_bands`): env e tracked
+    frames 1..up[e] and, if it fell, fell on frame up[e] + 1."""
+    out = {}
+    for name, band in bands.items():
+        per_frame = torch.nn.functional.one_hot(band, len(FALL_BANDS[name][0]) + 1).double()
+        tracked = per_frame.cumsum(0) - per_frame[0]  # row f: frames 1..f
+        seconds = tracked[up.clamp(0, len(band) - 1)].sum(0) * dt
+        falls = per_frame[(up[fell] + 1).clamp_max(len(band) - 1)].sum(0)
+        out[name] = {"seconds": seconds.tolist(), "falls": [int(f) for f in falls.tolist()]}
+    return out
+
+
+def pool_falls_by_band(clips: list[dict]) -> dict:
+    """`band_counts` pooled over `clips`: per `FALL_BANDS` name its edges, unit, minutes tracked,
+    falls and falls per minute (NaN where nothing was tracked) per band; {} for reports without them."""
+    if not clips or not all(c.get("falls_by_band") for c in clips):
+        return {}
+    out = {}
+    for name, (edges, unit) in FALL_BANDS.items():
+        minutes = np.sum([c["falls_by_band"][name]["seconds"] for c in clips], axis=0) / 60
+        falls = np.sum([c["falls_by_band"][name]["falls"] for c in clips], axis=0)
+        rate = [f / m if m > 0 else math.nan for f, m in zip(falls, minutes)]
+        out[name] = {"edges": list(edges), "unit": unit, "minutes": minutes.tolist(), "falls": falls.tolist(),
+                     "falls_per_min": rate}
+    return out
 
 
 def gait(clip_name: str) -> str:
@@ -311,8 +368,10 @@ def set_report(results: list[ClipResult], source: str) -> dict:
     alive = sum(c["alive_fraction"] * c["num_envs"] for c in clips) / sum(c["num_envs"] for c in clips)
     gaits = sorted({gait(c["name"]) for c in clips})
     by_gait = {g: [c for c in clips if gait(c["name"]) == g] for g in gaits} if len(gaits) > 1 else {}
-    groups = {g: {**aggregate(cs), "falls_per_min": falls_per_min(cs)} for g, cs in by_gait.items()}
+    groups = {g: {**aggregate(cs), "falls_per_min": falls_per_min(cs), "falls_by_band": pool_falls_by_band(cs)}
+              for g, cs in by_gait.items()}
     return {**aggregate(clips), "alive_fraction": alive, "falls_per_min": falls_per_min(clips),
+            "falls_by_band": pool_falls_by_band(clips),
             "nonfinite_envs": sum(c["nonfinite_envs"] for c in clips), "source": source,
             **({"gaits": groups} if groups else {}), "clips": clips}
 

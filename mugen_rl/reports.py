@@ -7,7 +7,7 @@ import json
 import math
 import os
 
-from mugen_rl.evaluation import SET_SPLITS, falls_per_min
+from mugen_rl.evaluation import FALL_BANDS, SET_SPLITS, falls_per_min
 
 
 def _clean(x):
@@ -65,12 +65,31 @@ def markdown_table(report: dict, name: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def band_labels(name: str) -> list[str]:
+    """`FALL_BANDS` name -> its bands as text ("< 1", "1-2", ">= 2")."""
+    edges = FALL_BANDS[name][0]
+    return [f"< {edges[0]:g}", *(f"{a:g}-{b:g}" for a, b in zip(edges, edges[1:])), f">= {edges[-1]:g}"]
+
+
+def falls_by_band_lines(report: dict) -> list[str]:
+    """One line per set and `FALL_BANDS` name: falls per minute (and minutes tracked) per band."""
+    lines = []
+    for key in report_sets(report):
+        for name, b in (report[key].get("falls_by_band") or {}).items():
+            cells = [f"{label} {b['unit']}: {_fmt(r, 3)} ({m:.1f} min)"
+                     for label, r, m in zip(band_labels(name), b["falls_per_min"], b["minutes"])]
+            lines.append(f"{key}, falls/min by the reference's {name.removeprefix('ref_').replace('_', ' ')} "
+                         f"(over the second before): " + "; ".join(cells))
+    return lines
+
+
 def rich_table(report: dict):
     from rich.table import Table
 
     m = report["model"]
     t = Table(title=f"{m['algo']} {m['role']} (iteration {m['iteration']}), "
-                    f"{report['protocol']['num_envs_per_clip']} envs per clip")
+                    f"{report['protocol']['num_envs_per_clip']} envs per clip",
+              caption="\n".join(falls_by_band_lines(report)) or None, caption_justify="left")
     for col, just in (("set", "left"), ("clip", "left"), ("frames", "right"), ("envs", "right"), ("SR", "right"),
                       ("MJRE (rad)", "right"), ("MVE (m/s)", "right"), ("MVE heading", "right"), ("time up", "right"),
                       ("falls/min", "right")):

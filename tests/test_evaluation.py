@@ -15,11 +15,14 @@ from mugen_rl.checkpoints import load_policy
 from mugen_rl.evaluation import (
     ClipResult,
     aggregate,
+    band_counts,
     eval_env_config,
     evaluate,
     falls_per_min,
     gait,
     load_motion_files,
+    pool_falls_by_band,
+    reference_bands,
     set_report,
     summarize,
 )
@@ -181,9 +184,50 @@ def test_evaluate_is_deterministic_and_consistent(ckpt, root):
         steps_up = sum(f - 1 for f in falls) + c["num_success"] * 24
         assert c["seconds_up"] == pytest.approx(steps_up * lib.dt)
         assert c["alive_fraction"] == pytest.approx(steps_up / 72)
+        # the bands split the same time up and falls (the tiny clips are slow and do not turn: band 0)
+        for band in c["falls_by_band"].values():
+            assert band["seconds"] == pytest.approx([c["seconds_up"], 0, 0])
+            assert band["falls"] == [len(falls), 0, 0]
     falls = sum(c["num_envs"] - c["num_success"] for c in seen["clips"])
     assert seen["falls_per_min"] == pytest.approx(falls / (sum(c["seconds_up"] for c in seen["clips"]) / 60))
     assert seen["SR"] == pytest.approx(np.mean([c["SR"] for c in seen["clips"]]))
+
+
+def test_band_counts_on_a_hand_made_clip():
+    # 6 frames in bands 0 0 1 1 2 2; env 0 survived to frame 5, env 1 fell on frame 3, env 2 on frame 1
+    bands = {"ref_speed": torch.tensor([0, 0, 1, 1, 2, 2])}
+    out = band_counts(bands, up=torch.tensor([5, 2, 0]), fell=torch.tensor([False, True, True]), dt=0.5)
+    # tracked frames: env 0 1..5 (bands 0 1 1 2 2), env 1 1..2 (0 1), env 2 none
+    assert out["ref_speed"]["seconds"] == pytest.approx([1.0, 1.5, 1.0])
+    assert out["ref_speed"]["falls"] == [1, 1, 0]
+
+
+def test_falls_by_band_pools_clips():
+    def clip(seconds, falls):
+        return {"falls_by_band": {"ref_speed": {"seconds": seconds, "falls": falls},
+                                  "ref_yaw_rate": {"seconds": [sum(seconds), 0, 0], "falls": [sum(falls), 0, 0]}}}
+
+    pooled = pool_falls_by_band([clip([60, 30, 0], [1, 2, 0]), clip([60, 90, 0], [0, 4, 0])])
+    speed = pooled["ref_speed"]
+    assert speed["edges"] == [1.0, 2.0] and speed["unit"] == "m/s"
+    assert speed["minutes"] == pytest.approx([2.0, 2.0, 0.0]) and speed["falls"] == [1, 6, 0]
+    assert speed["falls_per_min"][:2] == pytest.approx([0.5, 3.0]) and math.isnan(speed["falls_per_min"][2])
+    assert pooled["ref_yaw_rate"]["falls_per_min"][0] == pytest.approx(7 / 4.0)
+    assert pool_falls_by_band([{"name": "old report"}]) == {}  # reports from before the bands
+
+
+def test_reference_bands_follow_the_reference_speed():
+    from conftest import synthetic_clip
+
+    from mugen_gym.motion.library import MotionLibrary
+    from mugen_gym.robot import Robot
+
+    robot = Robot.default()
+    lib = MotionLibrary.from_clips([synthetic_clip(robot, f"glide{v}", v, 40) for v in (0.3, 1.5, 2.5)], robot)
+    for clip, expected in enumerate((0, 1, 2)):
+        bands = reference_bands(lib, clip, 40)
+        assert bands["ref_speed"].tolist() == [expected] * 40
+        assert bands["ref_yaw_rate"].tolist() == [0] * 40  # straight lines
 
 
 # ---------------------------------------------------------------------- the command
