@@ -190,7 +190,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
     # ------------------------------------------------------------ torch API
     def reset_tensors(self, seed: int | None = None, options: dict | None = None) -> dict[str, Tensor]:
         """Reset every env (``options={"clip": name}``: all at that clip's frame 0; a list of
-        ``num_envs`` names: env i at its clip's frame 0); the observations."""
+        ``num_envs`` names: env i at its clip's frame 0; with ``"frame"``, an int or one per env,
+        at that frame instead); the observations."""
         if seed is not None:
             self._gen.manual_seed(seed)
             self._dr_gen.manual_seed(_domain_seed(seed))
@@ -226,7 +227,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.last_action.copy_(actions)
         terminated, truncated = s["terminated"], s["truncated"]
         if self.sampler is not None:
-            self.sampler.record(self.ref_clip, self.ref_frame, terminated)
+            self.sampler.record(self.ref_clip, self.ref_frame, terminated, self.episode_length)
         done = terminated | truncated
         done_ids = done.nonzero().squeeze(-1)  # read back, as mjlab's and Isaac Lab's resets do
         self._episode_sums += s["episode_values"]
@@ -375,7 +376,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
                 if len(clip) != n:
                     raise ValueError(f"options['clip']: {len(clip)} clip names for {n} envs")
                 self.ref_clip[ids] = torch.tensor([self.motion_lib.clip_id(c) for c in clip], device=self.device)
-            self.ref_frame[ids] = 0
+            self.ref_frame[ids] = self._start_frames(options.get("frame", 0), self.ref_clip[ids])
             self.segment_end[ids] = self.motion_lib.clip_length[self.ref_clip[ids]] - 1
         ref = self._reference(self.ref_frame[ids], ids)
         rn = self.cfg.reset_noise
@@ -397,6 +398,18 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         self.randomizer.randomize(self.sim, ids, self._dr_gen)
         self.episode_length[ids] = 0
         self.last_action[ids] = 0.0
+
+    def _start_frames(self, frame, clips: Tensor) -> Tensor:
+        """``options["frame"]`` (an int, or one per env) as start frames of `clips`; ValueError
+        unless each leaves a step of its clip."""
+        frames = torch.as_tensor(frame, dtype=torch.long, device=self.device).expand(len(clips))
+        last = self.motion_lib.clip_length[clips] - 2
+        bad = (frames < 0) | (frames > last)
+        if bad.any():
+            i = int(bad.nonzero()[0])
+            raise ValueError(f"options['frame']: frame {int(frames[i])} of clip "
+                             f"{self.motion_lib.names[int(clips[i])]!r}, expected 0..{int(last[i])}")
+        return frames
 
     def _draw_student_noise(self) -> Tensor:
         """This step's sensor noise (Tab. domain) in the student frame's layout, (N, 52 [+ 23])."""

@@ -14,7 +14,7 @@ def sampler(lengths=(70, 30), **kw) -> AdaptiveSampler:
 
 def fall(s: AdaptiveSampler, clip: int, frame: int, times: int = 1) -> None:
     for _ in range(times):
-        s.record(torch.tensor([clip, 0]), torch.tensor([frame, 0]), torch.tensor([True, False]))
+        s.record(torch.tensor([clip, 0]), torch.tensor([frame, 0]), torch.tensor([True, False]), torch.tensor([50, 50]))
 
 
 def test_bins_cover_every_clip():
@@ -36,9 +36,18 @@ def test_fall_counts_follow_the_moving_average():
     s = sampler(alpha=0.1)
     fall(s, 1, 15, times=3)  # clip 1, frame 15: global bin 7 + 1 = 8
     assert float(s.failures[8]) == pytest.approx(1 - 0.9 ** 3)
-    s.record(torch.tensor([0]), torch.tensor([0]), torch.tensor([False]))  # a step without falls decays it
+    s.record(torch.tensor([0]), torch.tensor([0]), torch.tensor([False]), torch.tensor([50]))  # no falls: it decays
     assert float(s.failures[8]) == pytest.approx(0.9 * (1 - 0.9 ** 3))
     assert float(s.failures.sum() - s.failures[8]) == 0.0
+
+
+def test_falls_right_after_a_start_are_not_counted():
+    s = sampler(alpha=1.0, min_steps_up=10)
+    clip, frame = torch.tensor([0, 0, 1]), torch.tensor([5, 15, 5])  # bins 0, 1 and 7
+    s.record(clip, frame, torch.tensor([True, True, True]), torch.tensor([9, 10, 3]))
+    assert s.failures.tolist() == [0.0, 1.0] + [0.0] * 8  # only the fall after 10 steps counts
+    with pytest.raises(ValueError, match="min_steps_up=-1"):
+        AdaptiveSampling(min_steps_up=-1).validate()
 
 
 def test_probabilities_mix_failures_with_the_uniform_share():

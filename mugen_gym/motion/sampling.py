@@ -12,6 +12,13 @@ where the sum runs over the next K bins of the same clip (a fall is often caused
 earlier), u is the uniform share that keeps every motion in the data, and the start frame
 is uniform inside the bin. Before the first fall p is the uniform share over frames alone.
 
+Falls of episodes shorter than ``min_steps_up`` control steps are not counted (not in
+BeyondMimic; 0, off, by default): such a fall says that the start state was unrecoverable, not
+where the policy fails when it tracks. Counted, a bin whose every start fails at once (a
+LAFAN1 kneel that the retargeting left with both feet 0.3 m in the air: each start there falls
+within ~4 steps) draws more starts the more it fails, and took about half of the fall
+statistics of `g1_lafan1_locomotion`'s fine-tuning.
+
 The paper itself draws start states uniformly (Alg. 1, RSI); this is off by default. The
 statistics live in the env; the trainers checkpoint them (`state_dict`), so a resumed run
 starts its segments where the interrupted one would have.
@@ -36,15 +43,18 @@ class AdaptiveSampling:
     kernel_bins: int = 1  # K
     decay: float = 0.8  # lambda
     uniform_ratio: float = 0.1  # u
+    min_steps_up: int = 0  # falls before an episode's step `min_steps_up` are not counted (0: all are)
 
     def validate(self) -> None:
         checks = {"bin_seconds": self.bin_seconds > 0, "alpha": 0 < self.alpha <= 1,
                   "kernel_bins": isinstance(self.kernel_bins, int) and self.kernel_bins >= 1,
-                  "decay": 0 <= self.decay <= 1, "uniform_ratio": 0 <= self.uniform_ratio <= 1}
+                  "decay": 0 <= self.decay <= 1, "uniform_ratio": 0 <= self.uniform_ratio <= 1,
+                  "min_steps_up": isinstance(self.min_steps_up, int) and self.min_steps_up >= 0}
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"AdaptiveSampling: invalid {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)} "
-                             "(bin_seconds > 0, 0 < alpha <= 1, kernel_bins >= 1, decay and uniform_ratio in [0, 1])")
+                             "(bin_seconds > 0, 0 < alpha <= 1, kernel_bins >= 1, decay and uniform_ratio in [0, 1], "
+                             "min_steps_up an integer >= 0)")
 
 
 class AdaptiveSampler:
@@ -84,11 +94,13 @@ class AdaptiveSampler:
         frame = torch.minimum(frame, self.clip_length[clip] - 1).clamp_min(0)
         return self.clip_first_bin[clip] + frame // self.bin_frames
 
-    def record(self, clip: Tensor, frame: Tensor, fell: Tensor) -> None:
-        """One control step: count the envs that fell (bool (N,)) at their (clip, frame), then
-        update the moving averages of every bin."""
+    def record(self, clip: Tensor, frame: Tensor, fell: Tensor, episode_length: Tensor) -> None:
+        """One control step: count the envs that fell (bool (N,)) at their (clip, frame) after
+        `episode_length` (N,) steps of their episode (at least ``min_steps_up``), then update the
+        moving averages of every bin."""
+        counted = fell & (episode_length >= self.cfg.min_steps_up)
         # index_add_, not a mask or bincount (which reads its input's range back to the host)
-        falls = torch.zeros_like(self.failures).index_add_(0, self.bin_of(clip, frame), fell.to(self.failures.dtype))
+        falls = torch.zeros_like(self.failures).index_add_(0, self.bin_of(clip, frame), counted.to(self.failures.dtype))
         a = self.cfg.alpha
         self.failures = a * falls + (1 - a) * self.failures
 
