@@ -368,6 +368,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         """Reference-state initialization (paper Alg. 1) with reset noise and new randomization."""
         n = len(ids)
         self._new_segment(ids, align=False)
+        if options and "frame" in options and "clip" not in options:
+            raise ValueError("options['frame'] needs options['clip'] (the clips whose frames they are)")
         if options and "clip" in options:  # evaluation: a named clip (or one per env) from its first frame
             clip = options["clip"]
             if isinstance(clip, str):

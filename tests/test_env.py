@@ -54,6 +54,22 @@ def test_reset_puts_the_robot_on_its_reference(robot, tiny_library):
     env.close()
 
 
+def test_reset_options_start_named_clips_at_given_frames(robot, tiny_library):
+    env = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=quiet_cfg())
+    env.reset(seed=0, options={"clip": ["glide", "stand", "glide"], "frame": [0, 10, 120]})
+    assert env.ref_frame.tolist() == [0, 10, 120]
+    # the robot stands on those frames: glide moves forward at 0.3 m/s, 30 fps
+    x = env.sim_state()["pos"][:, 0, 0]
+    assert float(x[2] - x[0]) == pytest.approx(0.3 * 120 / 30, abs=1e-4)
+    env.reset(seed=0, options={"clip": "glide", "frame": 5})
+    assert env.ref_frame.tolist() == [5, 5, 5]
+    with pytest.raises(ValueError, match=r"frame 299 of clip 'stand', expected 0\.\.298"):
+        env.reset(seed=0, options={"clip": "stand", "frame": 299})
+    with pytest.raises(ValueError, match=r"options\['frame'\] needs options\['clip'\]"):
+        env.reset(seed=0, options={"frame": 3})
+    env.close()
+
+
 def test_fall_terminates_and_resets(tiny_library):
     env = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=quiet_cfg())
     env.reset(seed=0)
