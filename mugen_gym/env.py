@@ -451,6 +451,7 @@ class MuGenG1TrackingVecEnv(VectorEnv):
             log["Episode/length"] = length.mean()
             log["Episode/survival"] = (~terminated[done_ids]).float().mean()
             log["Episode/deviation_terminations"] = deviated[done_ids].float().mean()
+            log["Episode/falls_at_start"] = (terminated[done_ids] & (length < _START_FALL_STEPS)).float().mean()
             log.update(zip(_EPISODE_TAGS, (self._episode_sums[:, done_ids] / length).mean(-1).unbind()))
             self._episode_sums[:, done_ids] = 0.0
         return log
@@ -483,6 +484,9 @@ def _numpy_info(info: dict, mask: np.ndarray) -> dict:
 
 #: episode-end causes, in the order of `_sense`'s ``cause_counts``
 _CAUSES = ("fell", "deviation", "sim_reset", "time_out", "nonfinite_action")
+#: an episode that falls before this many control steps fell from its start state (``Episode/falls_at_start``:
+#: an unrecoverable start, e.g. an infeasible reference frame; `AdaptiveSampling.min_steps_up` can leave them out)
+_START_FALL_STEPS = 10
 #: the per-step values summed over an episode (rows of `_sense`'s ``episode_values``), by their log tags
 _EPISODE_TAGS = ("Episode/reward", "Episode/mjre", "Episode/mve", *(f"Episode_Reward/{k}" for k in REWARD_TERMS))
 

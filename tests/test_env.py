@@ -78,7 +78,14 @@ def test_fall_terminates_and_resets(tiny_library):
     _, _, term, trunc, info = env.step_tensors(torch.zeros(3, 23))
     assert term.tolist() == [False, True, False] and not trunc.any()
     assert info["log"]["Episode/survival"] == 0.0
+    assert info["log"]["Episode/falls_at_start"] == 1.0  # it fell on its first step
     assert env.episode_length.tolist() == [1, 0, 1]
+    for _ in range(12):  # a fall after 12 more steps is not one at the start
+        env.step_tensors(torch.zeros(3, 23))
+    env.sim.qpos[0, 2] = 0.12
+    env._refresh_state()
+    _, _, term, _, info = env.step_tensors(torch.zeros(3, 23))
+    assert term.tolist() == [True, False, False] and info["log"]["Episode/falls_at_start"] == 0.0
     env.close()
 
 
