@@ -35,3 +35,27 @@ def test_mve_breakdown_separates_heading_drift_from_tracking():
     assert e["own_heading_fd_per_axis"] == pytest.approx(0.1, abs=1e-6)  # the finite difference's 0.3 m/s up
     assert e["robot_fd_world_3d"] == pytest.approx((2 + 0.09) ** 0.5)
     assert e["ref_speed"] == pytest.approx(1.0) and e["robot_speed"] == pytest.approx(1.0)
+
+
+def test_sampler_stats_shares_a_checkpoints_fall_statistics(root, tmp_path, capsys):
+    from evalkit import tiny_checkpoint
+
+    from mugen_rl.checkpoints import read_checkpoint_file
+
+    raw = read_checkpoint_file(str(tiny_checkpoint(root)))
+    assert raw["adaptive_sampler"] is None  # trained without adaptive sampling: given by hand below
+    # the tiny library: clips stand and glide of 40 frames at 30 fps, bins of 1 s: 2 bins each
+    raw["adaptive_sampler"] = {"failures": torch.tensor([0.0, 0.1, 0.3, 0.0], dtype=torch.float64)}
+    path = tmp_path / "model_3.pt"
+    torch.save(raw, path)
+    rows = benchmark_module("sampler_stats").main(["--checkpoint", str(path)])
+    assert [r["clip"] for r in rows] == ["glide", "stand"]
+    assert rows[0]["falls"] == pytest.approx(0.75) and rows[0]["top_bins"] == [(0.0, pytest.approx(0.75))]
+    assert rows[1]["top_bins"] == [(1.0, pytest.approx(0.25))]
+    # starts: 0.9 by the falls plus the uniform 0.1 by frames (glide has 40 of 80)
+    assert rows[0]["starts"] == pytest.approx(0.9 * 0.75 + 0.1 * 0.5)
+    assert capsys.readouterr().out.splitlines()[-1] == "most falls: glide 0.750"
+    raw["adaptive_sampler"] = None
+    torch.save(raw, path)
+    with pytest.raises(SystemExit, match="no adaptive-sampling statistics"):
+        benchmark_module("sampler_stats").main(["--checkpoint", str(path)])
