@@ -18,10 +18,11 @@ import argparse
 
 from mugen_gym.motion.sampling import AdaptiveSampler, AdaptiveSampling
 from mugen_rl.checkpoints import CheckpointError, load_policy, read_checkpoint_file
+from runners.common import UserError
 from runners.eval import motion_sets
 
 
-def clip_shares(sampler: AdaptiveSampler, names: list[str], top: int) -> list[dict]:
+def clip_shares(sampler: AdaptiveSampler, names: list[str], fps: float, top: int) -> list[dict]:
     """Per clip: name, share of the falls and of the starts, and its `top` bins by falls as
     (second, share of all falls); most falls first."""
     falls, starts = sampler.failures, sampler.probabilities()
@@ -33,8 +34,8 @@ def clip_shares(sampler: AdaptiveSampler, names: list[str], top: int) -> list[di
         order = f.argsort(descending=True)[:top]
         rows.append({"clip": name, "falls": float(f.sum()) / total if total else 0.0,
                      "starts": float(starts[mine].sum()),
-                     "top_bins": [(int(sampler.bin_start[mine[b]]) / sampler.bin_frames * sampler.cfg.bin_seconds,
-                                   float(f[b]) / total if total else 0.0) for b in order if f[b] > 0]})
+                     "top_bins": [(int(sampler.bin_start[mine[b]]) / fps, float(f[b]) / total)
+                                  for b in order if f[b] > 0]})
     return sorted(rows, key=lambda r: -r["falls"])
 
 
@@ -56,7 +57,7 @@ def main(argv=None) -> list[dict]:
         sampler.load_state_dict(state)
     except ValueError as e:
         raise CheckpointError(f"{args.checkpoint}: {e}") from None
-    rows = clip_shares(sampler, list(lib.names), args.top)
+    rows = clip_shares(sampler, list(lib.names), lib.fps, args.top)
     print(f"{args.checkpoint}: {sampler.num_bins} bins of {sampler.cfg.bin_seconds:g} s, "
           f"min_steps_up {sampler.cfg.min_steps_up}, start entropy {float(sampler.entropy()):.3f} of uniform's")
     print("| clip | share of falls | share of starts | bins with most falls (s: share) |")
@@ -64,12 +65,13 @@ def main(argv=None) -> list[dict]:
     for r in rows:
         bins = ", ".join(f"{s:g}: {share:.3f}" for s, share in r["top_bins"])
         print(f"| {r['clip']} | {r['falls']:.3f} | {r['starts']:.3f} | {bins} |")
-    print(f"most falls: {rows[0]['clip']} {rows[0]['falls']:.3f}")
+    print(f"most falls: {rows[0]['clip']} {rows[0]['falls']:.3f}" if float(sampler.failures.sum()) > 0
+          else "most falls: none recorded")
     return rows
 
 
 if __name__ == "__main__":
     try:
         main()
-    except CheckpointError as e:  # a missing, unreadable or mismatched checkpoint: one line, no traceback
+    except (CheckpointError, UserError) as e:  # a bad checkpoint or missing motions: one line, no traceback
         raise SystemExit(f"sampler_stats: {e}") from None

@@ -404,7 +404,10 @@ class MuGenG1TrackingVecEnv(VectorEnv):
     def _start_frames(self, frame, clips: Tensor) -> Tensor:
         """``options["frame"]`` (an int, or one per env) as start frames of `clips`; ValueError
         unless each leaves a step of its clip."""
-        frames = torch.as_tensor(frame, dtype=torch.long, device=self.device).expand(len(clips))
+        frames = torch.as_tensor(frame, dtype=torch.long, device=self.device)
+        if frames.dim() > 1 or (frames.dim() == 1 and len(frames) != len(clips)):
+            raise ValueError(f"options['frame']: {tuple(frames.shape)} frames for {len(clips)} envs")
+        frames = frames.expand(len(clips))
         last = self.motion_lib.clip_length[clips] - 2
         bad = (frames < 0) | (frames > last)
         if bad.any():
@@ -484,7 +487,7 @@ def _numpy_info(info: dict, mask: np.ndarray) -> dict:
 
 #: episode-end causes, in the order of `_sense`'s ``cause_counts``
 _CAUSES = ("fell", "deviation", "sim_reset", "time_out", "nonfinite_action")
-#: an episode that falls before this many control steps fell from its start state (``Episode/falls_at_start``:
+#: an episode terminated before this many control steps fell from its start state (``Episode/falls_at_start``:
 #: an unrecoverable start, e.g. an infeasible reference frame; `AdaptiveSampling.min_steps_up` can leave them out)
 _START_FALL_STEPS = 10
 #: the per-step values summed over an episode (rows of `_sense`'s ``episode_values``), by their log tags

@@ -322,7 +322,8 @@ def reference_bands(lib: MotionLibrary, clip: int, frames: int) -> dict[str, Ten
     first = (i + 1 - window).clamp_min(0)
     bands = {}
     for name, x in features.items():
-        total = torch.cat([x.new_zeros(1, dtype=torch.float64), x.double().cpu().cumsum(0)])
+        x = x.double().cpu()
+        total = torch.cat([x.new_zeros(1), x.cumsum(0)])
         trailing_mean = (total[i + 1] - total[first]) / (i + 1 - first)
         bands[name] = torch.bucketize(trailing_mean, torch.tensor(FALL_BANDS[name][0], dtype=torch.float64), right=True)
     return bands

@@ -65,6 +65,8 @@ def test_reset_options_start_named_clips_at_given_frames(robot, tiny_library):
     assert env.ref_frame.tolist() == [5, 5, 5]
     with pytest.raises(ValueError, match=r"frame 299 of clip 'stand', expected 0\.\.298"):
         env.reset(seed=0, options={"clip": "stand", "frame": 299})
+    with pytest.raises(ValueError, match=r"options\['frame'\]: \(2,\) frames for 3 envs"):
+        env.reset(seed=0, options={"clip": "glide", "frame": [1, 2]})
     with pytest.raises(ValueError, match=r"options\['frame'\] needs options\['clip'\]"):
         env.reset(seed=0, options={"frame": 3})
     env.close()

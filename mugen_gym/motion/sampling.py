@@ -14,10 +14,11 @@ is uniform inside the bin. Before the first fall p is the uniform share over fra
 
 Falls of episodes shorter than ``min_steps_up`` control steps are not counted (not in
 BeyondMimic; 0, off, by default): such a fall says that the start state was unrecoverable, not
-where the policy fails when it tracks. Counted, a bin whose every start fails at once (a
-LAFAN1 kneel that the retargeting left with both feet 0.3 m in the air: each start there falls
-within ~4 steps) draws more starts the more it fails, and took about half of the fall
-statistics of `g1_lafan1_locomotion`'s fine-tuning.
+where the policy fails when it tracks. Counted, a bin whose every start fails at once (a LAFAN1
+kneel that the retargeting left with both feet 0.3 m in the air: each start there falls within
+~4 steps) draws more starts the more it fails, and took about half of the fall statistics of
+`g1_lafan1_locomotion`'s fine-tuning. It judges episode starts (reference-state resets) only: a
+new segment inside an episode starts from the robot's own state, and a fall soon after counts.
 
 The paper itself draws start states uniformly (Alg. 1, RSI); this is off by default. The
 statistics live in the env; the trainers checkpoint them (`state_dict`), so a resumed run
@@ -43,7 +44,7 @@ class AdaptiveSampling:
     kernel_bins: int = 1  # K
     decay: float = 0.8  # lambda
     uniform_ratio: float = 0.1  # u
-    min_steps_up: int = 0  # falls before an episode's step `min_steps_up` are not counted (0: all are)
+    min_steps_up: int = 0  # falls of episodes shorter than this are not counted (0: all are)
 
     def validate(self) -> None:
         checks = {"bin_seconds": self.bin_seconds > 0, "alpha": 0 < self.alpha <= 1,
