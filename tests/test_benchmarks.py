@@ -59,3 +59,27 @@ def test_sampler_stats_shares_a_checkpoints_fall_statistics(root, tmp_path, caps
     torch.save(raw, path)
     with pytest.raises(SystemExit, match="no adaptive-sampling statistics"):
         benchmark_module("sampler_stats").main(["--checkpoint", str(path)])
+
+
+def test_reference_feasibility_finds_long_stretches_in_the_air(capsys):
+    feasibility = benchmark_module("reference_feasibility")
+    # 10 fps: the lower foot up on frames 2-3 (0.2 s: a flight phase) and 5-10 (0.6 s) of 12
+    z = torch.tensor([0.0, 0.05, 0.2, 0.3, 0.0, 0.2, 0.2, 0.5, 0.2, 0.2, 0.2, 0.0])
+    assert feasibility.airborne_stretches(z, 10.0, 0.1, 0.5) == [(0.5, pytest.approx(0.6))]
+    assert feasibility.airborne_stretches(z, 10.0, 0.1, 0.1) == [(0.2, pytest.approx(0.2)), (0.5, pytest.approx(0.6))]
+    assert feasibility.airborne_stretches(z[-8:-1], 10.0, 0.1, 0.5) == [(0.1, pytest.approx(0.6))]  # to the end
+    # the built-in gaits keep a foot on the ground
+    rows = feasibility.main(["--task", "g1_walk"])
+    assert len(rows) > 5 and all(r["airborne"] == [] for r in rows)
+    assert capsys.readouterr().out.splitlines()[-1].startswith("airborne: 0.0 s of ")
+
+
+def test_reference_feasibility_on_lafan1(shared_dir):
+    """The LAFAN1 kneel that the adaptive sampler got stuck on (`min_steps_up`): walk3_subject3
+    keeps both feet above 0.1 m for over a minute; the runs' flight phases are too short to count."""
+    rows = benchmark_module("reference_feasibility").main(
+        ["--task", "g1_lafan1_locomotion", "--motion-dir", str(shared_dir / "motions/lafan1_g1")])
+    by_clip = {r["clip"]: r["airborne"] for r in rows}
+    kneel = by_clip["walk3_subject3"]
+    assert sum(s for _, s in kneel) > 60 and kneel[0][0] == pytest.approx(172.6, abs=0.5)
+    assert by_clip["run1_subject2"] == [] and by_clip["walk1_subject1"] == []
