@@ -251,7 +251,13 @@ def test_eval_cli_writes_json_markdown_and_plots(ckpt, root, tmp_path, capsys):
     assert "own heading frame (no charge for heading drift; not in the paper): seen " in md[4]
     assert sorted(p.name for p in (out / "plots").iterdir()) == ["codebook_usage.png", "falls.png",
                                                                  "joint_error_heatmap.png", "sr_mjre.png"]
-    assert "seen" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "seen" in printed
+    # the falls-by-band caption: the slow tiny clips put all their time up in the first speed band
+    seen_speed = report["seen"]["falls_by_band"]["ref_speed"]
+    minutes = sum(c["seconds_up"] for c in report["seen"]["clips"]) / 60
+    assert seen_speed["minutes"] == pytest.approx([minutes, 0.0, 0.0])
+    assert "seen, falls/min by the reference's speed (over the second before): < 1 m/s: " in " ".join(printed.split())
 
 
 def test_markdown_dash_for_missing_numbers():
