@@ -216,24 +216,29 @@ def assert_headline_srs(folder, card: str) -> None:
         assert f"**{value:.3f}**" in card, value
 
 
-LOCOMOTION_CONTINUED_DIR = LOCOMOTION_CHECKPOINT.parent / "finetune_continued"
+#: the continued fine-tunings: folder, the checkpoint they resumed, its iterations, the averaged iterations
+LOCOMOTION_CONTINUED = {
+    "finetune_continued": ("finetune_estimator_soup", 1501, [*range(2300, 2801, 50), 2801]),
+    "finetune_continued2": ("finetune_continued", 2802, [*range(3800, 4351, 50), 4380]),
+}
 
 
-def test_locomotion_continued_matches_its_card_and_reports():
-    """The soup's continued fine-tuning: an average of one run's checkpoints 2300..last, resumed
-    from the shipped soup (its card's commands, iterations and env steps, its falls per minute)."""
-    ckpt, config, card = shipped_locomotion_average(LOCOMOTION_CONTINUED_DIR, "no shipped continued fine-tuning")
+@pytest.mark.parametrize("name", sorted(LOCOMOTION_CONTINUED))
+def test_locomotion_continued_matches_its_card_and_reports(name):
+    """A continued fine-tuning: an average of one run's checkpoints, resumed from a shipped
+    average (its card's commands, iterations and env steps, its falls per minute)."""
+    folder = LOCOMOTION_CHECKPOINT.parent / name
+    resumed, start, averaged = LOCOMOTION_CONTINUED[name]
+    ckpt, config, card = shipped_locomotion_average(folder, f"no shipped {name}")
     iterations = ckpt["iter"] + 1
-    averaged = ckpt["infos"]["averaged_iterations"]
-    assert iterations == 2802
-    assert averaged == [*range(2300, 2801, 50), 2801]
+    assert iterations == averaged[-1] + 1
+    assert ckpt["infos"]["averaged_iterations"] == averaged
     assert len({c.split("/")[0] for c in ckpt["infos"]["averaged_checkpoints"]}) == 1  # one run
-    new_steps = (iterations - 1501) * config["num_envs"] * config["num_steps_per_env"]  # after the soup's 1501
-    for text in (f"iteration {iterations}", "--resume models/g1_lafan1_locomotion/finetune_estimator_soup/model.pt",
-                 f"{config['num_envs']} envs",
-                 "mugen-average --run <run> --from 2300", f"{new_steps:,} env steps"):
+    new_steps = (iterations - start) * config["num_envs"] * config["num_steps_per_env"]  # after the resumed file's
+    for text in (f"iteration {iterations}", f"--resume models/g1_lafan1_locomotion/{resumed}/model.pt",
+                 f"{config['num_envs']} envs", f"mugen-average --run <run> --from {averaged[0]}",
+                 f"{new_steps:,} env steps"):
         assert text in card, text
-    assert_headline_srs(LOCOMOTION_CONTINUED_DIR, card)
-    walks = [json.loads((LOCOMOTION_CONTINUED_DIR / f"eval_s{s}.json").read_text())["seen"]["gaits"]["walk"]
-             for s in (0, 1)]
+    assert_headline_srs(folder, card)
+    walks = [json.loads((folder / f"eval_s{s}.json").read_text())["seen"]["gaits"]["walk"] for s in (0, 1)]
     assert f"{sum(w['falls_per_min'] for w in walks) / 2:.3f} falls per minute" in card
