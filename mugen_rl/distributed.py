@@ -109,6 +109,17 @@ def all_reduce_mean_(tensors: Iterable[Tensor], from_main: Iterable[Tensor] = ()
         t.copy_(chunk.view_as(t))
 
 
+def any_rank(flag: bool, device: str | torch.device = "cpu") -> bool:
+    """True on every rank when `flag` is True on any rank (a stop request, so that all ranks
+    leave the training loop at the same iteration; `device` the process group's: cuda for
+    NCCL); `flag` itself when not distributed."""
+    if not is_active():
+        return flag
+    t = torch.tensor([float(flag)], device=device)
+    dist.all_reduce(t, op=dist.ReduceOp.MAX)
+    return bool(t.item())
+
+
 def all_reduce_grads(params: Iterable[nn.Parameter], *extra: Tensor) -> None:
     """Average the gradients of `params` (those that have one) over the ranks, and `extra`
     tensors of the same dtype with them, in one all-reduce. Which parameters have a gradient

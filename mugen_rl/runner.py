@@ -136,6 +136,7 @@ class MuGenRunner:
         self.total_env_steps = 0  # transitions collected over the run (resumes included)
         self.history: dict[str, list[float]] = {"iteration": [], **{k: [] for k in CURVES}}
         self.on_iteration: Callable[[dict], None] | None = None
+        self.should_stop: Callable[[], bool] = lambda: False  # asked after each whole iteration (mugen-train's signals)
         self.update_times: dict[str, float] = {}  # seconds per module in the last `update`
         self._restarts_seen = 0
         self._targets_upto: int | None = None  # buffer steps labelled by the frozen teacher (`_store_teacher_targets`)
@@ -149,8 +150,10 @@ class MuGenRunner:
 
     # ------------------------------------------------------------------ learning
     def learn(self, num_learning_iterations: int) -> None:
-        """Run iterations current .. current + n - 1; checkpoints every ``save_interval``
-        completed iterations and at the end (with a log dir)."""
+        """Run iterations current .. current + n - 1, or until `should_stop` says so after one;
+        checkpoints every ``save_interval`` completed iterations and at the end (with a log dir).
+        An exception inside an iteration saves nothing: its networks may be half-updated (or
+        non-finite), so the last checkpoint written is the one to resume."""
         self.logger.open(self.cfg["logger"], self.log_dir, self.cfg["wandb_project"], self.cfg["env"], self.cfg)
         start = self.current_learning_iteration
         total = start + num_learning_iterations
@@ -199,11 +202,14 @@ class MuGenRunner:
                 if self.log_dir is not None and (it + 1) % self.cfg["save_interval"] == 0:
                     self.save(os.path.join(self.log_dir, f"model_{it + 1}.pt"))
                     last_saved = it + 1
+                if distributed.any_rank(self.should_stop(), self.device):
+                    break
         finally:
             if self.log_dir is not None:
-                if last_saved != self.current_learning_iteration and self.current_learning_iteration > start:
-                    self.save(os.path.join(self.log_dir, f"model_{self.current_learning_iteration}.pt"))
                 self.logger.close()
+        done = self.current_learning_iteration
+        if self.log_dir is not None and done > start and last_saved != done:
+            self.save(os.path.join(self.log_dir, f"model_{done}.pt"))
 
     def collect(self, num_steps: int, p_teacher: float) -> float:
         """Step all envs `num_steps` times into the buffer; returns the fraction of teacher actions."""

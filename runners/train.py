@@ -101,16 +101,58 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    previous = signal.signal(signal.SIGTERM, _interrupt)  # a scheduler's kill saves the last iteration, as Ctrl-C
-    try:
+    with STOP:
         return run_cli("mugen-train", lambda: run(args),
-                       interrupted="interrupted (the last completed iteration was checkpointed)")
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+                       interrupted="aborted inside an iteration: nothing half-done was saved; "
+                                   "--resume the run's last checkpoint")
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt(f"signal {signum}")
+class StopSignal:
+    """SIGTERM (a scheduler's kill) and SIGINT (Ctrl-C) while training: the first asks the
+    runner to stop after the iteration it is in, which is then checkpointed whole; a second
+    aborts at once (KeyboardInterrupt) and saves nothing, since networks caught inside an
+    update are half-updated. Called, it says whether a stop was asked."""
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self):
+        self.requested = False
+        self._previous = {}
+
+    def __enter__(self) -> StopSignal:
+        self.requested = False
+        self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+
+    def __call__(self) -> bool:
+        return self.requested
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt(f"signal {signum}")
+        self.requested = True
+        print(f"mugen-train: {signal.Signals(signum).name}: stopping after this iteration, which is checkpointed "
+              f"(send it again to abort at once)", file=sys.stderr, flush=True)
+
+
+class StopRequested(Exception):
+    """Raised by `stop_after_iteration` between rsl-rl iterations to leave `OnPolicyRunner.learn`."""
+
+
+STOP = StopSignal()  # main()'s, read by the runners it starts
+
+
+def stop_after_iteration(runner, it, *_) -> None:
+    """rsl-rl iteration callback, registered last: leaves `learn` once iteration `it` is whole
+    (PPO's update and the other callbacks done) if a stop was asked on any rank."""
+    from mugen_rl import distributed
+
+    if distributed.any_rank(STOP(), runner.device):
+        raise StopRequested(f"stop asked at iteration {it}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -296,16 +338,21 @@ def train_mugen(env, cfg: dict, run_dir: str | None, resume_path: str | None, te
         say(f"mugen-train: already at iteration {runner.current_learning_iteration} "
             f"(max_iterations {cfg['max_iterations']}); nothing to do", flush=True)
         return 0
+    runner.should_stop = STOP
     if rank != 0:
         runner.on_iteration = lambda summary: None
         runner.learn(remaining)
-        return 0
+        return 130 if STOP() else 0
     display = make_display(runner.current_learning_iteration, cfg["max_iterations"], sys.stdout.isatty())
     runner.on_iteration = display.update
     with display:
         runner.learn(remaining)
-    print(f"mugen-train: done, {runner.current_learning_iteration} iterations; checkpoint "
-          f"{os.path.join(run_dir, f'model_{runner.current_learning_iteration}.pt')}", flush=True)
+    done = runner.current_learning_iteration
+    if STOP() and done < cfg["max_iterations"]:
+        print(f"mugen-train: stopped by a signal after {done} iterations; saved model_{done}.pt", file=sys.stderr)
+        return 130
+    print(f"mugen-train: done, {done} iterations; checkpoint {os.path.join(run_dir, f'model_{done}.pt')}",
+          flush=True)
     return 0
 
 
@@ -346,18 +393,15 @@ def train_ppo(env, cfg: dict, run_dir: str | None, resume_path: str | None, devi
         say(f"mugen-train: already at {done} iterations (max_iterations {cfg['max_iterations']}); nothing to do",
             flush=True)
         return 0
+    runner.iteration_callbacks.append(stop_after_iteration)  # last: after the fine-tuning's callbacks
     try:
         with wandb_dir(run_dir) if run_dir else contextlib.nullcontext():  # rsl-rl starts W&B inside learn()
             runner.learn(remaining)
-    except KeyboardInterrupt:
+    except StopRequested:
         last = runner.current_learning_iteration
-        if run_dir is None:
-            return 130
-        if last is not None and last >= done:  # it finished iterations in this session: keep them
+        if run_dir is not None:
             runner.save(os.path.join(run_dir, f"model_{last}.pt"))
-            print(f"mugen-train: interrupted; saved model_{last}.pt ({last + 1} iterations)", file=sys.stderr)
-        else:
-            print("mugen-train: interrupted before an iteration finished; nothing new to save", file=sys.stderr)
+            print(f"mugen-train: stopped by a signal; saved model_{last}.pt ({last + 1} iterations)", file=sys.stderr)
         return 130
     finally:
         ppo.close_writer(runner)

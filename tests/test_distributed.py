@@ -62,6 +62,8 @@ def _helpers(rank: int) -> None:
     distributed.all_reduce_grads(lin.parameters(), extra)
     assert all(torch.equal(p.grad, torch.full_like(p, 1.5)) for p in lin.parameters())
     assert extra.item() == 0.5
+    # a stop asked on one rank is seen on all (they leave the training loop together)
+    assert distributed.any_rank(rank == 1) and not distributed.any_rank(False)
     # a module's parameters and buffers (a bool one too) become rank 0's
     lin.register_buffer("flag", torch.tensor(rank == 0))
     distributed.broadcast_module(lin)
@@ -104,6 +106,7 @@ def test_not_distributed_without_torchrun(monkeypatch):
     assert distributed.device_for("cuda") == torch.device("cuda")
     grad = torch.ones(3)
     distributed.all_reduce_mean_([grad])  # a no-op
+    assert distributed.any_rank(True) and not distributed.any_rank(False)
     assert torch.equal(grad, torch.ones(3))
     monkeypatch.setenv("WORLD_SIZE", "2")
     monkeypatch.setenv("LOCAL_RANK", "1")

@@ -160,6 +160,70 @@ def test_killed_run_resumes_at_the_next_iteration(tiny_cli, algo, monkeypatch, c
     assert last["iter"] == (3 if algo == "mugen" else 2)
 
 
+def _signal_inside_update(monkeypatch, algo, call, times):
+    """Send SIGTERM `times` times from inside the `call`-th learning update (1-based): a kill
+    that lands while the networks are being updated."""
+    import signal
+
+    calls = []
+
+    def wrap(update):
+        def inside(*a, **k):
+            calls.append(1)
+            if len(calls) == call:
+                for _ in range(times):
+                    os.kill(os.getpid(), signal.SIGTERM)
+            return update(*a, **k)
+        return inside
+
+    if algo == "ppo":
+        from mugen_rl import ppo
+
+        original = ppo.make_runner
+
+        def make(*a, **k):
+            runner = original(*a, **k)
+            runner.alg.update = wrap(runner.alg.update)
+            return runner
+
+        monkeypatch.setattr(ppo, "make_runner", make)
+    else:
+        from mugen_rl.runner import MuGenRunner
+
+        monkeypatch.setattr(MuGenRunner, "update", wrap(MuGenRunner.update))
+
+
+@pytest.mark.parametrize("algo", ["mugen", "ppo"])
+def test_a_kill_inside_an_update_saves_that_whole_iteration(tiny_cli, algo, monkeypatch, capsys):
+    """The first SIGTERM lets the iteration under way finish: the checkpoint is of whole
+    iterations (never networks caught mid-update under the previous iteration's name)."""
+    from runners.train import main
+
+    args, logs = tiny_cli
+    with monkeypatch.context() as m:
+        _signal_inside_update(m, algo, call=2, times=1)
+        assert main([*args, "--algo", algo, "--max-iterations", "5"]) == 130
+    (run,) = logs.glob("g1_walk/*")
+    expected = ["model_2.pt"] if algo == "mugen" else ["model_0.pt", "model_1.pt"]  # ppo: model_0 periodic
+    assert sorted(p.name for p in run.glob("model_*.pt")) == expected
+    assert torch.load(run / expected[-1], weights_only=True)["iter"] == (2 if algo == "mugen" else 1)
+    assert "stopping after this iteration" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("algo", ["mugen", "ppo"])
+def test_a_second_kill_aborts_at_once_and_saves_nothing_half_done(tiny_cli, algo, monkeypatch, capsys):
+    from runners.train import main
+
+    args, logs = tiny_cli
+    with monkeypatch.context() as m:
+        _signal_inside_update(m, algo, call=2, times=2)
+        assert main([*args, "--algo", algo, "--max-iterations", "5"]) == 130
+    (run,) = logs.glob("g1_walk/*")
+    expected = [] if algo == "mugen" else ["model_0.pt"]  # save_interval 100: only rsl-rl's model_0 before
+    assert sorted(p.name for p in run.glob("model_*.pt")) == expected
+    assert "aborted inside an iteration" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("algo", ["mugen", "ppo"])
 def test_crash_inside_a_checkpoint_write_keeps_a_resumable_run(tiny_cli, algo, monkeypatch, capsys):
     """A crash while a checkpoint is written leaves no partial file: the previous checkpoints
