@@ -203,6 +203,13 @@ def eval_env_config(policy: LoadedPolicy, max_clip_frames: int, randomize: bool 
     return cfg
 
 
+def batch_seed(seed: int, batch: int) -> int:
+    """The reset seed of an evaluation's batch: `seed` itself for the first (a one-batch
+    evaluation is seeded by ``--seed``), else drawn from (seed, batch), so that no two eval
+    seeds share a batch's draws (``seed + batch`` would give seed 1's first batch seed 0's second)."""
+    return seed if batch == 0 else int(np.random.SeedSequence([seed, batch]).generate_state(1)[0])
+
+
 def evaluate_library(policy: LoadedPolicy, lib, num_envs: int = DEFAULT_NUM_ENVS, seed: int = 0,
                      max_frames: int | None = None, randomize: bool = True,
                      on_step: Callable[[int, str], None] | None = None, max_batch_envs: int = 1024,
@@ -212,7 +219,7 @@ def evaluate_library(policy: LoadedPolicy, lib, num_envs: int = DEFAULT_NUM_ENVS
 
     Clips are stepped side by side, as many as fit `max_batch_envs` envs in one batched env
     (longest first, so that a batch's clips have similar lengths); batch b is reset with seed
-    ``seed + b`` (randomization draws, observation noise). A batch stops once none of its envs
+    `batch_seed` (seed, b) (randomization draws, observation noise). A batch stops once none of its envs
     is both standing and short of its clip's end (`early_stop`; the results are the same).
     `max_frames` cuts clips and `noise_off` drops observation-noise terms (neither is the
     paper's protocol: quick checks, diagnostics). `on_step(n, clip)` is called as control steps
@@ -236,7 +243,7 @@ def evaluate_library(policy: LoadedPolicy, lib, num_envs: int = DEFAULT_NUM_ENVS
         try:
             with torch.inference_mode():
                 batch = _rollout(env, policy, [lib.names[i] for i in clips], [lengths[i] for i in clips], num_envs,
-                                 seed + b, on_step, early_stop)
+                                 batch_seed(seed, b), on_step, early_stop)
         finally:
             env.close()
         results.update(zip(clips, batch))

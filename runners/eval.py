@@ -41,7 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-envs", type=int, default=DEFAULT_NUM_ENVS,
                    help=f"envs per clip (default {DEFAULT_NUM_ENVS}; the paper uses {PAPER_NUM_ENVS})")
     p.add_argument("--seed", type=int, default=0,
-                   help="seed of the randomization draws (the b-th batch of clips uses seed + b)")
+                   help="seed of the randomization draws (the first batch of clips uses it, "
+                        "later ones seeds drawn from (seed, batch))")
     p.add_argument("--max-batch-envs", type=int, default=1024,
                    help="clips stepped side by side in one batch of at most this many envs (default 1024)")
     p.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")

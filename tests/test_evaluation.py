@@ -330,6 +330,17 @@ def _comparable(results):
     return [json.loads(json.dumps(r.to_dict()).replace("NaN", "null")) for r in results]
 
 
+def test_no_two_eval_seeds_share_a_batch_seed():
+    """A one-batch evaluation is seeded by --seed itself; later batches get seeds of their own,
+    so eval seeds 0 and 1 draw independent randomizations in every batch (not seed + b)."""
+    from mugen_rl.evaluation import batch_seed
+
+    assert [batch_seed(s, 0) for s in range(3)] == [0, 1, 2]
+    seeds = {(s, b): batch_seed(s, b) for s in range(4) for b in range(8)}
+    assert len(set(seeds.values())) == len(seeds)
+    assert batch_seed(1, 1) == batch_seed(1, 1)  # reproducible
+
+
 def test_batched_clips_match_one_clip_at_a_time(ckpt, root, robot):
     """Without randomization a rollout is deterministic, so clips stepped side by side (one
     batch) give each clip what it gets alone; clips of different lengths stop at their own end."""
