@@ -40,6 +40,7 @@ from mugen_rl.checkpoints import (
     read_checkpoint_file,
     run_checkpoints,
 )
+from mugen_rl.ppo import config_beside
 
 #: actor entries that are running statistics, taken as a set from the last checkpoint
 _RUNNING_STATS = "obs_normalizer."
@@ -87,12 +88,20 @@ def interpolate_toward_start(averaged: dict, start: dict, alpha: float) -> dict:
 
 def common_start(run_dirs: list[str]) -> tuple[str, dict]:
     """The actor every run of `run_dirs` started from: the first run's ``model_0.pt``, which every
-    other run's must equal (runs fine-tuned from one student); (its path, its actor state dict)."""
+    other run's must equal (runs fine-tuned from one student); (its path, its actor state dict).
+    rsl-rl writes ``model_0.pt`` after iteration 0's update, so it is the student only in a
+    fine-tuning whose critic warm-up froze the actor then (``ppo.finetune.critic_warmup_iterations``
+    >= 1); other runs are refused."""
     actors = []
     for run in run_dirs:
         path = os.path.join(run, "model_0.pt")
         if not os.path.isfile(path):
             raise CheckpointError(f"{run}: no model_0.pt, the start that --alpha interpolates toward")
+        cfg = config_beside(path)
+        if not cfg["student_from"] or cfg["ppo"]["finetune"]["critic_warmup_iterations"] < 1:
+            raise CheckpointError(f"{run}: --alpha needs a fine-tuning from --student-from with a critic warm-up "
+                                  f"(ppo.finetune.critic_warmup_iterations >= 1): only then is model_0.pt, "
+                                  f"written after iteration 0's update, the student it started from")
         ckpt = read_checkpoint_file(path)
         if not is_rsl_rl_checkpoint(ckpt):
             raise CheckpointError(f"{path}: not an rsl-rl (ppo) checkpoint")

@@ -27,12 +27,15 @@ def _fake(it: int, weight: float, count: int) -> dict:
             "optimizer_state_dict": {"it": it}, "iter": it, "infos": None}
 
 
+FINETUNE_CONFIG = json.dumps({"student_from": "student.pt"})  # a fine-tuning (50 warm-up iterations by default)
+
+
 @pytest.fixture
 def fake_run(tmp_path):
     for it, w in ((0, 9.0), (50, 1.0), (100, 2.0), (150, 6.0)):
         torch.save(_fake(it, w, it), tmp_path / f"model_{it}.pt")
     torch.save(_fake(999, 0.0, 0), tmp_path / "model_swa0-50.pt")  # not a model_<i>.pt: never picked
-    (tmp_path / "config.json").write_text("{}")
+    (tmp_path / "config.json").write_text(FINETUNE_CONFIG)
     return tmp_path
 
 
@@ -60,7 +63,7 @@ def test_runs_from_one_start_average_together_into_the_out_path(fake_run, tmp_pa
     other = tmp_path_factory.mktemp("seed1")
     for it, w in ((50, 3.0), (100, 4.0), (150, 5.0)):
         torch.save(_fake(it, w, it), other / f"model_{it}.pt")
-    (other / "config.json").write_text("{}")
+    (other / "config.json").write_text(FINETUNE_CONFIG)
     out = tmp_path_factory.mktemp("soup") / "model.pt"
     path, its = write_run_average([str(fake_run), str(other)], 50, out=str(out))
     assert path == str(out) and its == [50, 100, 150, 50, 100, 150]
@@ -80,6 +83,7 @@ def test_alpha_moves_the_average_toward_the_runs_common_start(fake_run, tmp_path
     other = tmp_path_factory.mktemp("seed1")
     for it, w in ((0, 9.0), (50, 3.0), (100, 4.0), (150, 5.0)):
         torch.save(_fake(it, w, it), other / f"model_{it}.pt")
+    (other / "config.json").write_text(FINETUNE_CONFIG)
     out = tmp_path_factory.mktemp("wise") / "model.pt"
     path, its = write_run_average([str(fake_run), str(other)], 50, out=str(out), alpha=0.25)
     wise = torch.load(path, weights_only=True)
@@ -98,6 +102,11 @@ def test_alpha_moves_the_average_toward_the_runs_common_start(fake_run, tmp_path
     os.remove(other / "model_0.pt")
     with pytest.raises(CheckpointError, match="no model_0.pt"):
         write_run_average([str(fake_run), str(other)], 50, out=str(out), alpha=0.5)
+    # model_0.pt is written after iteration 0's update: the start only when a warm-up froze the actor
+    for cfg in ({}, {"student_from": "student.pt", "ppo": {"finetune": {"critic_warmup_iterations": 0}}}):
+        (fake_run / "config.json").write_text(json.dumps(cfg))
+        with pytest.raises(CheckpointError, match="critic_warmup_iterations >= 1"):
+            write_run_average([str(fake_run)], 50, alpha=0.5)
     (fake_run / "config.json").write_text("{}")
     assert average_main(["--run", str(fake_run), "--from", "50", "--alpha", "0.5"]) == 2
     assert "not a fine-tuning" in capsys.readouterr().err
