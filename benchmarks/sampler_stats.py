@@ -54,12 +54,14 @@ def main(argv=None) -> list[dict]:
     lib = motion_sets(policy, ["seen"], motion_dir=args.motion_dir)["seen"][0]
     sampler = AdaptiveSampler(AdaptiveSampling(**policy.config["env"]["adaptive_sampling"]), lib.clip_length, lib.fps)
     try:
-        sampler.load_state_dict(state)
+        why_not = sampler.load_state_dict(state)
     except ValueError as e:
         raise CheckpointError(f"{args.checkpoint}: {e}") from None
+    if why_not:
+        raise CheckpointError(f"{args.checkpoint}: {why_not}")
     rows = clip_shares(sampler, list(lib.names), lib.fps, args.top)
     print(f"{args.checkpoint}: {sampler.num_bins} bins of {sampler.cfg.bin_seconds:g} s, "
-          f"min_steps_up {sampler.cfg.min_steps_up}, start entropy {float(sampler.entropy()):.3f} of uniform's")
+          f"min_steps_up {sampler.cfg.min_steps_up}, weighting {sampler.cfg.weighting}, start entropy {float(sampler.entropy()):.3f} of uniform's")
     print("| clip | share of falls | share of starts | bins with most falls (s: share) |")
     print("|---|---|---|---|")
     for r in rows:

@@ -289,14 +289,13 @@ class MuGenG1TrackingVecEnv(VectorEnv):
 
     def load_sampler_state(self, state: dict | None) -> str | None:
         """Restore `sampler_state`'s statistics; a line saying why not when they cannot be (none
-        saved, no sampler here, another motion library), else None."""
+        saved, no sampler here, another motion library, rates asked of counts alone), else None."""
         if self.sampler is None or state is None:
             return None if self.sampler is None else "no adaptive-sampling statistics saved: they start afresh"
         try:
-            self.sampler.load_state_dict(state)
+            return self.sampler.load_state_dict(state)
         except ValueError as e:
             return f"adaptive-sampling statistics not restored ({e}): they start afresh"
-        return None
 
     def sim_state(self) -> dict[str, Tensor]:
         """Raw state s_t of every env: world-frame body states and joint positions / velocities."""

@@ -50,6 +50,37 @@ def test_falls_right_after_a_start_are_not_counted():
         AdaptiveSampling(min_steps_up=-1).validate()
 
 
+def test_rates_do_not_grow_with_the_starts_a_bin_is_given():
+    """Every env falls, 10 of them in bin 0 and 1 in bin 7: the same fall rate (1 per step). By
+    counts bin 0 takes 10/11 of the starts; by rates the two bins share them."""
+    clip, frame, fell, up = torch.tensor([0] * 10 + [1]), torch.full((11,), 5), torch.ones(11, dtype=torch.bool), \
+        torch.full((11,), 50)
+    counts, rates = sampler(alpha=1.0, uniform_ratio=0.0), sampler(alpha=1.0, uniform_ratio=0.0, weighting="rate")
+    for s in (counts, rates):
+        s.record(clip, frame, fell, up)
+    assert counts.probabilities()[[0, 7]].tolist() == pytest.approx([10 / 11, 1 / 11])
+    assert rates.probabilities()[[0, 7]].tolist() == pytest.approx([0.5, 0.5])
+
+
+def test_a_rate_is_falls_per_step_tracked_and_zero_where_never_tracked():
+    s = sampler(alpha=0.5, uniform_ratio=0.0, weighting="rate", min_steps_up=10)
+    clip, frame = torch.tensor([0, 0, 0, 0, 1]), torch.tensor([5, 5, 5, 5, 5])  # bins 0 and 7
+    s.record(clip, frame, torch.tensor([True, False, False, False, True]), torch.tensor([50, 50, 50, 50, 3]))
+    # bin 0: 1 fall in 4 steps; bin 7's env is 3 steps into its episode: neither its fall nor its step counts
+    assert s.visits[[0, 7]].tolist() == pytest.approx([2.0, 0.0]) and float(s.failures[0]) == pytest.approx(0.5)
+    assert s.weights()[[0, 1, 7]].tolist() == pytest.approx([0.25, 0.0, 0.0])
+    assert float(s.probabilities()[0]) == pytest.approx(1.0)
+
+
+def test_rates_refuse_counts_saved_without_visits():
+    old = {"failures": torch.full((10,), 0.5, dtype=torch.float64)}  # a checkpoint from before v_b
+    counts, rates = sampler(), sampler(weighting="rate")
+    assert counts.load_state_dict(old) is None and float(counts.failures[0]) == 0.5
+    assert "without visit counts" in rates.load_state_dict(old) and float(rates.failures.sum()) == 0.0
+    with pytest.raises(ValueError, match="weighting='counts'"):
+        sampler(weighting="counts")
+
+
 def test_probabilities_mix_failures_with_the_uniform_share():
     s = sampler(alpha=1.0, uniform_ratio=0.2)
     fall(s, 0, 35)  # bin 3 holds every fall
@@ -161,8 +192,9 @@ def test_statistics_round_trip_and_refuse_another_library():
     a = sampler(alpha=0.5)
     fall(a, 1, 15, times=2)
     b = sampler(alpha=0.5)
-    b.load_state_dict(a.state_dict())
-    assert torch.equal(b.failures, a.failures) and torch.equal(b.probabilities(), a.probabilities())
+    assert b.load_state_dict(a.state_dict()) is None
+    assert torch.equal(b.failures, a.failures) and torch.equal(b.visits, a.visits)
+    assert torch.equal(b.probabilities(), a.probabilities())
     fall(a, 0, 3)  # a copy: a's later falls do not reach b
     assert float(b.failures[0]) == 0.0
     with pytest.raises(ValueError, match="over 10 bins, this env's motions have 6"):

@@ -12,6 +12,12 @@ where the sum runs over the next K bins of the same clip (a fall is often caused
 earlier), u is the uniform share that keeps every motion in the data, and the start frame
 is uniform inside the bin. Before the first fall p is the uniform share over frames alone.
 
+With ``weighting="rate"`` (not in BeyondMimic), f_b is replaced by the bin's fall rate
+f_b / v_b, v_b the same moving average of the control steps spent tracking bin b: counts
+grow with the starts a bin is given, so p_b ~ f_b feeds on itself, and one hard spot takes the
+starts from every other clip (74% of `g1_lafan1_locomotion`'s starts went to one run clip in a
+2000-iteration fine-tuning). A rate does not grow with the starts; a bin never visited has rate 0.
+
 Falls of episodes shorter than ``min_steps_up`` control steps are not counted (not in
 BeyondMimic; 0, off, by default): such a fall says that the start state was unrecoverable, not
 where the policy fails when it tracks. Counted, a bin whose every start fails at once (a LAFAN1
@@ -45,17 +51,19 @@ class AdaptiveSampling:
     decay: float = 0.8  # lambda
     uniform_ratio: float = 0.1  # u
     min_steps_up: int = 0  # falls of episodes shorter than this are not counted (0: all are)
+    weighting: str = "falls"  # "falls" (BeyondMimic's counts) or "rate" (falls per step tracked)
 
     def validate(self) -> None:
         checks = {"bin_seconds": self.bin_seconds > 0, "alpha": 0 < self.alpha <= 1,
                   "kernel_bins": isinstance(self.kernel_bins, int) and self.kernel_bins >= 1,
                   "decay": 0 <= self.decay <= 1, "uniform_ratio": 0 <= self.uniform_ratio <= 1,
-                  "min_steps_up": isinstance(self.min_steps_up, int) and self.min_steps_up >= 0}
+                  "min_steps_up": isinstance(self.min_steps_up, int) and self.min_steps_up >= 0,
+                  "weighting": self.weighting in ("falls", "rate")}
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"AdaptiveSampling: invalid {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)} "
                              "(bin_seconds > 0, 0 < alpha <= 1, kernel_bins >= 1, decay and uniform_ratio in [0, 1], "
-                             "min_steps_up an integer >= 0)")
+                             "min_steps_up an integer >= 0, weighting 'falls' or 'rate')")
 
 
 class AdaptiveSampler:
@@ -83,6 +91,7 @@ class AdaptiveSampler:
                                       torch.full_like(self.bin_start, self.bin_frames))
         self.clip_length = lengths
         self.failures = torch.zeros(self.num_bins, dtype=torch.float64, device=self.device)  # f_b
+        self.visits = torch.zeros_like(self.failures)  # v_b
         #: whether its env starts segments by `sample` (False: uniformly, the statistics still count)
         self.active = True
 
@@ -97,23 +106,33 @@ class AdaptiveSampler:
 
     def record(self, clip: Tensor, frame: Tensor, fell: Tensor, episode_length: Tensor) -> None:
         """One control step: count the envs that fell (bool (N,)) at their (clip, frame) after
-        `episode_length` (N,) steps of their episode (at least ``min_steps_up``), then update the
-        moving averages of every bin."""
-        counted = fell & (episode_length >= self.cfg.min_steps_up)
+        `episode_length` (N,) steps of their episode (at least ``min_steps_up``), and the steps of
+        every env that far into its episode, then update the moving averages of every bin."""
+        up = episode_length >= self.cfg.min_steps_up
+        b = self.bin_of(clip, frame)
         # index_add_, not a mask or bincount (which reads its input's range back to the host)
-        falls = torch.zeros_like(self.failures).index_add_(0, self.bin_of(clip, frame), counted.to(self.failures.dtype))
+        falls = torch.zeros_like(self.failures).index_add_(0, b, (fell & up).to(self.failures.dtype))
+        steps = torch.zeros_like(self.visits).index_add_(0, b, up.to(self.visits.dtype))
         a = self.cfg.alpha
         self.failures = a * falls + (1 - a) * self.failures
+        self.visits = a * steps + (1 - a) * self.visits
+
+    def weights(self) -> Tensor:
+        """(num_bins,) what the kernel smooths: the fall counts f_b, or the rates f_b / v_b."""
+        if self.cfg.weighting == "falls":
+            return self.failures
+        return torch.where(self.visits > 0, self.failures / self.visits.clamp_min(1e-12), torch.zeros_like(self.failures))
 
     def probabilities(self) -> Tensor:
         """(num_bins,) start probabilities p_b (module docstring)."""
         c = self.cfg
         idx = torch.arange(self.num_bins, device=self.device)
-        w = torch.zeros_like(self.failures)
+        f = self.weights()
+        w = torch.zeros_like(f)
         for k in range(c.kernel_bins):  # K is small (1 by default): a loop over kernel taps
             ahead = (idx + k).clamp_max(self.num_bins - 1)
             same_clip = (idx + k < self.num_bins) & (self.bin_clip[ahead] == self.bin_clip)
-            w = w + (c.decay ** k) * torch.where(same_clip, self.failures[ahead], torch.zeros_like(w))
+            w = w + (c.decay ** k) * torch.where(same_clip, f[ahead], torch.zeros_like(w))
         uniform = self.bin_size.to(w.dtype) / self.bin_size.sum()
         total = w.sum()
         mixed = (1 - c.uniform_ratio) * w / torch.where(total > 0, total, torch.ones_like(total)) \
@@ -130,16 +149,25 @@ class AdaptiveSampler:
         return clip, torch.minimum(frame, (self.clip_length[clip] - 2).clamp_min(0))
 
     def state_dict(self) -> dict:
-        """The fall statistics f_b (a checkpoint's ``adaptive_sampler``)."""
-        return {"failures": self.failures.clone()}
+        """The statistics f_b and v_b (a checkpoint's ``adaptive_sampler``)."""
+        return {"failures": self.failures.clone(), "visits": self.visits.clone()}
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict) -> str | None:
         """Restore `state_dict`'s statistics; ValueError if they were counted over another
-        number of bins (another motion library or ``bin_seconds``)."""
+        number of bins (another motion library or ``bin_seconds``). A line saying why they
+        start afresh when rates are asked of statistics saved without visits (before v_b was
+        counted), else None."""
         failures = torch.as_tensor(state["failures"])
         if failures.shape != self.failures.shape:
             raise ValueError(f"fall statistics over {failures.numel()} bins, this env's motions have {self.num_bins}")
+        if "visits" not in state:
+            if self.cfg.weighting == "rate":  # rates of old counts over fresh visits would be wrong
+                return "fall statistics saved without visit counts (weighting='rate' needs both): they start afresh"
+            self.failures = failures.to(self.failures)
+            return None
         self.failures = failures.to(self.failures)
+        self.visits = torch.as_tensor(state["visits"]).to(self.visits)
+        return None
 
     def entropy(self) -> Tensor:
         """Entropy of `probabilities` over that of the uniform share (1: uniform over frames), a
