@@ -242,3 +242,19 @@ def test_locomotion_continued_matches_its_card_and_reports(name):
     assert_headline_srs(folder, card)
     walks = [json.loads((folder / f"eval_s{s}.json").read_text())["seen"]["gaits"]["walk"] for s in (0, 1)]
     assert f"{sum(w['falls_per_min'] for w in walks) / 2:.3f} falls per minute" in card
+
+
+def test_locomotion_continued_soup_matches_its_card_and_reports():
+    """The two-seed soup of the second continuation: the same window of two runs resumed from
+    one file (seeds 3 and 6), its card's commands and env steps, its headline SRs."""
+    folder = LOCOMOTION_CHECKPOINT.parent / "finetune_continued2_soup"
+    resumed, start, window = LOCOMOTION_CONTINUED["finetune_continued2"]
+    ckpt, config, card = shipped_locomotion_average(folder, "no shipped finetune_continued2_soup")
+    assert ckpt["iter"] + 1 == window[-1] + 1 and ckpt["infos"]["averaged_iterations"] == window * 2
+    runs = sorted({c.split("/")[0] for c in ckpt["infos"]["averaged_checkpoints"]})
+    assert len(runs) == 2 and runs[1].endswith("_s6")
+    new_steps = (window[-1] + 1 - start) * config["num_envs"] * config["num_steps_per_env"]
+    for text in (f"iteration {window[-1] + 1}", f"--resume models/g1_lafan1_locomotion/{resumed}/model.pt",
+                 "--seed 6", f"--from {window[0]} --to {window[-1]}", f"{new_steps:,} env steps"):
+        assert text in card, text
+    assert_headline_srs(folder, card)
