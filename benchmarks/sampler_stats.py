@@ -61,7 +61,8 @@ def main(argv=None) -> list[dict]:
         raise CheckpointError(f"{args.checkpoint}: {why_not}")
     rows = clip_shares(sampler, list(lib.names), lib.fps, args.top)
     print(f"{args.checkpoint}: {sampler.num_bins} bins of {sampler.cfg.bin_seconds:g} s, "
-          f"min_steps_up {sampler.cfg.min_steps_up}, weighting {sampler.cfg.weighting}, start entropy {float(sampler.entropy()):.3f} of uniform's")
+          f"min_steps_up {sampler.cfg.min_steps_up}, weighting {sampler.cfg.weighting}, "
+          f"start entropy {float(sampler.entropy()):.3f} of uniform's")
     print("| clip | share of falls | share of starts | bins with most falls (s: share) |")
     print("|---|---|---|---|")
     for r in rows:

@@ -121,7 +121,8 @@ class AdaptiveSampler:
         """(num_bins,) what the kernel smooths: the fall counts f_b, or the rates f_b / v_b."""
         if self.cfg.weighting == "falls":
             return self.failures
-        return torch.where(self.visits > 0, self.failures / self.visits.clamp_min(1e-12), torch.zeros_like(self.failures))
+        rate = self.failures / self.visits.clamp_min(1e-12)
+        return torch.where(self.visits > 0, rate, torch.zeros_like(rate))
 
     def probabilities(self) -> Tensor:
         """(num_bins,) start probabilities p_b (module docstring)."""
