@@ -58,6 +58,7 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     assert cfg["env"].pop("physics") == "mujoco"
     assert cfg["env"]["adaptive_sampling"].pop("min_steps_up") == 0  # every fall counts
     assert cfg["env"]["adaptive_sampling"].pop("weighting") == "falls"  # BeyondMimic's counts
+    assert cfg["env"]["adaptive_sampling"].pop("prior_steps") == 1000.0
     assert cfg.pop("student_from") is None
     assert cfg.pop("skills_from") is None
     assert cfg.pop("skills") == {"episode_s": 20.0, "commands": {"lin_vel_x": [-0.3, 2.0], "lin_vel_y": [-0.3, 0.3],

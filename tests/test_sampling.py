@@ -52,24 +52,55 @@ def test_falls_right_after_a_start_are_not_counted():
 
 def test_rates_do_not_grow_with_the_starts_a_bin_is_given():
     """Every env falls, 10 of them in bin 0 and 1 in bin 7: the same fall rate (1 per step). By
-    counts bin 0 takes 10/11 of the starts; by rates the two bins share them."""
+    counts bin 0 takes 10/11 of the starts; by (raw, kappa 0) rates the two bins share them."""
     clip, frame, fell, up = torch.tensor([0] * 10 + [1]), torch.full((11,), 5), torch.ones(11, dtype=torch.bool), \
         torch.full((11,), 50)
-    counts, rates = sampler(alpha=1.0, uniform_ratio=0.0), sampler(alpha=1.0, uniform_ratio=0.0, weighting="rate")
+    counts = sampler(alpha=1.0, uniform_ratio=0.0)
+    rates = sampler(alpha=1.0, uniform_ratio=0.0, weighting="rate", prior_steps=0.0)
     for s in (counts, rates):
         s.record(clip, frame, fell, up)
     assert counts.probabilities()[[0, 7]].tolist() == pytest.approx([10 / 11, 1 / 11])
     assert rates.probabilities()[[0, 7]].tolist() == pytest.approx([0.5, 0.5])
 
 
-def test_a_rate_is_falls_per_step_tracked_and_zero_where_never_tracked():
-    s = sampler(alpha=0.5, uniform_ratio=0.0, weighting="rate", min_steps_up=10)
-    clip, frame = torch.tensor([0, 0, 0, 0, 1]), torch.tensor([5, 5, 5, 5, 5])  # bins 0 and 7
-    s.record(clip, frame, torch.tensor([True, False, False, False, True]), torch.tensor([50, 50, 50, 50, 3]))
-    # bin 0: 1 fall in 4 steps; bin 7's env is 3 steps into its episode: neither its fall nor its step counts
-    assert s.visits[[0, 7]].tolist() == pytest.approx([2.0, 0.0]) and float(s.failures[0]) == pytest.approx(0.5)
-    assert s.weights()[[0, 1, 7]].tolist() == pytest.approx([0.25, 0.0, 0.0])
-    assert float(s.probabilities()[0]) == pytest.approx(1.0)
+def track(s: AdaptiveSampler, steps: dict[int, int], falls: dict[int, int]) -> None:
+    """One `record` (alpha 1: the whole memory) with `steps[b]` envs tracking clip 0's bin b (frame
+    10 b + 5), `falls[b]` of them falling."""
+    clip, frame, fell = [], [], []
+    for b, n in steps.items():
+        clip += [0] * n
+        frame += [10 * b + 5] * n
+        fell += [i < falls.get(b, 0) for i in range(n)]
+    s.record(torch.tensor(clip), torch.tensor(frame), torch.tensor(fell), torch.full((len(clip),), 50))
+
+
+def test_a_rate_is_falls_per_step_tracked_shrunk_toward_its_clips():
+    """Clip 0: bins 0-5 tracked 100 steps each, 10 falls in bin 3, bin 6 never; kappa 100 steps.
+    Clip rate 10/600; bin 3 (10 + 100/60) / 200, the others 100/60 / 200, bin 6 the clip's rate;
+    clip 1, never tracked, 0. Weights are rates times the bins' 10 frames."""
+    s = sampler(alpha=1.0, uniform_ratio=0.0, weighting="rate", prior_steps=100.0)
+    track(s, {b: 100 for b in range(6)}, {3: 10})
+    w = [10 * (100 / 60) / 200] * 6 + [10 / 60, 0.0, 0.0, 0.0]
+    w[3] = 10 * (10 + 100 / 60) / 200
+    assert s.weights().tolist() == pytest.approx(w)
+    raw = sampler(alpha=1.0, uniform_ratio=0.0, weighting="rate", prior_steps=0.0)
+    track(raw, {b: 100 for b in range(6)}, {3: 10})
+    assert raw.weights().tolist() == pytest.approx([0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0])
+
+
+def test_one_fall_in_a_few_steps_moves_a_bin_little():
+    """Bins 0-5: 1 fall in 100 steps each; bin 6: 1 fall in 2 steps (a start there that fell). Raw,
+    bin 6 draws 50x the starts of bin 0; shrunk toward the clip's rate, about 2x."""
+    steps, falls = {**{b: 100 for b in range(6)}, 6: 2}, {b: 1 for b in range(7)}
+    raw = sampler(alpha=1.0, uniform_ratio=0.0, weighting="rate", prior_steps=0.0)
+    shrunk = sampler(alpha=1.0, uniform_ratio=0.0, weighting="rate", prior_steps=100.0)
+    for s in (raw, shrunk):
+        track(s, steps, falls)
+    p, q = raw.probabilities(), shrunk.probabilities()
+    assert float(p[6] / p[0]) == pytest.approx(50.0)
+    assert 1.5 < float(q[6] / q[0]) < 2.5
+    with pytest.raises(ValueError, match="prior_steps=-1"):
+        AdaptiveSampling(prior_steps=-1.0).validate()
 
 
 def test_rates_refuse_counts_saved_without_visits():
@@ -79,6 +110,8 @@ def test_rates_refuse_counts_saved_without_visits():
     assert "without visit counts" in rates.load_state_dict(old) and float(rates.failures.sum()) == 0.0
     with pytest.raises(ValueError, match="weighting='counts'"):
         sampler(weighting="counts")
+    with pytest.raises(ValueError, match="visit counts over 3 bins"):
+        counts.load_state_dict({"failures": old["failures"], "visits": torch.zeros(3)})
 
 
 def test_probabilities_mix_failures_with_the_uniform_share():

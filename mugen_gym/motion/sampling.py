@@ -12,11 +12,21 @@ where the sum runs over the next K bins of the same clip (a fall is often caused
 earlier), u is the uniform share that keeps every motion in the data, and the start frame
 is uniform inside the bin. Before the first fall p is the uniform share over frames alone.
 
-With ``weighting="rate"`` (not in BeyondMimic), f_b is replaced by the bin's fall rate
-f_b / v_b, v_b the same moving average of the control steps spent tracking bin b: counts
-grow with the starts a bin is given, so p_b ~ f_b feeds on itself, and one hard spot takes the
-starts from every other clip (74% of `g1_lafan1_locomotion`'s starts went to one run clip in a
-2000-iteration fine-tuning). A rate does not grow with the starts; a bin never visited has rate 0.
+With ``weighting="rate"`` (not in BeyondMimic), f_b is replaced by the bin's expected falls
+per pass, its fall rate times its frames,
+
+    r_b = (f_b + alpha kappa rbar_c) / (v_b + alpha kappa),    w_b = r_b * frames_b,
+
+v_b the same moving average of the control steps spent tracking bin b, rbar_c = sum f / sum v
+over the bin's clip, and kappa (``prior_steps``) the control steps of evidence that a bin's own
+rate needs to move away from its clip's (a pseudo-count, as in empirical-Bayes shrinkage). Why:
+counts grow with the starts a bin is given, so p_b ~ f_b feeds on itself, and one hard spot takes
+the starts from every other clip (74% of `g1_lafan1_locomotion`'s starts went to one run clip in
+a 2000-iteration fine-tuning); a rate does not. Why the pseudo-count: the memory holds ~76 steps
+per bin at 256 envs over an hour of 1 s bins, and a fall rate of ~1e-3 per step gives ~0.08 falls
+per bin, so a bin's raw rate is mostly one fall over a few steps (a bin reached once by a uniform
+start that falls at once would draw half of all starts); shrunk, one fall moves a bin little, a
+cluster of falls much, and a bin never visited has its clip's rate.
 
 Falls of episodes shorter than ``min_steps_up`` control steps are not counted (not in
 BeyondMimic; 0, off, by default): such a fall says that the start state was unrecoverable, not
@@ -51,19 +61,20 @@ class AdaptiveSampling:
     decay: float = 0.8  # lambda
     uniform_ratio: float = 0.1  # u
     min_steps_up: int = 0  # falls of episodes shorter than this are not counted (0: all are)
-    weighting: str = "falls"  # "falls" (BeyondMimic's counts) or "rate" (falls per step tracked)
+    weighting: str = "falls"  # "falls" (BeyondMimic's counts) or "rate" (falls per step tracked, shrunk)
+    prior_steps: float = 1000.0  # kappa of "rate": ~1 fall at the fine-tunings' ~1e-3 falls per step
 
     def validate(self) -> None:
         checks = {"bin_seconds": self.bin_seconds > 0, "alpha": 0 < self.alpha <= 1,
                   "kernel_bins": isinstance(self.kernel_bins, int) and self.kernel_bins >= 1,
                   "decay": 0 <= self.decay <= 1, "uniform_ratio": 0 <= self.uniform_ratio <= 1,
                   "min_steps_up": isinstance(self.min_steps_up, int) and self.min_steps_up >= 0,
-                  "weighting": self.weighting in ("falls", "rate")}
+                  "weighting": self.weighting in ("falls", "rate"), "prior_steps": self.prior_steps >= 0}
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"AdaptiveSampling: invalid {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)} "
                              "(bin_seconds > 0, 0 < alpha <= 1, kernel_bins >= 1, decay and uniform_ratio in [0, 1], "
-                             "min_steps_up an integer >= 0, weighting 'falls' or 'rate')")
+                             "min_steps_up an integer >= 0, weighting 'falls' or 'rate', prior_steps >= 0)")
 
 
 class AdaptiveSampler:
@@ -118,11 +129,18 @@ class AdaptiveSampler:
         self.visits = a * steps + (1 - a) * self.visits
 
     def weights(self) -> Tensor:
-        """(num_bins,) what the kernel smooths: the fall counts f_b, or the rates f_b / v_b."""
+        """(num_bins,) what the kernel smooths: the fall counts f_b, or the shrunk rates times
+        the bins' frames (module docstring)."""
         if self.cfg.weighting == "falls":
             return self.failures
-        rate = self.failures / self.visits.clamp_min(1e-12)
-        return torch.where(self.visits > 0, rate, torch.zeros_like(rate))
+        # f <= v in every bin (one mask counts both), so x / max(v, tiny) is 0 where nothing was tracked
+        tiny = torch.finfo(self.failures.dtype).tiny
+        per_clip = torch.zeros((len(self.clip_length), 2), dtype=self.failures.dtype, device=self.device)
+        per_clip.index_add_(0, self.bin_clip, torch.stack([self.failures, self.visits], -1))
+        clip_rate = per_clip[:, 0] / per_clip[:, 1].clamp_min(tiny)
+        prior = self.cfg.alpha * self.cfg.prior_steps  # kappa in the moving averages' units
+        rate = (self.failures + prior * clip_rate[self.bin_clip]) / (self.visits + prior).clamp_min(tiny)
+        return rate * self.bin_size.to(rate.dtype)
 
     def probabilities(self) -> Tensor:
         """(num_bins,) start probabilities p_b (module docstring)."""
@@ -161,13 +179,12 @@ class AdaptiveSampler:
         failures = torch.as_tensor(state["failures"])
         if failures.shape != self.failures.shape:
             raise ValueError(f"fall statistics over {failures.numel()} bins, this env's motions have {self.num_bins}")
-        if "visits" not in state:
-            if self.cfg.weighting == "rate":  # rates of old counts over fresh visits would be wrong
-                return "fall statistics saved without visit counts (weighting='rate' needs both): they start afresh"
-            self.failures = failures.to(self.failures)
-            return None
-        self.failures = failures.to(self.failures)
-        self.visits = torch.as_tensor(state["visits"]).to(self.visits)
+        if "visits" not in state and self.cfg.weighting == "rate":  # old counts over fresh visits: wrong rates
+            return "fall statistics saved without visit counts (weighting='rate' needs both): they start afresh"
+        visits = torch.as_tensor(state.get("visits", torch.zeros_like(failures)))
+        if visits.shape != failures.shape:
+            raise ValueError(f"visit counts over {visits.numel()} bins, fall statistics over {failures.numel()}")
+        self.failures, self.visits = failures.to(self.failures), visits.to(self.visits)
         return None
 
     def entropy(self) -> Tensor:
