@@ -145,7 +145,8 @@ class TeacherBC:
     Its own Adam at ``learning_rate`` on the actor's network (not the Gaussian's std), because
     rsl-rl's ``PPO.update`` takes no extra loss term (PPG's auxiliary phase works the same way);
     under torchrun its gradients are averaged over the ranks as PPO's are. The mean error is
-    logged as ``Loss/teacher_bc``."""
+    logged as ``Loss/teacher_bc``. Its optimizer's state goes into the runner's checkpoints
+    (`state_dict`, `mugen_rl.ppo.atomic_runner_class`), so a resumed run goes on with it."""
 
     def __init__(self, runner, teacher: LoadedPolicy, first: int, learning_rate: float, epochs: int):
         if teacher.role != "teacher":
@@ -153,6 +154,12 @@ class TeacherBC:
         self.teacher, self.first, self.epochs = teacher, first, epochs
         self.network = runner.alg.actor.mlp
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=learning_rate)
+
+    def state_dict(self) -> dict:
+        return {"optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.optimizer.load_state_dict(state["optimizer"])
 
     def __call__(self, runner, it: int, loss_dict: dict, stats_dict: dict) -> None:
         if it < self.first:

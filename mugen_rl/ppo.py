@@ -59,8 +59,9 @@ def make_runner(env, cfg: dict, log_dir: str | None = None, device: str = "cpu",
 def atomic_runner_class():
     """rsl-rl's `OnPolicyRunner` with one change: ``save`` writes a temporary file and renames it
     (`mugen_gym.files.atomic_path`), so a crash mid-save leaves the previous checkpoint, not a
-    truncated one; the dict saved (plus the env's ``adaptive_sampler`` statistics, which `resume`
-    restores) and the upload to W&B are rsl-rl's."""
+    truncated one; the dict saved (plus the env's ``adaptive_sampler`` statistics and the
+    ``callback_states`` of the iteration callbacks that have a ``state_dict``, e.g. `TeacherBC`'s
+    optimizer, which `resume` restores) and the upload to W&B are rsl-rl's."""
     from rsl_rl.runners import OnPolicyRunner
 
     class AtomicOnPolicyRunner(OnPolicyRunner):
@@ -69,6 +70,8 @@ def atomic_runner_class():
             saved["iter"] = self.current_learning_iteration
             saved["infos"] = infos
             saved["adaptive_sampler"] = self.env.unwrapped.sampler_state()
+            saved["callback_states"] = {type(cb).__name__: cb.state_dict()
+                                        for cb in self.iteration_callbacks if hasattr(cb, "state_dict")}
             with atomic_path(path) as tmp:
                 torch.save(saved, tmp)
             self.logger.save_model(path, self.current_learning_iteration)
@@ -94,6 +97,7 @@ def resume(runner, path: str) -> int:
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise CheckpointError(f"{path}: networks do not match this config: {first}") from None
     runner.current_learning_iteration = int(ckpt["iter"])
+    runner.resumed_callback_states = ckpt.get("callback_states", {})  # for callbacks registered after this
     note = runner.env.unwrapped.load_sampler_state(ckpt.get("adaptive_sampler"))
     if note:
         print(f"mugen-train: {path}: {note}", flush=True)

@@ -444,8 +444,13 @@ def start_finetune(runner, cfg: dict, done: int, fresh: bool, say=print) -> None
         say(f"mugen-train: critic warm-up: the actor is frozen until {warmup} iterations are done", flush=True)
     if f["teacher_bc_learning_rate"] > 0:
         teacher = load_policy(cfg["student_from"], "teacher", device=runner.device)
-        runner.iteration_callbacks.append(TeacherBC(runner, teacher, warmup,
-                                                    f["teacher_bc_learning_rate"], f["teacher_bc_epochs"]))
+        bc = TeacherBC(runner, teacher, warmup, f["teacher_bc_learning_rate"], f["teacher_bc_epochs"])
+        state = getattr(runner, "resumed_callback_states", {}).get("TeacherBC")
+        if state is not None:
+            bc.load_state_dict(state)
+        elif not fresh:
+            say("mugen-train: RL+BC: the checkpoint has no TeacherBC optimizer state: it starts afresh", flush=True)
+        runner.iteration_callbacks.append(bc)
         say(f"mugen-train: RL+BC: the teacher of {cfg['student_from']} guides the actor after each PPO update "
             f"from iteration {warmup} on (learning rate {f['teacher_bc_learning_rate']:g})", flush=True)
 

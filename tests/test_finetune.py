@@ -209,6 +209,13 @@ def test_finetune_with_teacher_bc_logs_it_after_the_warmup(runs):
     assert train_main(resumed) == 0
     assert read_scalars(run)["Loss/teacher_bc"][0] == [2, 3, 4]
 
+    def adam_steps(name):  # TeacherBC's Adam steps on its first parameter, as checkpointed
+        state = torch.load(Path(run) / name, weights_only=True)["callback_states"]["TeacherBC"]["optimizer"]
+        return float(state["state"][0]["step"])
+
+    # two BC iterations before the resume, one after: the resumed optimizer went on (3/2), not afresh (1/2)
+    assert adam_steps("model_3.pt") > 0 and adam_steps("model_4.pt") == 1.5 * adam_steps("model_3.pt")
+
 
 def test_a_state_estimating_student_is_fine_tuned_whole(runs):
     """A student with policy.student_estimator_hidden (an EstimatingPolicy) becomes the actor with
