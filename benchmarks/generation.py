@@ -16,6 +16,11 @@ start and end, m), mean speed (path length / time, m/s), heading change (summed 
 rad), distinct codes, and steps (changes of the lower foot). The last line is ``survival: X
 distance_m: Y``.
 
+``--prior-from MUGEN`` generates with the code prior, codebook and world model of the MuGen
+checkpoint MUGEN and the student of ``--checkpoint``, a PPO fine-tuning of MUGEN's student
+(``mugen-train --algo ppo --student-from MUGEN``; `mugen_rl.finetune.with_finetuned_student`):
+the fine-tuned decoder holds its balance where the distilled one falls.
+
 ``--command`` steers the generated motion (`LoadedPolicy.steer`: among the prior's
 ``--candidates`` likeliest codes, the one whose world-model prediction best follows the
 command; or, for the checkpoint of a skills run, ``mugen-train --algo skills``, its policy's
@@ -62,6 +67,10 @@ def run(args) -> dict:
     from runners.eval import motion_sets
 
     policy = load_policy(args.checkpoint, "student")
+    if args.prior_from:
+        from mugen_rl.finetune import with_finetuned_student
+
+        policy = with_finetuned_student(load_policy(args.prior_from, "student"), policy)
     if isinstance(policy, SkillLoadedPolicy) and not args.command:
         raise SystemExit(f"generation.py: error: {args.checkpoint} is a skill policy (algo skills): it follows a "
                          f"velocity command; pass --command VX,VY,YAW_RATE")
@@ -122,8 +131,9 @@ def run(args) -> dict:
         env.close()
     report = summarize(alive_steps, (end - start).norm(dim=-1), path, turning, seen_codes.sum(-1).double(),
                        foot_changes, steps, dt)
-    report.update({"checkpoint": os.path.abspath(args.checkpoint), "start_clip": clip, "seed": args.seed,
-                   "greedy": args.greedy, "track_seconds": args.track_seconds,
+    report.update({"checkpoint": os.path.abspath(args.checkpoint),
+                   "prior_from": os.path.abspath(args.prior_from) if args.prior_from else None, "start_clip": clip,
+                   "seed": args.seed, "greedy": args.greedy, "track_seconds": args.track_seconds,
                    "randomization": not args.no_randomization, "distinct_codes": int(seen_codes.any(0).sum())})
     if args.command:
         up = alive_steps > 0  # an env down at its first step has no velocity to report
@@ -139,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="generation.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="a MuGen checkpoint (default: the shipped "
                                                                     "g1_lafan1_locomotion model)")
+    p.add_argument("--prior-from", metavar="MUGEN", help="the MuGen checkpoint whose code prior, codebook and world "
+                   "model generate, --checkpoint being a PPO fine-tuning of its student")
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--seed", type=int, default=0)
@@ -158,16 +170,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mugen_rl.checkpoints import CheckpointError
+
     args = build_parser().parse_args(argv)
     if args.num_envs < 1 or not args.seconds > 0 or args.candidates < 1 or args.track_seconds < 0:
         raise SystemExit("generation.py: error: --num-envs, --seconds and --candidates must be positive "
                          "(--track-seconds not negative)")
     if args.command and args.greedy:
         raise SystemExit("generation.py: error: --greedy and --command exclude each other (--command picks the code)")
-    if not os.path.isfile(args.checkpoint):
-        raise SystemExit(f"generation.py: error: checkpoint not found: {args.checkpoint}")
-    r = run(args)
-    print(f"generation: {r['num_envs']} envs x {r['seconds']:.0f} s from the code prior of {r['checkpoint']} "
+    for path in (args.checkpoint, args.prior_from):
+        if path is not None and not os.path.isfile(path):
+            raise SystemExit(f"generation.py: error: checkpoint not found: {path}")
+    try:
+        r = run(args)
+    except CheckpointError as e:
+        raise SystemExit(f"generation.py: error: {e}") from None
+    prior = f"{r['prior_from']}, decoded by the student of {r['checkpoint']}" if r["prior_from"] else r["checkpoint"]
+    print(f"generation: {r['num_envs']} envs x {r['seconds']:.0f} s from the code prior of {prior} "
           f"(start: {r['start_clip']} frame 0)")
     print(f"generation: time up {r['time_up']:.3f}, mean speed {r['mean_speed_mps']:.2f} m/s, heading change "
           f"{r['heading_change_rad']:.2f} rad, steps {r['steps_per_env']:.1f}, codes per env "

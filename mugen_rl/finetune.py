@@ -107,6 +107,29 @@ def copy_student(runner, loaded: LoadedPolicy) -> None:
     network.policy.load_state_dict(loaded.policy.state_dict(), strict=True)
 
 
+def with_finetuned_student(base: LoadedPolicy, finetuned) -> LoadedPolicy:
+    """`base` (a MuGen checkpoint with a code prior) with its deployed student replaced, in place,
+    by `finetuned`'s (an rsl-rl fine-tuning of that student, `StudentActorNetwork`): reference-free
+    generation (Sec. "Generation Ability") then samples codes from base's prior and decodes them
+    with the fine-tuned decoder; the world model that steers is base's (beyond the paper). A
+    `CheckpointError` when `finetuned` is not a fine-tuning of base's student (another network,
+    or its codebook differs: the fine-tuning keeps it fixed)."""
+    network = getattr(getattr(finetuned, "actor", None), "mlp", None)
+    if not isinstance(network, StudentActorNetwork):
+        raise CheckpointError(f"{finetuned.path}: not a fine-tuned MuGen student (algo ppo --student-from)")
+    if base.prior is None or base.role != "student":
+        raise CheckpointError(f"{base.path}: generation needs the student of a VQ checkpoint with a code prior")
+    mine, theirs = base.policy.state_dict(), network.policy.state_dict()
+    if mine.keys() != theirs.keys() or any(mine[k].shape != theirs[k].shape for k in mine):
+        raise CheckpointError(f"{finetuned.path}: its student is not shaped as {base.path}'s")
+    moved = [k for k in mine if k.startswith("bottleneck.") and not torch.equal(mine[k], theirs[k])]
+    if moved:
+        raise CheckpointError(f"{finetuned.path}: its codebook is not {base.path}'s ({moved[0]} differs): "
+                              "not a fine-tuning of that checkpoint's student")
+    base.policy.load_state_dict(theirs, strict=True)
+    return base
+
+
 class CriticWarmup:
     """rsl-rl iteration callback of the critic warm-up: built, it freezes the actor's parameters
     (network and std; with a frozen actor PPO's KL is 0, so its adaptive learning rate stays

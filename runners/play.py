@@ -2,7 +2,7 @@
 
     mugen-play --checkpoint PATH [--task T | --motion FILE] [--clip NAME]
                [--role student|teacher] [--video out.mp4] [--frames N] [--viewer]
-               [--generate [--greedy | --command VX,VY,YAW_RATE]] [--seed S] [--motion-dir DIR]
+               [--generate [--greedy | --command VX,VY,YAW_RATE] [--prior-from MUGEN]] [--seed S] [--motion-dir DIR]
                [--no-randomization]
 
 One env (evaluation settings: the clip from frame 0, no reset noise, Tab. domain
@@ -17,7 +17,10 @@ the codes it walks through are printed. ``--command`` steers it (beyond the pape
 step, among the prior's likeliest codes, the one whose world-model prediction best follows
 the heading-frame velocity command (`LoadedPolicy.steer`); a skills run's checkpoint
 (``mugen-train --algo skills``) picks the codes with its trained policy instead and needs
-``--command`` (`mugen_rl.skills.SkillLoadedPolicy`). User errors: one line, exit 2.
+``--command`` (`mugen_rl.skills.SkillLoadedPolicy`). ``--prior-from MUGEN`` takes the prior,
+codebook and world model from the MuGen checkpoint MUGEN and the student from ``--checkpoint``,
+a PPO fine-tuning of MUGEN's student (`mugen_rl.finetune.with_finetuned_student`). User errors:
+one line, exit 2.
 """
 
 from __future__ import annotations
@@ -55,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--greedy", action="store_true", help="with --generate: the prior's most likely code")
     p.add_argument("--command", type=parse_command, metavar="VX,VY,YAW_RATE",
                    help="with --generate: steer to this heading-frame speed (m/s, m/s) and yaw rate (rad/s)")
+    p.add_argument("--prior-from", metavar="MUGEN", help="with --generate: the code prior, codebook and world model "
+                   "of this MuGen checkpoint, --checkpoint being a PPO fine-tuning of its student")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
     p.add_argument("--no-randomization", action="store_true", help="no domain randomization")
@@ -117,7 +122,13 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--command steers reference-free generation: add --generate")
     if args.command and args.greedy:
         raise UserError("--greedy and --command exclude each other (--command picks the code)")
+    if args.prior_from and not args.generate:
+        raise UserError("--prior-from gives reference-free generation its code prior: add --generate")
     policy = load_policy(args.checkpoint, args.role)
+    if args.prior_from:
+        from mugen_rl.finetune import with_finetuned_student
+
+        policy = with_finetuned_student(load_policy(args.prior_from, args.role), policy)
     if args.generate:
         if args.role != "student":
             raise UserError("--generate runs the student's decoder: use --role student")

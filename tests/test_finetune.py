@@ -233,3 +233,28 @@ def test_a_state_estimating_student_is_fine_tuned_whole(runs):
     assert isinstance(student.policy, EstimatingPolicy) and isinstance(actor.actor.mlp.policy, EstimatingPolicy)
     obs = _obs(student)
     torch.testing.assert_close(actor.act(obs)[0], student.act(obs)[0], rtol=0, atol=0)
+
+
+def test_a_fine_tuned_student_generates_with_its_sources_prior(runs):
+    """`with_finetuned_student`: the MuGen checkpoint's prior picks the code, the fine-tuned
+    student decodes it; a student with another codebook, or a plain actor, is refused."""
+    from mugen_rl.checkpoints import CheckpointError
+    from mugen_rl.finetune import with_finetuned_student
+
+    finetuned = load_policy(str(runs["run"] / "model_3.pt"))
+    policy = with_finetuned_student(load_policy(runs["mugen"]), finetuned)
+    distilled = load_policy(runs["mugen"])
+    obs = _obs(policy)["student"]
+    state = obs[..., :policy.state_dim]
+    torch.manual_seed(0)
+    actions, k = policy.generate(obs, deterministic=True)
+    assert torch.equal(k, distilled.prior.sample(state, deterministic=True))  # the source's prior
+    expected, _ = finetuned.actor.mlp.policy.decode(state, distilled.codebook.lookup(k))
+    assert torch.allclose(actions, expected)
+    assert not torch.allclose(actions, distilled.generate(obs, deterministic=True)[0])  # not the distilled decoder
+    moved = load_policy(str(runs["run"] / "model_3.pt"))
+    moved.actor.mlp.policy.bottleneck.codebook.add_(0.1)
+    with pytest.raises(CheckpointError, match="its codebook is not"):
+        with_finetuned_student(load_policy(runs["mugen"]), moved)
+    with pytest.raises(CheckpointError, match="not a fine-tuned MuGen student"):
+        with_finetuned_student(load_policy(runs["mugen"]), distilled)

@@ -258,3 +258,9 @@ def test_locomotion_continued_soup_matches_its_card_and_reports():
                  "--seed 6", f"--from {window[0]} --to {window[-1]}", f"{new_steps:,} env steps"):
         assert text in card, text
     assert_headline_srs(folder, card)
+    reports = sorted(folder.glob("generation_*.json"))  # generation from the MuGen run's prior, this decoder
+    assert reports
+    for path in reports:
+        r = json.loads(path.read_text())
+        assert Path(r["prior_from"]).name == LOCOMOTION_CHECKPOINT.name, path.name  # absolute where it ran
+        assert f"{r['survival']:.3f}" in card and f"{r['distance_m']:.2f}" in card, path.name

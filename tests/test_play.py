@@ -55,6 +55,10 @@ def test_play_errors(root, tmp_path, capsys, monkeypatch):
     user_error(["--checkpoint", str(tiny_checkpoint(root, "mlp", 0)), "--generate"], "needs a VQ checkpoint")
     user_error(["--checkpoint", str(tiny_checkpoint(root)), "--clip", "moonwalk"], "no clip 'moonwalk'")
     user_error(["--checkpoint", str(tiny_checkpoint(root)), "--command", "0.5,0,0"], "add --generate")
+    user_error(["--checkpoint", str(tiny_checkpoint(root)), "--prior-from", str(tiny_checkpoint(root))],
+               "add --generate")
+    user_error(["--checkpoint", str(tiny_checkpoint(root)), "--generate", "--prior-from", str(tiny_checkpoint(root))],
+               "not a fine-tuned MuGen student")
     user_error(["--checkpoint", str(tiny_checkpoint(root)), "--generate", "--greedy", "--command", "0.5,0,0"],
                "exclude each other")
     monkeypatch.delenv("DISPLAY", raising=False)
