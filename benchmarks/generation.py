@@ -21,6 +21,9 @@ checkpoint MUGEN and the student of ``--checkpoint``, a PPO fine-tuning of MUGEN
 (``mugen-train --algo ppo --student-from MUGEN``; `mugen_rl.finetune.with_finetuned_student`):
 the fine-tuned decoder holds its balance where the distilled one falls.
 
+``--transition-prior PRIOR`` draws each code after the first from p(k | s, previous code)
+instead (`mugen_rl.code_transitions`, fitted by ``benchmarks/fit_transition_prior.py``).
+
 ``--command`` steers the generated motion (`LoadedPolicy.steer`: among the prior's
 ``--candidates`` likeliest codes, the one whose world-model prediction best follows the
 command; or, for the checkpoint of a skills run, ``mugen-train --algo skills``, its policy's
@@ -71,6 +74,10 @@ def run(args) -> dict:
         from mugen_rl.finetune import with_finetuned_student
 
         policy = with_finetuned_student(load_policy(args.prior_from, "student"), policy)
+    if args.transition_prior:
+        from mugen_rl.code_transitions import load as load_transition_prior
+
+        policy.transition_prior = load_transition_prior(args.transition_prior, policy)
     if isinstance(policy, SkillLoadedPolicy) and not args.command:
         raise SystemExit(f"generation.py: error: {args.checkpoint} is a skill policy (algo skills): it follows a "
                          f"velocity command; pass --command VX,VY,YAW_RATE")
@@ -103,13 +110,14 @@ def run(args) -> dict:
             seen_codes = torch.zeros(n, int(policy.num_codes), dtype=torch.bool)
             command = torch.tensor(args.command or (0.0, 0.0, 0.0)).expand(n, 3)
             achieved = torch.zeros(n, 3)  # sum over time up of (v_x, v_y, yaw rate)
-            for _ in range(steps):
+            for t in range(steps):
                 obs = env.observations()
                 if args.command:
                     body = BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"])
                     action, k = policy.steer(obs["student"], body, command, args.candidates)
                 else:
-                    action, k = policy.generate(obs["student"], deterministic=args.greedy)
+                    action, k = policy.generate(obs["student"], deterministic=args.greedy,
+                                                **({"prev_codes": k} if args.transition_prior and t > 0 else {}))
                 seen_codes[torch.arange(n)[alive], k[alive]] = True
                 _, _, _, _, info = env.step_tensors(action)
                 s = env.sim_state()
@@ -132,7 +140,9 @@ def run(args) -> dict:
     report = summarize(alive_steps, (end - start).norm(dim=-1), path, turning, seen_codes.sum(-1).double(),
                        foot_changes, steps, dt)
     report.update({"checkpoint": os.path.abspath(args.checkpoint),
-                   "prior_from": os.path.abspath(args.prior_from) if args.prior_from else None, "start_clip": clip,
+                   "prior_from": os.path.abspath(args.prior_from) if args.prior_from else None,
+                   "transition_prior": os.path.abspath(args.transition_prior) if args.transition_prior else None,
+                   "start_clip": clip,
                    "seed": args.seed, "greedy": args.greedy, "track_seconds": args.track_seconds,
                    "randomization": not args.no_randomization, "distinct_codes": int(seen_codes.any(0).sum())})
     if args.command:
@@ -151,6 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                                     "g1_lafan1_locomotion model)")
     p.add_argument("--prior-from", metavar="MUGEN", help="the MuGen checkpoint whose code prior, codebook and world "
                    "model generate, --checkpoint being a PPO fine-tuning of its student")
+    p.add_argument("--transition-prior", metavar="PRIOR", help="draw each code after the first from this "
+                   "p(k | s, previous code) (benchmarks/fit_transition_prior.py)")
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--seed", type=int, default=0)
@@ -178,7 +190,10 @@ def main(argv: list[str] | None = None) -> int:
                          "(--track-seconds not negative)")
     if args.command and args.greedy:
         raise SystemExit("generation.py: error: --greedy and --command exclude each other (--command picks the code)")
-    for path in (args.checkpoint, args.prior_from):
+    if args.command and args.transition_prior:
+        raise SystemExit("generation.py: error: --transition-prior and --command exclude each other (--command "
+                         "picks among the checkpoint's prior's codes)")
+    for path in (args.checkpoint, args.prior_from, args.transition_prior):
         if path is not None and not os.path.isfile(path):
             raise SystemExit(f"generation.py: error: checkpoint not found: {path}")
     try:

@@ -122,6 +122,9 @@ class LoadedPolicy:
     config: dict
     obs_dims: dict
     iteration: int
+    #: a `mugen_rl.networks.CodeTransitionPrior` that `generate` samples from when given the
+    #: previous codes (`mugen_rl.code_transitions`; None: the checkpoint's own prior alone)
+    transition_prior: object = None
 
     @property
     def policy(self):
@@ -159,11 +162,17 @@ class LoadedPolicy:
         return out.mean, out.indices
 
     @torch.no_grad()
-    def generate(self, student_obs: Tensor, deterministic: bool = False) -> tuple[Tensor, Tensor]:
+    def generate(self, student_obs: Tensor, deterministic: bool = False,
+                 prev_codes: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Reference-free actions: k ~ prior(k | proprioception), zq = codebook[k], student
-        decoder; the goal part of the observation is ignored. Returns (actions, k)."""
+        decoder; the goal part of the observation is ignored. With a ``transition_prior`` and
+        the previous step's codes `prev_codes`, k ~ p(k | proprioception, previous code)
+        instead. Returns (actions, k)."""
         state = self._generation_state(student_obs)
-        k = self.prior.sample(state, deterministic=deterministic)
+        if self.transition_prior is not None and prev_codes is not None:
+            k = self.transition_prior.sample(state, prev_codes, deterministic=deterministic)
+        else:
+            k = self.prior.sample(state, deterministic=deterministic)
         mean, _ = self.alg.student_average.decode(state, self.codebook.lookup(k))
         return mean, k
 

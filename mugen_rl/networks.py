@@ -380,3 +380,33 @@ class PriorEncoder(nn.Module):
         if deterministic:
             return logits.argmax(-1)
         return torch.distributions.Categorical(logits=logits).sample()
+
+
+class CodeTransitionPrior(nn.Module):
+    """Categorical prior p(k_t | s_t, k_{t-1}) over codebook indices (beyond the paper, whose
+    prior p(k | s) of Sec. "Generation Ability" sees the state alone): the previous code,
+    embedded, carries the motion a code is a step of, so codes drawn one at a time continue a
+    gait instead of restarting one every step (`mugen_rl.code_transitions`)."""
+
+    def __init__(self, state_dim: int, num_codes: int, hidden: Sequence[int] = (512, 512), code_emb: int = 64,
+                 activation: str = "elu"):
+        super().__init__()
+        self.state_norm = FixedNormalizer(state_dim)
+        self.code_emb = nn.Embedding(num_codes, code_emb)
+        self.net = mlp(state_dim + code_emb, hidden, num_codes, activation)
+
+    def forward(self, state: Tensor, prev_codes: Tensor) -> Tensor:
+        """Logits (..., num_codes)."""
+        return self.net(torch.cat([self.state_norm(state), self.code_emb(prev_codes)], -1))
+
+    def loss(self, state: Tensor, prev_codes: Tensor, codes: Tensor) -> Tensor:
+        """Cross-entropy against the codes that followed (scalar, mean)."""
+        return F.cross_entropy(self(state, prev_codes), codes)
+
+    @torch.no_grad()
+    def sample(self, state: Tensor, prev_codes: Tensor, deterministic: bool = False) -> Tensor:
+        """Code indices (...) sampled from (or the argmax of) the prior."""
+        logits = self(state, prev_codes)
+        if deterministic:
+            return logits.argmax(-1)
+        return torch.distributions.Categorical(logits=logits).sample()

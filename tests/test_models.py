@@ -264,3 +264,8 @@ def test_locomotion_continued_soup_matches_its_card_and_reports():
         r = json.loads(path.read_text())
         assert Path(r["prior_from"]).name == LOCOMOTION_CHECKPOINT.name, path.name  # absolute where it ran
         assert f"{r['survival']:.3f}" in card and f"{r['distance_m']:.2f}" in card, path.name
+    from mugen_rl.code_transitions import load as load_transition_prior
+    from mugen_rl.finetune import with_finetuned_student
+
+    policy = with_finetuned_student(load_policy(str(LOCOMOTION_CHECKPOINT)), load_policy(str(folder / "model.pt")))
+    assert load_transition_prior(str(folder / "transition_prior.pt"), policy).code_emb.num_embeddings == 256
