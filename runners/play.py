@@ -2,7 +2,8 @@
 
     mugen-play --checkpoint PATH [--task T | --motion FILE] [--clip NAME]
                [--role student|teacher] [--video out.mp4] [--frames N] [--viewer]
-               [--generate [--greedy | --command VX,VY,YAW_RATE] [--prior-from MUGEN]] [--seed S] [--motion-dir DIR]
+               [--generate [--greedy | --command VX,VY,YAW_RATE] [--prior-from MUGEN] [--transition-prior PRIOR]]
+               [--seed S] [--motion-dir DIR]
                [--no-randomization]
 
 One env (evaluation settings: the clip from frame 0, no reset noise, Tab. domain
@@ -19,8 +20,9 @@ the heading-frame velocity command (`LoadedPolicy.steer`); a skills run's checkp
 (``mugen-train --algo skills``) picks the codes with its trained policy instead and needs
 ``--command`` (`mugen_rl.skills.SkillLoadedPolicy`). ``--prior-from MUGEN`` takes the prior,
 codebook and world model from the MuGen checkpoint MUGEN and the student from ``--checkpoint``,
-a PPO fine-tuning of MUGEN's student (`mugen_rl.finetune.with_finetuned_student`). User errors:
-one line, exit 2.
+a PPO fine-tuning of MUGEN's student (`mugen_rl.finetune.with_finetuned_student`);
+``--transition-prior PRIOR`` draws each code after the first (and after a fall) from p(k | s,
+previous code) (`mugen_rl.code_transitions`). User errors: one line, exit 2.
 """
 
 from __future__ import annotations
@@ -60,6 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --generate: steer to this heading-frame speed (m/s, m/s) and yaw rate (rad/s)")
     p.add_argument("--prior-from", metavar="MUGEN", help="with --generate: the code prior, codebook and world model "
                    "of this MuGen checkpoint, --checkpoint being a PPO fine-tuning of its student")
+    p.add_argument("--transition-prior", metavar="PRIOR", help="with --generate: draw each code after the first from "
+                   "this p(k | s, previous code) (benchmarks/fit_transition_prior.py)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 tasks; or $MUGEN_MOTION_DIR)")
     p.add_argument("--no-randomization", action="store_true", help="no domain randomization")
@@ -122,13 +126,20 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--command steers reference-free generation: add --generate")
     if args.command and args.greedy:
         raise UserError("--greedy and --command exclude each other (--command picks the code)")
-    if args.prior_from and not args.generate:
-        raise UserError("--prior-from gives reference-free generation its code prior: add --generate")
+    if (args.prior_from or args.transition_prior) and not args.generate:
+        raise UserError("--prior-from and --transition-prior give reference-free generation its code prior: "
+                        "add --generate")
+    if args.transition_prior and args.command:
+        raise UserError("--transition-prior and --command exclude each other (--command picks the code)")
     policy = load_policy(args.checkpoint, args.role)
     if args.prior_from:
         from mugen_rl.finetune import with_finetuned_student
 
         policy = with_finetuned_student(load_policy(args.prior_from, args.role), policy)
+    if args.transition_prior:
+        from mugen_rl.code_transitions import load as load_transition_prior
+
+        policy.transition_prior = load_transition_prior(args.transition_prior, policy)
     if args.generate:
         if args.role != "student":
             raise UserError("--generate runs the student's decoder: use --role student")
@@ -159,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
             mode = f"tracking {clip}" if not args.generate else \
                 f"steering to {args.command}" if args.command else "generating (code prior)"
             with progress(PROG, frames, "frames") as advance:
-                t0 = time.perf_counter()
+                t0, fell = time.perf_counter(), False
                 for i in range(frames):
                     obs = env.observations()
                     if args.command:
@@ -167,7 +178,8 @@ def run(args: argparse.Namespace) -> int:
                         body = BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"])
                         action, k = policy.steer(obs["student"], body, command)
                     elif args.generate:
-                        action, k = policy.generate(obs["student"], deterministic=args.greedy)
+                        prev = {"prev_codes": k} if args.transition_prior and i > 0 and not fell else {}
+                        action, k = policy.generate(obs["student"], deterministic=args.greedy, **prev)
                     else:
                         action, k = policy.act(obs)
                     if k is not None:

@@ -4,7 +4,7 @@ generation with it, and the fitting benchmark end to end on a tiny checkpoint.""
 import pytest
 import torch
 from conftest import benchmark_module
-from evalkit import tiny_checkpoint
+from evalkit import offscreen_gl_error, tiny_checkpoint
 
 from mugen_rl import code_transitions
 from mugen_rl.checkpoints import CheckpointError, load_policy
@@ -56,3 +56,13 @@ def test_fit_benchmark_writes_a_prior_that_loads_only_over_its_codebook(root, tm
         code_transitions.load(str(out), policy)
     with pytest.raises(CheckpointError, match="not a code transition prior"):
         code_transitions.load(ckpt, policy)
+    if offscreen_gl_error():
+        return  # mugen-play below needs offscreen OpenGL
+    from runners.play import main as play_main
+
+    capsys.readouterr()
+    assert play_main(["--checkpoint", ckpt, "--generate", "--transition-prior", str(out), "--frames", "4",
+                      "--video", str(tmp_path / "gen.mp4")]) == 0
+    assert (tmp_path / "gen.mp4").stat().st_size > 0
+    assert play_main(["--checkpoint", ckpt, "--transition-prior", str(out)]) == 2  # without --generate
+    assert "add --generate" in capsys.readouterr().err
