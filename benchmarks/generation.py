@@ -22,7 +22,8 @@ checkpoint MUGEN and the student of ``--checkpoint``, a PPO fine-tuning of MUGEN
 the fine-tuned decoder holds its balance where the distilled one falls.
 
 ``--transition-prior PRIOR`` draws each code after the first from p(k | s, previous code)
-instead (`mugen_rl.code_transitions`, fitted by ``benchmarks/fit_transition_prior.py``).
+instead (`mugen_rl.code_transitions`, fitted by ``benchmarks/fit_transition_prior.py``); with
+``--command`` its likeliest codes are the candidates.
 
 ``--command`` steers the generated motion (`LoadedPolicy.steer`: among the prior's
 ``--candidates`` likeliest codes, the one whose world-model prediction best follows the
@@ -69,6 +70,7 @@ def run(args) -> dict:
     from mugen_rl.skills import SkillLoadedPolicy
     from runners.eval import motion_sets
 
+    torch.manual_seed(args.seed)  # the prior's samples: a seed gives one report
     policy = load_policy(args.checkpoint, "student")
     if args.prior_from:
         from mugen_rl.finetune import with_finetuned_student
@@ -110,14 +112,15 @@ def run(args) -> dict:
             seen_codes = torch.zeros(n, int(policy.num_codes), dtype=torch.bool)
             command = torch.tensor(args.command or (0.0, 0.0, 0.0)).expand(n, 3)
             achieved = torch.zeros(n, 3)  # sum over time up of (v_x, v_y, yaw rate)
-            for t in range(steps):
+            k = None  # the previous step's codes (None: the first step draws from the checkpoint's prior)
+            for _ in range(steps):
                 obs = env.observations()
+                prev = {"prev_codes": k} if args.transition_prior else {}
                 if args.command:
                     body = BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"])
-                    action, k = policy.steer(obs["student"], body, command, args.candidates)
+                    action, k = policy.steer(obs["student"], body, command, args.candidates, **prev)
                 else:
-                    action, k = policy.generate(obs["student"], deterministic=args.greedy,
-                                                **({"prev_codes": k} if args.transition_prior and t > 0 else {}))
+                    action, k = policy.generate(obs["student"], deterministic=args.greedy, **prev)
                 seen_codes[torch.arange(n)[alive], k[alive]] = True
                 _, _, _, _, info = env.step_tensors(action)
                 s = env.sim_state()
@@ -190,9 +193,6 @@ def main(argv: list[str] | None = None) -> int:
                          "(--track-seconds not negative)")
     if args.command and args.greedy:
         raise SystemExit("generation.py: error: --greedy and --command exclude each other (--command picks the code)")
-    if args.command and args.transition_prior:
-        raise SystemExit("generation.py: error: --transition-prior and --command exclude each other (--command "
-                         "picks among the checkpoint's prior's codes)")
     for path in (args.checkpoint, args.prior_from, args.transition_prior):
         if path is not None and not os.path.isfile(path):
             raise SystemExit(f"generation.py: error: checkpoint not found: {path}")

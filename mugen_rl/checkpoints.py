@@ -177,17 +177,21 @@ class LoadedPolicy:
         return mean, k
 
     @torch.no_grad()
-    def steer(self, student_obs: Tensor, body_state, command: Tensor, candidates: int = 8) -> tuple[Tensor, Tensor]:
+    def steer(self, student_obs: Tensor, body_state, command: Tensor, candidates: int = 8,
+              prev_codes: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Reference-free actions that follow a velocity command (N, 3): forward and leftward
         root speed in the heading frame (m/s) and yaw rate (rad/s). Among the prior's
         `candidates` most likely codes for each env, the one whose decoded action the world
         model predicts to bring the root's next (v_x, v_y, yaw rate) closest to the command
         (Euclidean; one step of W from the simulator's `body_state`, a
         `mugen_gym.kinematics.BodyState` (N, B)). Beyond the paper, which generates without a
-        command. Returns (actions, k)."""
+        command. The candidates are the ``transition_prior``'s given `prev_codes` (as `generate`).
+        Returns (actions, k)."""
         state = self._generation_state(student_obs)
         n, k = state.shape[0], min(candidates, self.num_codes)
-        codes = self.prior(state).topk(k, dim=-1).indices  # (N, K)
+        logits = self.transition_prior(state, prev_codes) if self.transition_prior is not None \
+            and prev_codes is not None else self.prior(state)
+        codes = logits.topk(k, dim=-1).indices  # (N, K)
         mean, _ = self.alg.student_average.decode(state.unsqueeze(1).expand(-1, k, -1), self.codebook.lookup(codes))
         flat = body_state.map(lambda x: x.unsqueeze(1).expand(-1, k, *x.shape[1:]).flatten(0, 1))
         predicted = root_velocity_command(self.alg.world_model(flat, mean.flatten(0, 1))).unflatten(0, (n, k))

@@ -131,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
                         "add --generate")
     if args.transition_prior and args.command:
         raise UserError("--transition-prior and --command exclude each other (--command picks the code)")
+    torch.manual_seed(args.seed)  # --generate's samples from the prior
     policy = load_policy(args.checkpoint, args.role)
     if args.prior_from:
         from mugen_rl.finetune import with_finetuned_student

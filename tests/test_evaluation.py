@@ -469,6 +469,10 @@ def test_generation_benchmark_report(ckpt, capsys, tmp_path):
     report = json.loads(out.read_text())
     assert report["num_envs"] == 2 and 1 <= report["distinct_codes"] <= 2 * 6
     assert 0.0 <= report["survival"] <= report["time_up"] <= 1.0
+    again = tmp_path / "again.json"  # the prior's samples are seeded: the same seed, the same report
+    argv = ["--checkpoint", str(ckpt), "--num-envs", "2", "--seconds", "0.2", "--json", str(again)]
+    assert generation.main(argv) == 0
+    assert json.loads(again.read_text()) == report
 
 
 def test_generation_benchmark_tracks_first_with_track_seconds(ckpt, monkeypatch, tmp_path):
