@@ -2,7 +2,8 @@
 code prior alone?
 
     python benchmarks/generation.py [--checkpoint PATH] [--num-envs 64] [--seconds 20] [--seed 0] [--track-seconds 0]
-                                    [--greedy | --command VX,VY,YAW_RATE [--candidates 8]]
+                                    [--greedy | --command VX,VY,YAW_RATE [--candidates 8] [--lookahead 8]
+                                     [--upright-weight 2] [--steer-gain 1]]
                                     [--motion-dir DIR] [--no-randomization] [--json OUT]
 
 N envs start from frame 0 of the checkpoint's longest training clip (the only use of a
@@ -25,10 +26,13 @@ the fine-tuned decoder holds its balance where the distilled one falls.
 instead (`mugen_rl.code_transitions`, fitted by ``benchmarks/fit_transition_prior.py``); with
 ``--command`` its likeliest codes are the candidates.
 
-``--command`` steers the generated motion (`LoadedPolicy.steer`: among the prior's
-``--candidates`` likeliest codes, the one whose world-model prediction best follows the
-command; or, for the checkpoint of a skills run, ``mugen-train --algo skills``, its policy's
-code for the command, `mugen_rl.skills.SkillLoadedPolicy`, which needs ``--command``); the
+``--command`` steers the generated motion (`mugen_rl.steering.Steering` over
+`LoadedPolicy.steer`: among the prior's ``--candidates`` likeliest codes, the one whose
+world-model prediction, each held ``--lookahead`` steps, best follows the command plus
+``--steer-gain`` times the last second's error (integral action) while staying upright
+(``--upright-weight``); or, for the checkpoint of a
+skills run, ``mugen-train --algo skills``, its policy's code for that target,
+`mugen_rl.skills.SkillLoadedPolicy`, which needs ``--command``); the
 report adds, per env averaged over its time up, the root's forward and leftward speed in its
 heading frame and its yaw rate, and ``command_error``: the mean over envs of the distance
 between that average and the command (m/s and rad/s in one norm); envs down at their first step
@@ -68,6 +72,7 @@ def run(args) -> dict:
     from mugen_rl.checkpoints import load_policy, root_velocity_command
     from mugen_rl.evaluation import eval_env_config
     from mugen_rl.skills import SkillLoadedPolicy
+    from mugen_rl.steering import Steering
     from runners.eval import motion_sets
 
     torch.manual_seed(args.seed)  # the prior's samples: a seed gives one report
@@ -113,12 +118,13 @@ def run(args) -> dict:
             command = torch.tensor(args.command or (0.0, 0.0, 0.0)).expand(n, 3)
             achieved = torch.zeros(n, 3)  # sum over time up of (v_x, v_y, yaw rate)
             k = None  # the previous step's codes (None: the first step draws from the checkpoint's prior)
+            steering = Steering(policy, command, dt, args.candidates, args.steer_gain, args.lookahead,
+                                args.upright_weight) if args.command else None
             for _ in range(steps):
                 obs = env.observations()
                 prev = {"prev_codes": k} if args.transition_prior else {}
-                if args.command:
-                    body = BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"])
-                    action, k = policy.steer(obs["student"], body, command, args.candidates, **prev)
+                if steering is not None:
+                    action, k = steering.act(obs["student"], BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"]))
                 else:
                     action, k = policy.generate(obs["student"], deterministic=args.greedy, **prev)
                 seen_codes[torch.arange(n)[alive], k[alive]] = True
@@ -152,7 +158,9 @@ def run(args) -> dict:
         up = alive_steps > 0  # an env down at its first step has no velocity to report
         mean = (achieved / alive_steps.clamp_min(1)[:, None])[up]
         error = (mean - command[up]).norm(dim=-1)
-        report.update({"command": list(args.command), "candidates": args.candidates, "envs_up": int(up.sum()),
+        report.update({"command": list(args.command), "candidates": args.candidates, "steer_gain": args.steer_gain,
+                       "lookahead": args.lookahead, "upright_weight": args.upright_weight,
+                       "envs_up": int(up.sum()),
                        "achieved_vx_mps": float(mean[:, 0].mean()), "achieved_vy_mps": float(mean[:, 1].mean()),
                        "achieved_yaw_rate": float(mean[:, 2].mean()), "command_error": float(error.mean())})
     return report
@@ -172,12 +180,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--track-seconds", type=float, default=0.0,
                    help="start in motion: the student first tracks the start clip for this long (not measured)")
     p.add_argument("--greedy", action="store_true", help="the prior's most likely code instead of a sample")
+    from mugen_rl.steering import DEFAULT_GAIN, DEFAULT_LOOKAHEAD, DEFAULT_UPRIGHT_WEIGHT
     from runners.common import parse_command
 
     p.add_argument("--command", type=parse_command, metavar="VX,VY,YAW_RATE",
                    help="steer: heading-frame forward / leftward speed (m/s) and yaw rate (rad/s)")
     p.add_argument("--candidates", type=int, default=8,
                    help="with --command: the prior's likeliest codes to choose from")
+    p.add_argument("--lookahead", type=int, default=DEFAULT_LOOKAHEAD,
+                   help="with --command: control steps each candidate code is held through the world model")
+    p.add_argument("--upright-weight", type=float, default=DEFAULT_UPRIGHT_WEIGHT,
+                   help="with --command: weight of the predicted root tilt in a candidate's cost")
+    p.add_argument("--steer-gain", type=float, default=DEFAULT_GAIN,
+                   help="with --command: integral action, the target is command + gain * (command - the last "
+                        "second's average velocity); 0: one-step look-ahead only (mugen_rl.steering)")
     p.add_argument("--motion-dir", help="folder of LAFAN1 G1 CSVs (LAFAN1 checkpoints: the start clip)")
     p.add_argument("--no-randomization", action="store_true")
     p.add_argument("--json", help="write the report as JSON")
@@ -188,9 +204,10 @@ def main(argv: list[str] | None = None) -> int:
     from mugen_rl.checkpoints import CheckpointError
 
     args = build_parser().parse_args(argv)
-    if args.num_envs < 1 or not args.seconds > 0 or args.candidates < 1 or args.track_seconds < 0:
-        raise SystemExit("generation.py: error: --num-envs, --seconds and --candidates must be positive "
-                         "(--track-seconds not negative)")
+    if args.num_envs < 1 or not args.seconds > 0 or args.candidates < 1 or args.lookahead < 1 \
+            or args.track_seconds < 0 or args.steer_gain < 0 or args.upright_weight < 0:
+        raise SystemExit("generation.py: error: --num-envs, --seconds, --candidates and --lookahead must be positive "
+                         "(--track-seconds, --steer-gain and --upright-weight not negative)")
     if args.command and args.greedy:
         raise SystemExit("generation.py: error: --greedy and --command exclude each other (--command picks the code)")
     for path in (args.checkpoint, args.prior_from, args.transition_prior):

@@ -210,11 +210,10 @@ class MuGen:
         # like its step (``algorithm.compile``): the same functions, fused
         jit = (lambda f: torch.compile(f, dynamic=False)) if self.a["compile"] else (lambda f: f)
         self._teacher_state, self._teacher_goal, self._state_l1 = jit(teacher_state), jit(teacher_goal), jit(state_l1)
+        self._kinematics = None  # `ForwardKinematics` and default pose for `student_frame`
         if self.a["num_student_wm_updates"]:  # the student's proprioception of predicted states
-            robot = Robot.default()
-            self.kinematics = ForwardKinematics(robot, device=self.device)
-            self.default_joint_pos = torch.as_tensor(robot.default_joint_pos, dtype=torch.float32, device=self.device)
-            self._student_frame = jit(self._student_frame_clean)
+            self._student_kinematics()  # built before its rollouts are compiled
+        self._student_frame = jit(self.student_frame)
         self.prior = None
         if self.codebook is not None:
             self.prior = PriorEncoder(student_dims[0], p["num_codes"], cfg["prior"]["hidden"],
@@ -459,9 +458,24 @@ class MuGen:
         noise = observation_noise(self.noise_cfg, (*s.batch_shape, NUM_JOINTS), None, s.pos.device)
         return self._student_frame(s) + student_frame_noise(noise)
 
-    def _student_frame_clean(self, s: BodyState) -> Tensor:
-        joint_pos, joint_vel = self.kinematics.joint_state(s)
-        return student_state(joint_pos, joint_vel, s.quat[..., 0, :], s.ang_vel[..., 0, :], self.default_joint_pos)
+    def _student_kinematics(self) -> tuple[ForwardKinematics, Tensor]:
+        if self._kinematics is None:
+            robot = Robot.default()
+            self._kinematics = (ForwardKinematics(robot, device=self.device),
+                                torch.as_tensor(robot.default_joint_pos, dtype=torch.float32, device=self.device))
+        return self._kinematics
+
+    def student_frame(self, s: BodyState) -> Tensor:
+        """The student's state frame of a (predicted) state, without sensor noise: its
+        proprioception, joint coordinates by `ForwardKinematics.joint_state` (for Eq. 3's student
+        rollouts and `mugen_rl.checkpoints.LoadedPolicy.steer`'s look-ahead; not with
+        ``env.student_last_action``, whose frames also hold the last action)."""
+        if self.student_last_action:
+            raise ValueError("the student's frames hold its last action (env.student_last_action): a predicted "
+                             "state alone does not give them")
+        kinematics, default_joint_pos = self._student_kinematics()
+        joint_pos, joint_vel = kinematics.joint_state(s)
+        return student_state(joint_pos, joint_vel, s.quat[..., 0, :], s.ang_vel[..., 0, :], default_joint_pos)
 
     def _track_through_world_model(self, name: str, batch: dict[str, Tensor], hist: Tensor, frame_of, goal_of,
                                    weight: float = 1.0, log_name: str | None = None) -> tuple[dict, list]:

@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from mugen_gym.observation_layout import STUDENT_GOAL_DIM, TEACHER_FRAME_DIM, ObservationLayout
+from mugen_gym.observations import projected_gravity
 from mugen_gym.robot import JOINT_NAMES
 from mugen_gym.rotations import quat_rotate_inv
 from mugen_rl.config import FORMAT_VERSION
@@ -178,26 +179,42 @@ class LoadedPolicy:
 
     @torch.no_grad()
     def steer(self, student_obs: Tensor, body_state, command: Tensor, candidates: int = 8,
-              prev_codes: Tensor | None = None) -> tuple[Tensor, Tensor]:
+              prev_codes: Tensor | None = None, lookahead: int = 1, upright_weight: float = 0.0
+              ) -> tuple[Tensor, Tensor]:
         """Reference-free actions that follow a velocity command (N, 3): forward and leftward
-        root speed in the heading frame (m/s) and yaw rate (rad/s). Among the prior's
-        `candidates` most likely codes for each env, the one whose decoded action the world
-        model predicts to bring the root's next (v_x, v_y, yaw rate) closest to the command
-        (Euclidean; one step of W from the simulator's `body_state`, a
-        `mugen_gym.kinematics.BodyState` (N, B)). Beyond the paper, which generates without a
-        command. The candidates are the ``transition_prior``'s given `prev_codes` (as `generate`).
-        Returns (actions, k)."""
+        root speed in the heading frame (m/s) and yaw rate (rad/s). Beyond the paper, which
+        generates without a command. The candidates are the prior's `candidates` most likely
+        codes for each env (the ``transition_prior``'s given `prev_codes`, as `generate`). Each
+        is held for `lookahead` steps through the world model from the simulator's `body_state`
+        (a `mugen_gym.kinematics.BodyState` (N, B)), the student decoding it at each predicted
+        state (`MuGen.student_frame` after the observed history); the candidate whose predicted
+        root (v_x, v_y, yaw rate), averaged over those steps, is closest to the command
+        (Euclidean), plus `upright_weight` times the predicted root's mean tilt (1 - cos of its
+        angle to the vertical), is taken. One step of look-ahead can hardly tell the candidates
+        apart (a code moves the next step's speed by ~0.02 m/s), a few steps can. Returns
+        (actions, k) of the first step."""
         state = self._generation_state(student_obs)
         n, k = state.shape[0], min(candidates, self.num_codes)
         logits = self.transition_prior(state, prev_codes) if self.transition_prior is not None \
             and prev_codes is not None else self.prior(state)
         codes = logits.topk(k, dim=-1).indices  # (N, K)
-        mean, _ = self.alg.student_average.decode(state.unsqueeze(1).expand(-1, k, -1), self.codebook.lookup(codes))
-        flat = body_state.map(lambda x: x.unsqueeze(1).expand(-1, k, *x.shape[1:]).flatten(0, 1))
-        predicted = root_velocity_command(self.alg.world_model(flat, mean.flatten(0, 1))).unflatten(0, (n, k))
-        best = (predicted - command.unsqueeze(1)).norm(dim=-1).argmin(-1)
+        history = state.unsqueeze(1).expand(-1, k, -1).flatten(0, 1)
+        latent = self.codebook.lookup(codes.flatten())
+        s = body_state.map(lambda x: x.unsqueeze(1).expand(-1, k, *x.shape[1:]).flatten(0, 1))
+        velocity, tilt = torch.zeros(n * k, 3, device=state.device), torch.zeros(n * k, device=state.device)
+        first = None
+        for t in range(lookahead):
+            if t:  # the predicted state's frame after the history, the oldest frame out
+                history = torch.cat([history[:, self.alg.student_frame_dim:], self.alg.student_frame(s)], -1)
+            action, _ = self.alg.student_average.decode(history, latent)
+            first = action if first is None else first
+            s = self.alg.world_model(s, action)
+            velocity += root_velocity_command(s)
+            tilt += 1.0 + projected_gravity(s.quat[:, 0])[:, 2]  # 1 - cos(tilt): the unit gravity's z
+        cost = (velocity / lookahead - command.repeat_interleave(k, 0)).norm(dim=-1) + upright_weight * tilt / lookahead
+        best = cost.unflatten(0, (n, k)).argmin(-1)
         rows = torch.arange(n, device=best.device)
-        return mean[rows, best], codes[rows, best]
+        return first.unflatten(0, (n, k))[rows, best], codes[rows, best]
 
     def _generation_state(self, student_obs: Tensor) -> Tensor:
         """The proprioceptive part of student observations, or a `CheckpointError` for a
@@ -267,7 +284,8 @@ class RslRlLoadedPolicy:
         raise CheckpointError(f"{self.path}: reference-free generation needs a VQ checkpoint with a code prior "
                               f"(algo mugen); this one is algo 'ppo'")
 
-    def steer(self, student_obs: Tensor, body_state, command: Tensor, candidates: int = 8):
+    def steer(self, student_obs: Tensor, body_state, command: Tensor, candidates: int = 8,
+              prev_codes: Tensor | None = None, lookahead: int = 1, upright_weight: float = 0.0):
         return self.generate(student_obs)  # the same error
 
     env_config = LoadedPolicy.env_config

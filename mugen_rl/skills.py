@@ -294,9 +294,11 @@ class SkillLoadedPolicy(LoadedPolicy):
         raise CheckpointError(f"{self.skills_path}: a skill policy needs a velocity command (--command VX,VY,YAW_RATE)")
 
     @torch.no_grad()
-    def steer(self, student_obs: Tensor, body_state, command: Tensor, candidates: int = 8) -> tuple[Tensor, Tensor]:
+    def steer(self, student_obs: Tensor, body_state, command: Tensor, candidates: int = 8,
+              prev_codes: Tensor | None = None, lookahead: int = 1, upright_weight: float = 0.0
+              ) -> tuple[Tensor, Tensor]:
         """(actions, codes): the actor's most likely code for (proprioception, command), decoded;
-        `body_state` and `candidates` (of the prior's look-ahead steering) are not used."""
+        the other arguments (of the prior's look-ahead steering, `LoadedPolicy.steer`) are not used."""
         state = self._generation_state(student_obs)
         x = torch.cat([state, command.to(state)], -1)
         obs = TensorDict({"skill": x}, batch_size=[x.shape[0]])

@@ -15,8 +15,9 @@ reference-free policy of the paper's Sec. "Generation Ability": the checkpoint's
 prior samples a code from the student's proprioception (``--greedy``: its most likely
 code), the codebook gives the latent, the student's decoder the action; no ghost, and
 the codes it walks through are printed. ``--command`` steers it (beyond the paper): each
-step, among the prior's likeliest codes, the one whose world-model prediction best follows
-the heading-frame velocity command (`LoadedPolicy.steer`); a skills run's checkpoint
+step, among the prior's likeliest codes, the one whose world-model look-ahead best follows
+the heading-frame velocity command, with integral action (`mugen_rl.steering.Steering`, its
+defaults; with ``--transition-prior`` its candidates are that prior's); a skills run's checkpoint
 (``mugen-train --algo skills``) picks the codes with its trained policy instead and needs
 ``--command`` (`mugen_rl.skills.SkillLoadedPolicy`). ``--prior-from MUGEN`` takes the prior,
 codebook and world model from the MuGen checkpoint MUGEN and the student from ``--checkpoint``,
@@ -112,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
     from mugen_gym.render import render_env
     from mugen_rl.checkpoints import load_policy
     from mugen_rl.evaluation import eval_env_config
+    from mugen_rl.steering import Steering
     from runners.progress import progress
 
     if args.frames is not None and args.frames < 1:
@@ -129,8 +131,6 @@ def run(args: argparse.Namespace) -> int:
     if (args.prior_from or args.transition_prior) and not args.generate:
         raise UserError("--prior-from and --transition-prior give reference-free generation its code prior: "
                         "add --generate")
-    if args.transition_prior and args.command:
-        raise UserError("--transition-prior and --command exclude each other (--command picks the code)")
     torch.manual_seed(args.seed)  # --generate's samples from the prior
     policy = load_policy(args.checkpoint, args.role)
     if args.prior_from:
@@ -156,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
                                 render_mode="human" if args.viewer else "rgb_array")
     video = None if args.viewer else (args.video or "play.mp4")
     writer, codes, restarts = None, [], 0
-    command = torch.tensor([args.command]) if args.command else None
+    steering = Steering(policy, torch.tensor([args.command]), cfg.control_dt) if args.command else None
     try:
         with torch.inference_mode():
             env.reset(seed=args.seed, options={"clip": clip})
@@ -174,10 +174,10 @@ def run(args: argparse.Namespace) -> int:
                 t0, fell = time.perf_counter(), False
                 for i in range(frames):
                     obs = env.observations()
-                    if args.command:
+                    if steering is not None:
                         s = env.sim_state()
-                        body = BodyState(s["pos"], s["quat"], s["lin_vel"], s["ang_vel"])
-                        action, k = policy.steer(obs["student"], body, command)
+                        action, k = steering.act(obs["student"], BodyState(s["pos"], s["quat"], s["lin_vel"],
+                                                                           s["ang_vel"]))
                     elif args.generate:
                         prev = {"prev_codes": k} if args.transition_prior and i > 0 and not fell else {}
                         action, k = policy.generate(obs["student"], deterministic=args.greedy, **prev)
@@ -193,6 +193,8 @@ def run(args: argparse.Namespace) -> int:
                     if fell or (bool(truncated[0]) and not args.generate):
                         restarts += fell
                         env.reset(options={"clip": clip})
+                        if steering is not None:
+                            steering.reset()
                     desc = mode + (f", code {codes[-1]}" if codes else "") + (f", {restarts} falls" if restarts else "")
                     advance(1, desc)
                     if args.viewer:

@@ -1,6 +1,7 @@
 """mugen-play: a few frames to an mp4, reference-free generation, and its errors."""
 
 import pytest
+import torch
 from evalkit import offscreen_gl_error, tiny_checkpoint
 
 from runners.play import main as play_main
@@ -32,16 +33,21 @@ def test_generate_walks_through_codes(root, gl, tmp_path, capsys):
 
 
 def test_generate_steers_to_a_command(root, gl, tmp_path, capsys, monkeypatch):
-    from mugen_rl.checkpoints import LoadedPolicy
+    from mugen_rl.checkpoints import LoadedPolicy, load_policy, root_velocity_command
+    from mugen_rl.steering import DEFAULT_GAIN, DEFAULT_LOOKAHEAD
 
-    commands = []
+    calls = []
     steer = LoadedPolicy.steer
-    monkeypatch.setattr(LoadedPolicy, "steer", lambda self, obs, body, command, *a: commands.append(
-        (body.pos.shape, command.tolist())) or steer(self, obs, body, command, *a))
-    assert play_main(["--checkpoint", str(tiny_checkpoint(root)), "--generate", "--command", "0.5,0,-0.2",
+    monkeypatch.setattr(LoadedPolicy, "steer", lambda self, obs, body, target, *a, **kw: calls.append(
+        (body.pos.shape, root_velocity_command(body)[0], target[0], kw)) or steer(self, obs, body, target, *a, **kw))
+    ckpt = str(tiny_checkpoint(root))
+    assert play_main(["--checkpoint", ckpt, "--generate", "--command", "0.5,0,-0.2",
                       "--frames", "3", "--video", str(tmp_path / "steer.mp4")]) == 0
-    assert [shape for shape, _ in commands] == [(1, 24, 3)] * 3  # every step, the sim's body states
-    assert all(c[0] == pytest.approx([0.5, 0.0, -0.2]) for _, c in commands)
+    assert [shape for shape, *_ in calls] == [(1, 24, 3)] * 3  # every step, the sim's body states
+    # `mugen_rl.steering.Steering`: the first target is c + g (c - recent), recent = c + dt (v - c) (horizon 1 s)
+    c, (_, v, target, kw), dt = torch.tensor([0.5, 0.0, -0.2]), calls[0], load_policy(ckpt).env_config().control_dt
+    torch.testing.assert_close(target, c - DEFAULT_GAIN * dt * (v - c))
+    assert kw["lookahead"] == DEFAULT_LOOKAHEAD and kw["prev_codes"] is None and calls[1][3]["prev_codes"] is not None
     assert "over 3 steps" in capsys.readouterr().out
 
 
