@@ -14,8 +14,10 @@ motion rather than standing; not measured). An env has fallen once a non-foot li
 (``termination_height``; the reference plays no part) or its simulation blew up; it is not
 reset. Per env, up to its fall or the end: distance (straight line in the ground plane between
 start and end, m), mean speed (path length / time, m/s), heading change (summed |yaw rate| dt,
-rad), distinct codes, and steps (changes of the lower foot). The last line is ``survival: X
-distance_m: Y``.
+rad), distinct codes, and steps (changes of the lower foot). Beside them, the same distance,
+heading change and speed of the training clips themselves over windows of ``--seconds``
+(``reference`` in the JSON): what a prior that moves like its data would give. The last line is
+``survival: X distance_m: Y``.
 
 ``--prior-from MUGEN`` generates with the code prior, codebook and world model of the MuGen
 checkpoint MUGEN and the student of ``--checkpoint``, a PPO fine-tuning of MUGEN's student
@@ -61,6 +63,34 @@ def summarize(alive_steps, distance, path, turning, codes_per_env, foot_changes,
             "mean_speed_mps": float((path.double() / seconds).mean()),
             "heading_change_rad": float(turning.double().mean()), "codes_per_env": float(codes_per_env.mean()),
             "steps_per_env": float(foot_changes.double().mean())}
+
+
+def reference_windows(lib, seconds: float) -> dict:
+    """The motions' own numbers to set the report against: over every window of `seconds` in
+    the clips of `lib` (one starting each second; clips shorter than a window are left out),
+    the root's straight-line distance in the ground plane, heading change (summed |yaw step|)
+    and mean speed (path length / time), means over all windows."""
+    import torch
+
+    from mugen_gym.rotations import quat_to_yaw
+
+    n, hop = int(round(seconds * lib.fps)), int(round(lib.fps))
+    distance, heading, speed = [], [], []
+    for start, length in zip(lib.clip_start.tolist(), lib.clip_length.tolist()):
+        xy = lib.body_pos[start:start + length, 0, :2].double()
+        yaw = quat_to_yaw(lib.body_quat[start:start + length, 0]).double()
+        step = torch.remainder(yaw.diff() + math.pi, 2 * math.pi) - math.pi
+        turned = torch.cat([torch.zeros(1, dtype=step.dtype), step.abs().cumsum(0)])
+        walked = torch.cat([torch.zeros(1, dtype=xy.dtype), xy.diff(dim=0).norm(dim=-1).cumsum(0)])
+        for i in range(0, length - n, hop):
+            distance.append(float((xy[i + n] - xy[i]).norm()))
+            heading.append(float(turned[i + n] - turned[i]))
+            speed.append(float(walked[i + n] - walked[i]) / seconds)
+    if not distance:
+        return {"windows": 0}
+    mean = lambda x: sum(x) / len(x)  # noqa: E731
+    return {"windows": len(distance), "distance_m": mean(distance), "heading_change_rad": mean(heading),
+            "mean_speed_mps": mean(speed)}
 
 
 def run(args) -> dict:
@@ -153,7 +183,8 @@ def run(args) -> dict:
                    "transition_prior": os.path.abspath(args.transition_prior) if args.transition_prior else None,
                    "start_clip": clip,
                    "seed": args.seed, "greedy": args.greedy, "track_seconds": args.track_seconds,
-                   "randomization": not args.no_randomization, "distinct_codes": int(seen_codes.any(0).sum())})
+                   "randomization": not args.no_randomization, "distinct_codes": int(seen_codes.any(0).sum()),
+                   "reference": reference_windows(lib, args.seconds)})
     if args.command:
         up = alive_steps > 0  # an env down at its first step has no velocity to report
         mean = (achieved / alive_steps.clamp_min(1)[:, None])[up]
@@ -223,6 +254,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"generation: time up {r['time_up']:.3f}, mean speed {r['mean_speed_mps']:.2f} m/s, heading change "
           f"{r['heading_change_rad']:.2f} rad, steps {r['steps_per_env']:.1f}, codes per env "
           f"{r['codes_per_env']:.1f} ({r['distinct_codes']} distinct over all envs)")
+    ref = r["reference"]
+    if ref["windows"]:
+        print(f"generation: the training clips themselves, over their {ref['windows']} windows of "
+              f"{r['seconds']:.0f} s: distance {ref['distance_m']:.2f} m, mean speed {ref['mean_speed_mps']:.2f} m/s, "
+              f"heading change {ref['heading_change_rad']:.2f} rad")
     if args.command:
         print(f"generation: command {r['command']}, achieved ({r['achieved_vx_mps']:.2f} m/s, "
               f"{r['achieved_vy_mps']:.2f} m/s, {r['achieved_yaw_rate']:.2f} rad/s), "

@@ -555,6 +555,28 @@ def test_generation_benchmark_steers_and_reports_the_command_error(ckpt, capsys,
     assert "VX,VY,YAW_RATE" in capsys.readouterr().err
 
 
+def test_generation_reference_windows_by_hand():
+    """A 91-frame clip at 30 fps whose root moves along x at 0.6 m/s while its yaw turns at
+    0.5 rad/s, and a 20-frame clip (shorter than a window): three 1 s windows, each 0.6 m,
+    0.5 rad, 0.6 m/s."""
+    from types import SimpleNamespace
+
+    generation = benchmark_module("generation")
+    t = torch.arange(111, dtype=torch.float32) / 30
+    pos = torch.zeros(111, 2, 3)
+    pos[:, 0, 0] = 0.6 * t
+    yaw = 0.5 * t
+    quat = torch.zeros(111, 2, 4)
+    quat[:, 0, 0], quat[:, 0, 3] = torch.cos(yaw / 2), torch.sin(yaw / 2)
+    lib = SimpleNamespace(fps=30.0, clip_start=torch.tensor([0, 91]), clip_length=torch.tensor([91, 20]),
+                          body_pos=pos, body_quat=quat)
+    r = generation.reference_windows(lib, 1.0)
+    assert r["windows"] == 3
+    for key, value in (("distance_m", 0.6), ("heading_change_rad", 0.5), ("mean_speed_mps", 0.6)):
+        assert r[key] == pytest.approx(value, rel=1e-4)
+    assert generation.reference_windows(lib, 10.0) == {"windows": 0}
+
+
 # ---------------------------------------------------------------------- benchmarks/student_diagnosis.py
 def test_protocol_without_sensor_noise(ckpt):
     from mugen_gym.randomization import SENSOR_NOISE_TERMS
