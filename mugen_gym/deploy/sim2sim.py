@@ -34,7 +34,9 @@ command in place of the goal) runs with a ``command`` and no reference: it stand
 default pose through the interpolation (band on), then follows the command for ``seconds``
 (default 20 s); the result gives the time up, the distance (straight line in the ground plane),
 the root's mean forward / leftward speed in its heading frame and yaw rate, and the command
-error ``||mean - command||`` (as ``benchmarks/generation.py`` reports them).
+error ``||mean - command||`` (as ``benchmarks/generation.py`` reports them). The policy is given
+the command itself: ``generation.py``'s integral action (`mugen_rl.steering`) needs the root's
+velocity, which a robot has only from a state estimator, so it is not part of the deployed loop.
 
 Unitree's official MJCF has no joint armature; the motors' reflected inertia (metadata
 ``armature``) is added where a model has none (``armature="motors"``, the default), since
