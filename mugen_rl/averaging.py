@@ -14,7 +14,9 @@ number of checkpoints. ``--alpha A`` < 1 then moves the average back toward the 
 (their ``model_0.pt``, the student the fine-tuning began from): A x average + (1 - A) x start,
 the weight-space ensemble of WiSE-FT (Wortsman et al., "Robust fine-tuning of zero-shot models",
 2022), which trades part of what fine-tuning gained for part of what it lost (here: SR for
-tracking accuracy, the ``models/g1_lafan1_ablation/finetune_estimator_wise`` card).
+tracking accuracy, the ``models/g1_lafan1_ablation/finetune_estimator_wise`` card). A run that
+went on from a checkpoint file (``mugen-train --resume FILE``) has no ``model_0.pt`` of that
+start; ``--start FILE`` names it.
 
 What is averaged: every floating-point entry of ``actor_state_dict`` that differs between the
 checkpoints (the Gaussian's std too, which does not act at evaluation; with ``--alpha`` the same
@@ -147,10 +149,20 @@ def select_checkpoints(run_dirs: list[str], first: int, last: int | None = None)
     return [p for paths in per_run for p in paths]
 
 
+def start_actor(path: str) -> dict:
+    """The actor state dict of the rsl-rl checkpoint at `path`, a start given explicitly (a run
+    that went on from a checkpoint file by ``--resume`` has no ``model_0.pt`` of it)."""
+    ckpt = read_checkpoint_file(path)
+    if not is_rsl_rl_checkpoint(ckpt):
+        raise CheckpointError(f"{path}: not an rsl-rl (ppo) checkpoint, so no start for --alpha")
+    return ckpt["actor_state_dict"]
+
+
 def write_run_average(run_dirs: list[str], first: int, last: int | None = None, out: str | None = None,
-                      alpha: float = 1.0) -> tuple[str, list[int]]:
+                      alpha: float = 1.0, start: str | None = None) -> tuple[str, list[int]]:
     """Average `select_checkpoints(run_dirs, first, last)`, with `alpha` < 1 interpolated toward
-    the runs' `common_start`, into `out`, written atomically; returns (the path, the iterations
+    the runs' `common_start` (or the checkpoint at `start`, `start_actor`), into `out`, written
+    atomically; returns (the path, the iterations
     averaged). With one run `out` defaults to ``<run>/model_swa<i>-<j>.pt`` (``..._a<alpha>.pt``
     with `alpha`), i and j the first and last iterations found; several runs need `out`. `out`
     may not be named like a checkpoint of a run (``model_<i>.pt``)."""
@@ -162,9 +174,9 @@ def write_run_average(run_dirs: list[str], first: int, last: int | None = None, 
     paths = select_checkpoints(run_dirs, first, last)
     averaged = average_checkpoints(paths)
     if alpha != 1.0:
-        start_path, start = common_start(run_dirs)
-        _check_actor(start_path, start, paths[0], averaged["actor_state_dict"])
-        averaged = interpolate_toward_start(averaged, start, alpha)
+        start_path, actor = (start, start_actor(start)) if start is not None else common_start(run_dirs)
+        _check_actor(start_path, actor, paths[0], averaged["actor_state_dict"])
+        averaged = interpolate_toward_start(averaged, actor, alpha)
     its = averaged["infos"]["averaged_iterations"]
     out = out or os.path.join(run_dirs[0], f"model_swa{its[0]}-{its[-1]}" + (f"_a{alpha:g}" if alpha != 1.0 else "")
                               + ".pt")

@@ -1,6 +1,6 @@
 """``mugen-average``: one checkpoint whose actor averages a ppo run's checkpoints (SWA).
 
-    mugen-average --run DIR [DIR ...] --from A [--to B] [--alpha A] [--out PATH]
+    mugen-average --run DIR [DIR ...] --from A [--to B] [--alpha A [--start CK]] [--out PATH]
 
 Averages the actors of ``DIR/model_<i>.pt`` for A <= i <= B (`mugen_rl.averaging`; beyond the
 paper) into ``--out`` (default ``DIR/model_swa<i>-<j>.pt``, i and j the first and last
@@ -10,7 +10,8 @@ soup) into ``--out``, which they then need; the critic, optimizer and ``iter`` a
 run's last checkpoint's. mugen-eval, -play and -export read the result like any ppo checkpoint:
 they need a run's ``config.json`` beside it, copied there (the first run's) when ``--out`` is in
 another directory that has none. ``--alpha`` < 1 (fine-tunings only) writes ``alpha`` x the average
-+ (1 - alpha) x the runs' common start, their ``model_0.pt`` (WiSE-FT). User errors: one line, exit 2.
++ (1 - alpha) x the runs' common start, their ``model_0.pt`` (WiSE-FT), or ``--start CK``, the
+checkpoint a run went on from by ``mugen-train --resume CK``. User errors: one line, exit 2.
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--alpha", type=float, default=1.0,
                    help="the average's weight against the fine-tuning's start, model_0.pt (WiSE-FT; default 1: "
                         "the average alone)")
+    p.add_argument("--start", metavar="CK", help="with --alpha: the start to move toward, the checkpoint the runs "
+                   "went on from (mugen-train --resume CK) instead of their model_0.pt")
     p.add_argument("--out", help="the checkpoint to write (default DIR/model_swa<i>-<j>[_a<alpha>].pt)")
     return p
 
@@ -64,8 +67,12 @@ def main(argv: list[str] | None = None) -> int:
             raise UserError(f"--from {args.first} --to {args.last}: iterations must satisfy 0 <= from <= to")
         if not 0.0 < args.alpha <= 1.0:
             raise UserError(f"--alpha {args.alpha}: the average's weight must be in (0, 1]")
+        if args.start is not None and args.alpha == 1.0:
+            raise UserError(f"--start {args.start}: it is the start --alpha < 1 moves the average toward; give --alpha")
+        if args.start is not None and not os.path.isfile(args.start):
+            raise UserError(f"--start {args.start}: checkpoint not found")
         configs = [_run_config(run_dir) for run_dir in args.run]
-        if args.alpha != 1.0 and not configs[0].get("student_from"):
+        if args.alpha != 1.0 and args.start is None and not configs[0].get("student_from"):
             raise UserError(f"--alpha {args.alpha}: --run {args.run[0]} is not a fine-tuning (its config has no "
                             f"student_from), so its model_0.pt is no trained student to interpolate toward")
         for run_dir, cfg in zip(args.run[1:], configs[1:]):
@@ -75,13 +82,14 @@ def main(argv: list[str] | None = None) -> int:
                                     f"(a soup averages runs of one start and network)")
         config = os.path.join(args.run[0], "config.json")
         beside = _check_config_beside(os.path.abspath(args.out), config) if args.out else None
-        out, its = write_run_average(args.run, args.first, args.last, args.out, args.alpha)
+        out, its = write_run_average(args.run, args.first, args.last, args.out, args.alpha, args.start)
         if beside is not None:
             from mugen_gym.files import atomic_path
 
             with atomic_path(beside) as tmp:
                 shutil.copyfile(config, tmp)
-        toward = f", weighted {args.alpha:g} against the runs' model_0.pt" if args.alpha != 1.0 else ""
+        against = args.start or "the runs' model_0.pt"
+        toward = f", weighted {args.alpha:g} against {against}" if args.alpha != 1.0 else ""
         print(f"{PROG}: wrote {out}: the actor averaged over {len(its)} checkpoints, iterations "
               f"{its[0]}..{its[-1]} ({' '.join(str(i) for i in its)}){toward}")
         return 0

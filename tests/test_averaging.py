@@ -117,6 +117,29 @@ def test_alpha_moves_the_average_toward_the_runs_common_start(fake_run, tmp_path
     assert "weighted 0.5 against the runs' model_0.pt" in capsys.readouterr().out
 
 
+def test_alpha_moves_toward_an_explicit_start(fake_run, tmp_path, capsys):
+    """--start: a run that went on from a checkpoint file (no model_0.pt of it, no student_from)."""
+    os.remove(fake_run / "model_0.pt")
+    (fake_run / "config.json").write_text("{}")
+    start = tmp_path / "start" / "model.pt"
+    start.parent.mkdir()
+    torch.save(_fake(7, 5.0, 0), start)
+    assert average_main(["--run", str(fake_run), "--from", "50", "--alpha", "0.5", "--start", str(start),
+                         "--out", str(tmp_path / "wise.pt")]) == 0
+    assert f"weighted 0.5 against {start}" in capsys.readouterr().out
+    wise = torch.load(tmp_path / "wise.pt", weights_only=True)["actor_state_dict"]
+    torch.testing.assert_close(wise["w"], torch.full((2, 3), 0.5 * 3.0 + 0.5 * 5.0))  # the mean (1+2+6)/3 and 5
+    assert torch.equal(wise["obs_normalizer._mean"], torch.full((3,), 150.0))
+    assert average_main(["--run", str(fake_run), "--from", "50", "--start", str(start)]) == 2  # without --alpha
+    assert "give --alpha" in capsys.readouterr().err
+    assert average_main(["--run", str(fake_run), "--from", "50", "--alpha", "0.5", "--start",
+                         str(tmp_path / "nope.pt")]) == 2
+    assert "checkpoint not found" in capsys.readouterr().err
+    torch.save({"format": "mugen-checkpoint-x"}, start)
+    with pytest.raises(CheckpointError, match="not an rsl-rl .* no start for --alpha"):
+        write_run_average([str(fake_run)], 50, alpha=0.5, start=str(start))
+
+
 def test_bad_input_is_named(fake_run, tmp_path_factory, capsys):
     with pytest.raises(CheckpointError, match="at least two checkpoints"):
         average_checkpoints(run_checkpoints(str(fake_run), 150))

@@ -269,3 +269,23 @@ def test_locomotion_continued_soup_matches_its_card_and_reports():
 
     policy = with_finetuned_student(load_policy(str(LOCOMOTION_CHECKPOINT)), load_policy(str(folder / "model.pt")))
     assert load_transition_prior(str(folder / "transition_prior.pt"), policy).code_emb.num_embeddings == 256
+
+
+def test_locomotion_rate_wise_matches_its_card_and_reports():
+    """The fall-rate continuation of the continued soup: its average half-way back to that soup
+    (WiSE-FT toward an explicit start), its card's commands and env steps, its headline SRs."""
+    folder = LOCOMOTION_CHECKPOINT.parent / "finetune_rate_wise"
+    ckpt, config, card = shipped_locomotion_average(folder, "no shipped finetune_rate_wise")
+    window, start = [*range(5400, 6351, 50), 6380], 4381  # the soup's iterations: where the run went on
+    assert ckpt["iter"] + 1 == 6381 and ckpt["infos"]["averaged_iterations"] == window
+    assert ckpt["infos"]["start_weight"] == 0.5
+    assert len({c.split("/")[0] for c in ckpt["infos"]["averaged_checkpoints"]}) == 1  # one run
+    assert config["env"]["adaptive_sampling"]["weighting"] == "rate"
+    soup = "models/g1_lafan1_locomotion/finetune_continued2_soup/model.pt"
+    new_steps = (6381 - start) * config["num_envs"] * config["num_steps_per_env"]
+    for text in (f"--resume {soup}", "--max-iterations 6381", "--seed 7", "env.adaptive_sampling.weighting=rate",
+                 "--from 5381 --alpha 0.5", f"--start {soup}", f"{new_steps:,}"):
+        assert text in card, text
+    assert_headline_srs(folder, card)
+    walks = [json.loads((folder / f"eval_s{s}.json").read_text())["seen"]["gaits"]["walk"] for s in (0, 1)]
+    assert f"{sum(w['falls_per_min'] for w in walks) / 2:.3f} falls per minute" in card
