@@ -258,7 +258,14 @@ def test_locomotion_continued_soup_matches_its_card_and_reports():
                  "--seed 6", f"--from {window[0]} --to {window[-1]}", f"{new_steps:,} env steps"):
         assert text in card, text
     assert_headline_srs(folder, card)
-    reports = sorted(folder.glob("generation_*.json"))  # generation from the MuGen run's prior, this decoder
+    assert_generation_reports(folder, card)
+
+
+def assert_generation_reports(folder, card: str) -> int:
+    """A fine-tuned locomotion student's generation reports (from the MuGen run's prior, this
+    decoder) are in its card, and its ``transition_prior.pt`` loads over its codebook; returns
+    how many reports there are."""
+    reports = sorted(folder.glob("generation_*.json"))
     assert reports
     for path in reports:
         r = json.loads(path.read_text())
@@ -269,6 +276,7 @@ def test_locomotion_continued_soup_matches_its_card_and_reports():
 
     policy = with_finetuned_student(load_policy(str(LOCOMOTION_CHECKPOINT)), load_policy(str(folder / "model.pt")))
     assert load_transition_prior(str(folder / "transition_prior.pt"), policy).code_emb.num_embeddings == 256
+    return len(reports)
 
 
 def test_locomotion_rate_wise_matches_its_card_and_reports():
@@ -289,3 +297,4 @@ def test_locomotion_rate_wise_matches_its_card_and_reports():
     assert_headline_srs(folder, card)
     walks = [json.loads((folder / f"eval_s{s}.json").read_text())["seen"]["gaits"]["walk"] for s in (0, 1)]
     assert f"{sum(w['falls_per_min'] for w in walks) / 2:.3f} falls per minute" in card
+    assert assert_generation_reports(folder, card) == 4  # sampled and steered, two eval seeds each
