@@ -132,20 +132,26 @@ def _check_actor(path: str, actor: dict, first_path: str, first: dict | None) ->
                                   f"{first_path} {tuple(first[key].shape)}: another network or config")
 
 
-def select_checkpoints(run_dirs: list[str], first: int, last: int | None = None) -> list[str]:
+def select_checkpoints(run_dirs: list[str], first: int, last: int | None = None,
+                       every: int | None = None) -> list[str]:
     """The checkpoints of iterations `first`..`last` of every run of `run_dirs` (`run_checkpoints`),
-    run by run; several runs must be distinct and hold the same number each (equal weights)."""
+    run by run; with `every`, only iterations that are multiples of it and each run's last in the
+    range (a resumed run's extra checkpoint, saved where it was stopped, is left out). Several
+    runs must be distinct and hold the same number each (equal weights)."""
     if len({os.path.realpath(r) for r in run_dirs}) != len(run_dirs):
         raise CheckpointError(f"a run is named twice: {' '.join(run_dirs)}")
     per_run = [run_checkpoints(run, first, last) for run in run_dirs]
-    bounds = f"{first} <= i" + (f" <= {last}" if last is not None else "")
+    if every is not None:
+        per_run = [[p for p in paths if checkpoint_index(p) % every == 0 or p == paths[-1]] for paths in per_run]
+    bounds = f"{first} <= i" + (f" <= {last}" if last is not None else "") + (f", i % {every} == 0 or the last"
+                                                                              if every is not None else "")
     for run, paths in zip(run_dirs, per_run):
         if len(paths) < (2 if len(run_dirs) == 1 else 1):
             raise CheckpointError(f"{run}: {len(paths)} model_<i>.pt with {bounds} (averaging needs two or more)")
     if len({len(p) for p in per_run}) > 1:
         counts = ", ".join(f"{run}: {len(p)}" for run, p in zip(run_dirs, per_run))
         raise CheckpointError(f"the runs hold different numbers of checkpoints with {bounds} ({counts}); "
-                              f"a soup weighs every run the same")
+                              f"a soup weighs every run the same (--every picks the periodic ones)")
     return [p for paths in per_run for p in paths]
 
 
@@ -159,8 +165,9 @@ def start_actor(path: str) -> dict:
 
 
 def write_run_average(run_dirs: list[str], first: int, last: int | None = None, out: str | None = None,
-                      alpha: float = 1.0, start: str | None = None) -> tuple[str, list[int]]:
-    """Average `select_checkpoints(run_dirs, first, last)`, with `alpha` < 1 interpolated toward
+                      alpha: float = 1.0, start: str | None = None, every: int | None = None
+                      ) -> tuple[str, list[int]]:
+    """Average `select_checkpoints(run_dirs, first, last, every)`, with `alpha` < 1 interpolated toward
     the runs' `common_start` (or the checkpoint at `start`, `start_actor`), into `out`, written
     atomically; returns (the path, the iterations
     averaged). With one run `out` defaults to ``<run>/model_swa<i>-<j>.pt`` (``..._a<alpha>.pt``
@@ -171,7 +178,7 @@ def write_run_average(run_dirs: list[str], first: int, last: int | None = None, 
     if out is not None and checkpoint_index(out) is not None:
         raise CheckpointError(f"{out}: named like a run's checkpoint (model_<i>.pt), which --resume latest and "
                               f"later averages would take for one; choose another name")
-    paths = select_checkpoints(run_dirs, first, last)
+    paths = select_checkpoints(run_dirs, first, last, every)
     averaged = average_checkpoints(paths)
     if alpha != 1.0:
         start_path, actor = (start, start_actor(start)) if start is not None else common_start(run_dirs)

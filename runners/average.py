@@ -1,11 +1,12 @@
 """``mugen-average``: one checkpoint whose actor averages a ppo run's checkpoints (SWA).
 
-    mugen-average --run DIR [DIR ...] --from A [--to B] [--alpha A [--start CK]] [--out PATH]
+    mugen-average --run DIR [DIR ...] --from A [--to B] [--every K] [--alpha A [--start CK]] [--out PATH]
 
 Averages the actors of ``DIR/model_<i>.pt`` for A <= i <= B (`mugen_rl.averaging`; beyond the
 paper) into ``--out`` (default ``DIR/model_swa<i>-<j>.pt``, i and j the first and last
-iterations found: a name ``--resume latest`` skips), written atomically. Several runs of one
-start (``student_from``) and network fine-tuned with other seeds average together (a model
+iterations found: a name ``--resume latest`` skips), written atomically; ``--every K`` keeps
+only multiples of K and each run's last (a run stopped and resumed saved one more where it
+stopped). Several runs of one start (``student_from``) and network fine-tuned with other seeds average together (a model
 soup) into ``--out``, which they then need; the critic, optimizer and ``iter`` are the last
 run's last checkpoint's. mugen-eval, -play and -export read the result like any ppo checkpoint:
 they need a run's ``config.json`` beside it, copied there (the first run's) when ``--out`` is in
@@ -36,6 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ppo run directories of mugen-train (model_<i>.pt, config.json)")
     p.add_argument("--from", dest="first", type=int, required=True, help="first iteration averaged")
     p.add_argument("--to", dest="last", type=int, help="last iteration averaged (default: the run's last)")
+    p.add_argument("--every", type=int, metavar="K",
+                   help="only iterations that are multiples of K and each run's last (leaves out the checkpoint a "
+                        "stopped and resumed run saved where it stopped)")
     p.add_argument("--alpha", type=float, default=1.0,
                    help="the average's weight against the fine-tuning's start, model_0.pt (WiSE-FT; default 1: "
                         "the average alone)")
@@ -65,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.first < 0 or (args.last is not None and args.last < args.first):
             raise UserError(f"--from {args.first} --to {args.last}: iterations must satisfy 0 <= from <= to")
+        if args.every is not None and args.every < 1:
+            raise UserError(f"--every {args.every}: the checkpoints' period must be a positive number of iterations")
         if not 0.0 < args.alpha <= 1.0:
             raise UserError(f"--alpha {args.alpha}: the average's weight must be in (0, 1]")
         if args.start is not None and args.alpha == 1.0:
@@ -82,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
                                     f"(a soup averages runs of one start and network)")
         config = os.path.join(args.run[0], "config.json")
         beside = _check_config_beside(os.path.abspath(args.out), config) if args.out else None
-        out, its = write_run_average(args.run, args.first, args.last, args.out, args.alpha, args.start)
+        out, its = write_run_average(args.run, args.first, args.last, args.out, args.alpha, args.start,
+                                     args.every)
         if beside is not None:
             from mugen_gym.files import atomic_path
 

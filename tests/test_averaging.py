@@ -78,6 +78,26 @@ def test_runs_from_one_start_average_together_into_the_out_path(fake_run, tmp_pa
     assert "needs an output path (--out)" in capsys.readouterr().err
 
 
+def test_every_leaves_out_a_resumed_runs_extra_checkpoint(fake_run, tmp_path_factory, capsys):
+    """A run stopped at 120 and resumed saved model_120.pt besides the periodic ones: with it the
+    soup's runs hold 4 and 3 checkpoints (refused), --every 50 keeps 50, 100 and the last, 150."""
+    torch.save(_fake(120, 100.0, 120), fake_run / "model_120.pt")
+    other = tmp_path_factory.mktemp("seed1")
+    for it, w in ((50, 3.0), (100, 4.0), (149, 5.0)):  # a last checkpoint off the period is kept
+        torch.save(_fake(it, w, it), other / f"model_{it}.pt")
+    (other / "config.json").write_text(FINETUNE_CONFIG)
+    out = tmp_path_factory.mktemp("soup") / "model.pt"
+    with pytest.raises(CheckpointError, match=r"different numbers .*--every"):
+        write_run_average([str(fake_run), str(other)], 50, out=str(out))
+    path, its = write_run_average([str(fake_run), str(other)], 50, out=str(out), every=50)
+    assert its == [50, 100, 150, 50, 100, 149]
+    torch.testing.assert_close(torch.load(out, weights_only=True)["actor_state_dict"]["w"], torch.full((2, 3), 3.5))
+    assert average_main(["--run", str(fake_run), "--from", "50", "--every", "0"]) == 2
+    assert "--every 0: the checkpoints' period must be a positive" in capsys.readouterr().err
+    assert average_main(["--run", str(fake_run), "--from", "50", "--every", "50", "--out", str(out)]) == 0
+    assert "iterations 50..150 (50 100 150)" in capsys.readouterr().out
+
+
 def test_alpha_moves_the_average_toward_the_runs_common_start(fake_run, tmp_path_factory, capsys):
     """WiSE-FT: alpha x average + (1 - alpha) x model_0.pt, where averaging changed an entry."""
     other = tmp_path_factory.mktemp("seed1")
