@@ -279,20 +279,28 @@ def assert_generation_reports(folder, card: str) -> int:
     return len(reports)
 
 
-def test_locomotion_rate_wise_matches_its_card_and_reports():
-    """The fall-rate continuation of the continued soup: its average half-way back to that soup
-    (WiSE-FT toward an explicit start), its card's commands and env steps, its headline SRs."""
-    folder = LOCOMOTION_CHECKPOINT.parent / "finetune_rate_wise"
-    ckpt, config, card = shipped_locomotion_average(folder, "no shipped finetune_rate_wise")
-    window, start = [*range(5400, 6351, 50), 6380], 4381  # the soup's iterations: where the run went on
-    assert ckpt["iter"] + 1 == 6381 and ckpt["infos"]["averaged_iterations"] == window
+#: the fall-rate continuations of the continued soup: folder, the seeds of the runs averaged
+LOCOMOTION_RATE = {"finetune_rate_wise": (7,), "finetune_rate_soup": (7, 8)}
+
+
+@pytest.mark.parametrize("name", sorted(LOCOMOTION_RATE))
+def test_locomotion_rate_averages_match_their_cards_and_reports(name):
+    """The fall-rate continuations of the continued soup (one seed, then a two-seed soup): the
+    window 5400..6380 of each run averaged, half-way back to that soup (WiSE-FT toward an
+    explicit start), their cards' commands and env steps, headline SRs and generation reports."""
+    folder = LOCOMOTION_CHECKPOINT.parent / name
+    ckpt, config, card = shipped_locomotion_average(folder, f"no shipped {name}")
+    seeds = LOCOMOTION_RATE[name]
+    window, start = [*range(5400, 6351, 50), 6380], 4381  # the soup's iterations: where the runs went on
+    assert ckpt["iter"] + 1 == 6381 and ckpt["infos"]["averaged_iterations"] == window * len(seeds)
     assert ckpt["infos"]["start_weight"] == 0.5
-    assert len({c.split("/")[0] for c in ckpt["infos"]["averaged_checkpoints"]}) == 1  # one run
+    assert len({c.split("/")[0] for c in ckpt["infos"]["averaged_checkpoints"]}) == len(seeds)
     assert config["env"]["adaptive_sampling"]["weighting"] == "rate"
     soup = "models/g1_lafan1_locomotion/finetune_continued2_soup/model.pt"
-    new_steps = (6381 - start) * config["num_envs"] * config["num_steps_per_env"]
-    for text in (f"--resume {soup}", "--max-iterations 6381", "--seed 7", "env.adaptive_sampling.weighting=rate",
-                 "--from 5381 --alpha 0.5", f"--start {soup}", f"{new_steps:,}"):
+    new_steps = (6381 - start) * config["num_envs"] * config["num_steps_per_env"]  # per run
+    for text in (f"--resume {soup}", "--max-iterations 6381", *(f"--seed {s}" for s in seeds),
+                 "env.adaptive_sampling.weighting=rate", "--from 5381", "--alpha 0.5", f"--start {soup}",
+                 f"{new_steps:,}"):
         assert text in card, text
     assert_headline_srs(folder, card)
     walks = [json.loads((folder / f"eval_s{s}.json").read_text())["seen"]["gaits"]["walk"] for s in (0, 1)]
