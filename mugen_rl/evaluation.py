@@ -130,20 +130,30 @@ def concat_libraries(libs: list) -> MotionLibrary:
 
 
 def load_motion_files(paths: list[str], robot=None) -> MotionLibrary:
-    """A library from LAFAN1 G1 CSVs (``.csv``) and/or MuGen motion libraries (``.npz``)."""
+    """A library from LAFAN1 G1 CSVs (``.csv``, or ``.csv[start:stop]`` for frames [start, stop)
+    of one, named ``clip[start:stop]`` as the tasks' segments) and/or MuGen motion libraries (``.npz``)."""
     from mugen_gym.motion.clip import MotionFormatError
-    from mugen_gym.motion.csv_io import load_lafan1_csv
+    from mugen_gym.motion.csv_io import load_lafan1_csv, parse_segment
     from mugen_gym.motion.library import MotionLibrary, default_cache_dir
     from mugen_gym.robot import Robot
 
     libs, clips = [], []
     for p in paths:
-        if p.endswith(".npz"):
-            libs.append(MotionLibrary.load(p))
-        elif p.endswith(".csv"):
-            clips.append(load_lafan1_csv(p))
+        path, frames = (p.rsplit("[", 1)[0], p[p.rindex("["):]) if p.endswith("]") and "[" in p else (p, "")
+        if path.endswith(".npz") and not frames:
+            libs.append(MotionLibrary.load(path))
+        elif path.endswith(".csv"):
+            clip = load_lafan1_csv(path)
+            if frames:
+                try:
+                    _, start, stop = parse_segment(f"{clip.name}{frames}")
+                    clip = clip.slice(start or 0, clip.num_frames if stop is None else stop)
+                except ValueError as e:
+                    raise MotionFormatError(f"{p}: {e}") from None
+            clips.append(clip)
         else:
-            raise MotionFormatError(f"{p}: expected a LAFAN1 G1 .csv or a MuGen motion library .npz")
+            raise MotionFormatError(f"{p}: expected a LAFAN1 G1 .csv (optionally .csv[start:stop]) "
+                                    "or a MuGen motion library .npz")
     if clips:
         libs.append(MotionLibrary.from_clips(clips, robot or Robot.default(), cache_dir=default_cache_dir()))
     return concat_libraries(libs)

@@ -11,7 +11,8 @@ domain-randomization draw, from frame 0 to the clip's end, no reset noise, no re
 ``--max-batch-envs`` envs, and a batch stops once all its envs fell or finished. Progress: a
 bar on a terminal, a line every 30 s otherwise. Sets: ``seen`` are the motions the checkpoint was trained on
 (``--task``'s train motions, else the checkpoint's ``motion_lib``, else its task's);
-``unseen`` are ``--motions`` (LAFAN1 G1 CSVs or MuGen motion libraries, ``.npz``), else
+``unseen`` are ``--motions`` (LAFAN1 G1 CSVs, ``FILE.csv[START:STOP]`` for a window of one, or
+MuGen motion libraries, ``.npz``), else
 the task's test motions; ``unseen_disjoint`` is a task's second test set, sharing no frame
 with its training motions (``g1_lafan1_ablation``). By default every set the task has.
 Prints a table; ``--json``, ``--markdown`` (the paper's Tab. baseline layout) and ``--plot``
@@ -37,7 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", required=True, help="a model_<iter>.pt of mugen-train")
     p.add_argument("--task", help="task whose train (seen) / test (unseen) motions to use (default: the checkpoint's)")
     p.add_argument("--role", choices=["student", "teacher"], default="student", help="policy to evaluate")
-    p.add_argument("--motions", nargs="+", metavar="FILE", help="unseen motions: LAFAN1 G1 .csv or motion library .npz")
+    p.add_argument("--motions", nargs="+", metavar="FILE",
+                   help="unseen motions: LAFAN1 G1 .csv (FILE.csv[START:STOP]: those frames) or motion library .npz")
     p.add_argument("--num-envs", type=int, default=DEFAULT_NUM_ENVS,
                    help=f"envs per clip (default {DEFAULT_NUM_ENVS}; the paper uses {PAPER_NUM_ENVS})")
     p.add_argument("--seed", type=int, default=0,

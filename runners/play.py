@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", required=True, help="a model_<iter>.pt of mugen-train")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--task", help="take the clip from this task's motions (default: the checkpoint's)")
-    src.add_argument("--motion", help="a LAFAN1 G1 .csv or a motion library .npz")
+    src.add_argument("--motion", help="a LAFAN1 G1 .csv (FILE.csv[START:STOP]: those frames) or a motion library .npz")
     p.add_argument("--clip", help="clip name (default: the first one)")
     p.add_argument("--role", choices=["student", "teacher"], default="student")
     p.add_argument("--video", help="mp4 to write (default play.mp4 unless --viewer)")

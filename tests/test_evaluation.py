@@ -11,6 +11,7 @@ import torch
 from conftest import benchmark_module
 from evalkit import tiny_checkpoint, tiny_library_file
 
+from mugen_gym.motion.clip import MotionFormatError
 from mugen_rl.checkpoints import load_policy
 from mugen_rl.evaluation import (
     ClipResult,
@@ -789,3 +790,18 @@ def test_offline_bc_report(ckpt, tmp_path, capsys):
     assert rows["offline_bc"]["inputs"] == "teacher" and rows["offline_bc"]["held_out_error_noisy"] is None
     assert math.isfinite(rows["offline_bc"]["held_out_error_clean"]) and "SR" not in rows["offline_bc"]
     assert rows["checkpoint"]["held_out_error_clean"] == report["students"]["checkpoint"]["held_out_error_clean"]
+
+
+def test_load_motion_files_takes_a_window_of_a_csv(tmp_path):
+    rows = [",".join([f"{0.01 * i:.2f}", "0", "0.79", "0", "0", "0", "1"] + ["0"] * 29) for i in range(40)]
+    path = tmp_path / "walk.csv"
+    path.write_text("\n".join(rows) + "\n")
+    lib = load_motion_files([f"{path}[10:30]", str(path)])
+    assert lib.names == ["walk[10:30]", "walk"]
+    assert lib.clip_length.tolist() == [20, 40]
+    first = int(lib.clip_start[0])
+    assert float(lib.body_pos[first, 0, 0]) == pytest.approx(0.10)  # the pelvis at row 10's root x
+    for bad, fragment in ((f"{path}[30:10]", "below"), (f"{path}[10:99]", "outside"), (f"{path}[a:b]", "bad segment")):
+        with pytest.raises(MotionFormatError, match=fragment) as err:
+            load_motion_files([bad])
+        assert str(path) in str(err.value)
