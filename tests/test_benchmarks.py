@@ -83,3 +83,35 @@ def test_reference_feasibility_on_lafan1(shared_dir):
     kneel = by_clip["walk3_subject3"]
     assert sum(s for _, s in kneel) > 60 and kneel[0][0] == pytest.approx(172.6, abs=0.5)
     assert by_clip["run1_subject2"] == [] and by_clip["walk1_subject1"] == []
+
+
+def test_fall_windows_clusters_an_evaluations_falls(root, tmp_path, capsys):
+    import json
+
+    from evalkit import tiny_library_file
+
+    from mugen_rl.evaluation import load_motion_files
+
+    windows = benchmark_module("fall_windows")
+    assert windows.clusters([38, 5, 30, 6, 12], 6) == [[5, 6, 12], [30], [38]]  # 6 apart joins, 8 splits
+    assert windows.clusters([], 6) == []
+    # the tiny library: clips stand and glide of 40 frames at 30 fps; gap 0.2 s = 6 frames
+    report = {"seen": {"clips": [{"name": "glide", "num_envs": 4, "num_success": 0, "fall_frames": [5, 6, 30, 38]},
+                                 {"name": "stand", "num_envs": 4, "num_success": 3, "fall_frames": [10]}]}}
+    path = tmp_path / "eval.json"
+    path.write_text(json.dumps(report))
+    motions = str(tiny_library_file(root))
+    rows = windows.main([str(path), "--motions", motions, "--gap", "0.2", "--min-falls", "2",
+                         "--before", "0.1", "--after", "0.1"])
+    assert len(rows) == 1
+    row = rows[0]
+    assert (row["clip"], row["frames"], row["falls"], row["window"]) == ("glide", (5, 6), 2, "glide[2:9]")
+    lib = load_motion_files([motions])
+    frames = slice(int(lib.clip_start[lib.names.index("glide")]) + 3, int(lib.clip_start[lib.names.index("glide")]) + 7)
+    assert row["max_speed"] == pytest.approx(float(lib.body_lin_vel[frames, 0, :2].norm(dim=-1).max()))
+    assert row["min_pelvis_z"] == pytest.approx(float(lib.body_pos[frames, 0, 2].min()))
+    assert capsys.readouterr().out.splitlines()[-1] == "clustered: 2 of 5 falls in 1 windows"
+    report["seen"]["clips"][0]["name"] = "jump"
+    path.write_text(json.dumps(report))
+    with pytest.raises(SystemExit, match="'jump'"):
+        windows.main([str(path), "--motions", motions])
