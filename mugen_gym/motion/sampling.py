@@ -26,7 +26,11 @@ a 2000-iteration fine-tuning); a rate does not. Why the pseudo-count: the memory
 per bin at 256 envs over an hour of 1 s bins, and a fall rate of ~1e-3 per step gives ~0.08 falls
 per bin, so a bin's raw rate is mostly one fall over a few steps (a bin reached once by a uniform
 start that falls at once would draw half of all starts); shrunk, one fall moves a bin little, a
-cluster of falls much, and a bin never visited has its clip's rate.
+cluster of falls much, and a bin never visited has its clip's rate. At the default ``alpha`` that
+leaves little but per-clip rates on an hour of motion (start entropy 0.983 of uniform's after a
+2000-iteration fine-tuning); a memory as long as the run (``alpha`` 2e-5: ~3800 steps per bin)
+put the bins of a known hard turn at the top of their clip, and moved the runs' share of the
+starts from 28% to 39% (`g1_lafan1_locomotion`'s work-in-progress notes, 2026-12-24).
 
 Falls of episodes shorter than ``min_steps_up`` control steps are not counted (not in
 BeyondMimic; 0, off, by default): such a fall says that the start state was unrecoverable, not
