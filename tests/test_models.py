@@ -305,4 +305,6 @@ def test_locomotion_rate_averages_match_their_cards_and_reports(name):
     assert_headline_srs(folder, card)
     walks = [json.loads((folder / f"eval_s{s}.json").read_text())["seen"]["gaits"]["walk"] for s in (0, 1)]
     assert f"{sum(w['falls_per_min'] for w in walks) / 2:.3f} falls per minute" in card
-    assert assert_generation_reports(folder, card) == 4  # sampled and steered, two eval seeds each
+    reports = assert_generation_reports(folder, card)
+    # sampled and steered at eval seeds 0 and 1; the two-seed soup also at seeds 2-9 (sampled) and 2-5 (steered)
+    assert reports == (16 if name == "finetune_rate_soup" else 4)
