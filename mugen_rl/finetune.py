@@ -59,9 +59,20 @@ class StudentActorNetwork(nn.Module):
         self.state_dim = state_dim
         self.policy = student_class(sizes)(state_dim, goal_dim, output_dim, bottleneck=bottleneck,
                                            update_codebook=False, **sizes)
+        if bottleneck == "none":
+            self.register_load_state_dict_pre_hook(_drop_codebook)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.policy(x[..., :self.state_dim], x[..., self.state_dim:]).mean
+
+
+def _drop_codebook(module, state_dict: dict, prefix: str, *args) -> None:
+    """Load a VQ student's weights into the same network without its quantizer: the codebook's
+    entries are dropped, so ``--resume CK --set ppo.actor.network_cfg.bottleneck=none`` goes on
+    from CK with the encoder's output passed to the decoder unquantized (beyond the paper: the
+    256 codes' 8 bits per step are the only way the goal reaches the action, Sec. "Skill Embeddings")."""
+    for key in [k for k in state_dict if k.startswith(prefix + "policy.bottleneck.")]:
+        del state_dict[key]
 
 
 def load_student(path: str) -> LoadedPolicy:
