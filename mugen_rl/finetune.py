@@ -21,6 +21,10 @@ after each of PPO's updates, the actor's mean is fitted to the teacher's actions
 the rollout just collected, RL+BC as in TWIST's and OmniH2O's students, to hold the tracking
 that PPO's reward alone lets drift (models/g1_lafan1_ablation/finetune/README.md).
 
+A fine-tuning can go on without the student's quantizer (``--resume CK --set
+ppo.actor.network_cfg.bottleneck=none``): the same weights, the encoder's output decoded as it is
+(beyond the paper; generation, which decodes the codebook's vectors, then refuses the checkpoint).
+
 The network's architecture is recorded in the run's ``config.json`` (``ppo.actor.network_cfg``,
 `student_network_cfg`), so `mugen_rl.ppo.build_actor` rebuilds it for mugen-eval / -play /
 -export like any ppo actor; mugen-export writes the MuGen student's graph (`OnnxStudent`).

@@ -258,3 +258,36 @@ def test_a_fine_tuned_student_generates_with_its_sources_prior(runs):
         with_finetuned_student(load_policy(runs["mugen"]), moved)
     with pytest.raises(CheckpointError, match="not a fine-tuned MuGen student"):
         with_finetuned_student(load_policy(runs["mugen"]), distilled)
+
+
+def test_a_fine_tuned_student_goes_on_without_its_quantizer(runs, tmp_path):
+    """``--resume CK --set ppo.actor.network_cfg.bottleneck=none``: the same weights, the encoder's
+    output decoded unquantized (the codebook's entries dropped on load); it trains, evaluates and
+    exports, and generation (which needs the codebook) refuses it by name."""
+    from mugen_rl.checkpoints import CheckpointError
+    from mugen_rl.export import export_onnx
+    from mugen_rl.finetune import with_finetuned_student
+    from mugen_rl.networks import IdentityBottleneck
+    from mugen_rl.ppo import build_actor
+
+    source = str(runs["run"] / "model_3.pt")
+    argv = [*runs["base"], "--algo", "ppo", "--resume", source, "--max-iterations", "5", "--log-dir",
+            str(tmp_path), "--set", "ppo.actor.network_cfg.bottleneck=none"]
+    assert train_main(argv) == 0
+    (ck,) = glob.glob(str(tmp_path / "g1_walk" / "*" / "model_4.pt"))
+    unquantized = load_policy(ck, "student")
+    assert isinstance(unquantized.actor.mlp.policy.bottleneck, IdentityBottleneck)
+    assert not any("bottleneck" in k for k in torch.load(ck, weights_only=True)["actor_state_dict"])
+    # the resumed weights with the quantizer gone: the decoder takes the encoder's output itself
+    vq = load_policy(source, "student")
+    cfg = json.loads((Path(ck).parent / "config.json").read_text())
+    start = build_actor(cfg, torch.load(source, weights_only=True)["actor_state_dict"])
+    obs = _obs(vq)["student"]
+    policy, s = vq.actor.mlp.policy, vq.actor.mlp.state_dim
+    e_s, h = policy.encode(obs[:, :s], obs[:, s:])
+    torch.testing.assert_close(start.mlp(obs), policy.decode(obs[:, :s], h, e_s)[0])
+    assert (start.mlp(obs) - vq.act({"student": obs})[0]).abs().max() > 1e-6  # not the quantized action
+    meta = export_onnx(ck, str(tmp_path / "policy.onnx"))
+    assert meta["source"]["bottleneck"] == "none"
+    with pytest.raises(CheckpointError, match="not shaped as"):
+        with_finetuned_student(load_policy(runs["mugen"]), unquantized)
