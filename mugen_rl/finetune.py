@@ -24,6 +24,8 @@ that PPO's reward alone lets drift (models/g1_lafan1_ablation/finetune/README.md
 A fine-tuning can go on without the student's quantizer (``--resume CK --set
 ppo.actor.network_cfg.bottleneck=none``): the same weights, the encoder's output decoded as it is
 (beyond the paper; generation, which decodes the codebook's vectors, then refuses the checkpoint).
+It can also go on with a longer history (``--resume CK --student-history N``, N above CK's #HS):
+`lengthen_history` starts the wider actor as CK's exactly, the older frames' inputs weighted zero.
 
 The network's architecture is recorded in the run's ``config.json`` (``ppo.actor.network_cfg``,
 `student_network_cfg`), so `mugen_rl.ppo.build_actor` rebuilds it for mugen-eval / -play /
@@ -77,6 +79,50 @@ def _drop_codebook(module, state_dict: dict, prefix: str, *args) -> None:
     256 codes' 8 bits per step are the only way the goal reaches the action, Sec. "Skill Embeddings")."""
     for key in [k for k in state_dict if k.startswith(prefix + "policy.bottleneck.")]:
         del state_dict[key]
+
+
+#: the entries of a `StudentActorNetwork`'s state dict whose last axis is the state input
+STATE_INPUTS = ("mlp.policy.state_norm.mean", "mlp.policy.state_norm.std", "mlp.policy.emb_s.0.weight",
+                "mlp.policy.estimator.0.weight")
+
+
+def lengthen_history(ckpt: dict, actor: nn.Module, frame_dim: int) -> dict:
+    """A fine-tuning checkpoint (rsl-rl's dict) made to fit `actor`, the same `StudentActorNetwork`
+    on more state frames, computing the same actions (function-preserving, as Net2Net widens a
+    network: Chen et al. 2016; beyond the paper). Frames are stored oldest first
+    (`mugen_gym.observation_layout`), so the new, older frames come first in each state input
+    (`STATE_INPUTS`): zero columns of the input layers' weights (and of Adam's moments for them,
+    so they start learning from their own gradients), the normalizer's mean and std those of the
+    oldest frame the checkpoint had. The critic, the std and the other weights are kept; a
+    `TeacherBC` optimizer state, shaped for the old inputs, is dropped (it starts afresh).
+    `ckpt` is changed in place and returned; a `CheckpointError` if it does not fit so."""
+    old, new = ckpt["actor_state_dict"], actor.state_dict()
+    extra = new[STATE_INPUTS[0]].shape[-1] - old[STATE_INPUTS[0]].shape[-1]
+    if extra <= 0 or extra % frame_dim or old.keys() != new.keys():
+        raise CheckpointError(f"the checkpoint's student ({old[STATE_INPUTS[0]].shape[-1]} state values) cannot be "
+                              f"lengthened to this actor's ({new[STATE_INPUTS[0]].shape[-1]}, frames of {frame_dim})")
+    for key in new:
+        if key not in STATE_INPUTS and old[key].shape != new[key].shape:
+            raise CheckpointError(f"{key}: {tuple(old[key].shape)} in the checkpoint, {tuple(new[key].shape)} here; "
+                                  "only the state inputs may grow with the history")
+    frames = extra // frame_dim
+    index = {name: i for i, (name, _) in enumerate(actor.named_parameters())}  # rsl-rl's PPO: actor's, then critic's
+    moments = ckpt["optimizer_state_dict"]["state"]
+    for key in (k for k in STATE_INPUTS if k in new):
+        if key.startswith("mlp.policy.state_norm."):
+            old[key] = torch.cat([old[key][:frame_dim].repeat(frames), old[key]])
+            continue
+        old[key] = _zero_columns(old[key], extra)
+        state = moments.get(index[key], {})
+        for m in ("exp_avg", "exp_avg_sq"):
+            if m in state:
+                state[m] = _zero_columns(state[m], extra)
+    ckpt.get("callback_states", {}).pop("TeacherBC", None)
+    return ckpt
+
+
+def _zero_columns(weight: Tensor, n: int) -> Tensor:
+    return torch.cat([weight.new_zeros(*weight.shape[:-1], n), weight], dim=-1)
 
 
 def load_student(path: str) -> LoadedPolicy:

@@ -84,13 +84,19 @@ def completed_iterations(ckpt: dict) -> int:
     return int(ckpt["iter"]) + 1
 
 
-def resume(runner, path: str) -> int:
+def resume(runner, path: str, adapt=None) -> int:
     """Restore `path` (networks, optimizer, iteration) into rsl-rl's runner: read safely, loaded
-    by rsl-rl's ``PPO.load``; returns the number of finished iterations (= the next index)."""
+    by rsl-rl's ``PPO.load``, after ``adapt(ckpt)`` where given (e.g. `mugen_rl.finetune.lengthen_history`);
+    returns the number of finished iterations (= the next index)."""
     ckpt = read_checkpoint_file(path)
     if not is_rsl_rl_checkpoint(ckpt):
         raise CheckpointError(f"{path}: not an rsl-rl checkpoint (no actor_state_dict / critic_state_dict / iter)")
     ckpt = {k: _to_device(v, runner.device) for k, v in ckpt.items()}
+    if adapt is not None:
+        try:
+            ckpt = adapt(ckpt)
+        except CheckpointError as e:
+            raise CheckpointError(f"{path}: {e}") from None
     try:
         runner.alg.load(ckpt, None, True)
     except (RuntimeError, KeyError, ValueError) as e:
@@ -184,12 +190,16 @@ def load_rsl_rl_checkpoint(path: str) -> tuple[dict, dict]:
     return ckpt, cfg
 
 
-def obs_dims_of(cfg: dict) -> dict:
-    """The env's observation sizes for a config (the layout of `mugen_gym.observations`), in the
-    shape of a MuGen checkpoint's ``obs_dims``."""
+def layout_of(cfg: dict) -> ObservationLayout:
+    """The env's observation layout for a config (`mugen_gym.observations` computes it)."""
     env = cfg["env"]
     return ObservationLayout(int(env["teacher_history"]), int(env["student_history"]),
-                             bool(env.get("student_last_action", False))).obs_dims()
+                             bool(env.get("student_last_action", False)))
+
+
+def obs_dims_of(cfg: dict) -> dict:
+    """The env's observation sizes for a config, in the shape of a MuGen checkpoint's ``obs_dims``."""
+    return layout_of(cfg).obs_dims()
 
 
 def build_actor(cfg: dict, state_dict: dict | None = None, path: str = "checkpoint"):

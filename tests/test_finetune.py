@@ -291,3 +291,45 @@ def test_a_fine_tuned_student_goes_on_without_its_quantizer(runs, tmp_path):
     assert meta["source"]["bottleneck"] == "none"
     with pytest.raises(CheckpointError, match="not shaped as"):
         with_finetuned_student(load_policy(runs["mugen"]), unquantized)
+
+
+def test_a_fine_tuned_student_goes_on_with_a_longer_history(runs, tmp_path, capsys):
+    """``--resume CK --student-history N`` (N above CK's #HS): a new run folder whose actor starts
+    as CK's exactly on the longer observation (the older frames weighted zero, Adam's moments
+    padded to fit), then trains; a shorter history, or a longer one for a run that is no
+    fine-tuning, is refused by name."""
+    from mugen_rl.ppo import build_actor, layout_of
+
+    source = runs["run"] / "model_3.pt"
+    old_cfg = json.loads((runs["run"] / "config.json").read_text())
+    hs = old_cfg["env"]["student_history"]
+    argv = [*runs["base"], "--algo", "ppo", "--resume", str(source), "--max-iterations", "5", "--log-dir",
+            str(tmp_path)]
+    assert train_main([*argv, "--student-history", str(hs + 2)]) == 0
+    (ck,) = glob.glob(str(tmp_path / "g1_walk" / "*" / "model_4.pt"))
+    cfg = json.loads((Path(ck).parent / "config.json").read_text())
+    assert cfg["env"]["student_history"] == hs + 2
+    assert cfg["ppo"]["actor"]["network_cfg"]["state_dim"] == layout_of(cfg).student_state_dim
+    assert load_policy(ck).obs_dims["student"] == layout_of(cfg).student_dim
+    assert not (runs["run"] / "model_4.pt").exists()  # the source run is left as it was
+    # its start, saved in the new folder: the same actions whatever the two older frames hold
+    start = torch.load(Path(ck).parent / "model_3.pt", weights_only=True)
+    old = build_actor(old_cfg, torch.load(source, weights_only=True)["actor_state_dict"])
+    grown = build_actor(cfg, start["actor_state_dict"])
+    frame = layout_of(cfg).student_frame_dim
+    obs = _obs(load_policy(str(source), "student"))["student"]
+    older = torch.randn(obs.shape[0], 2 * frame) * 3
+    torch.testing.assert_close(grown.mlp(torch.cat([older, obs], -1)), old.mlp(obs))
+    shapes = {i: p.shape for i, p in enumerate(grown.parameters())}
+    for i, state in start["optimizer_state_dict"]["state"].items():
+        if i in shapes:
+            assert state["exp_avg"].shape == shapes[i] and state["exp_avg_sq"].shape == shapes[i]
+    # the grown run's actor did learn on from there
+    after = build_actor(cfg, torch.load(ck, weights_only=True)["actor_state_dict"])
+    assert (after.mlp(torch.cat([older, obs], -1)) - old.mlp(obs)).abs().max() > 0
+    capsys.readouterr()
+    assert train_main([*argv, "--student-history", str(hs - 1)]) == 2
+    assert "can go on with a longer --student-history" in capsys.readouterr().err
+    assert train_main([*runs["base"], "--resume", runs["mugen"], "--max-iterations", "5", "--log-dir",
+                       str(tmp_path), "--student-history", str(hs + 2)]) == 2
+    assert f"trained with student_history {hs}" in capsys.readouterr().err
