@@ -24,8 +24,9 @@ that PPO's reward alone lets drift (models/g1_lafan1_ablation/finetune/README.md
 A fine-tuning can go on without the student's quantizer (``--resume CK --set
 ppo.actor.network_cfg.bottleneck=none``): the same weights, the encoder's output decoded as it is
 (beyond the paper; generation, which decodes the codebook's vectors, then refuses the checkpoint).
-It can also go on with a longer history (``--resume CK --student-history N``, N above CK's #HS):
-`lengthen_history` starts the wider actor as CK's exactly, the older frames' inputs weighted zero.
+It can also go on with a longer history (``--resume CK --student-history N``, N above CK's #HS) or
+wider hidden layers (``--set ppo.actor.network_cfg.sizes.decoder_hidden=[512,512]``): `grow_student`
+starts the larger actor as CK's exactly, its new inputs and units weighted zero.
 
 The network's architecture is recorded in the run's ``config.json`` (``ppo.actor.network_cfg``,
 `student_network_cfg`), so `mugen_rl.ppo.build_actor` rebuilds it for mugen-eval / -play /
@@ -84,45 +85,82 @@ def _drop_codebook(module, state_dict: dict, prefix: str, *args) -> None:
 #: the entries of a `StudentActorNetwork`'s state dict whose last axis is the state input
 STATE_INPUTS = ("mlp.policy.state_norm.mean", "mlp.policy.state_norm.std", "mlp.policy.emb_s.0.weight",
                 "mlp.policy.estimator.0.weight")
+#: the sizes of a fine-tuned student that may grow (`grow_student`): hidden widths
+GROWABLE_SIZES = ("encoder_hidden", "decoder_hidden", "estimator_hidden")
 
 
-def lengthen_history(ckpt: dict, actor: nn.Module, frame_dim: int) -> dict:
+def growth_error(old: dict, new: dict) -> str | None:
+    """Why ``ppo.actor.network_cfg`` `new` cannot start from `old` by `grow_student`, or None:
+    only the state input (a longer #HS) and the hidden widths may grow, layer for layer."""
+    for key in set(old) | set(new):
+        a, b = old.get(key), new.get(key)
+        if key == "state_dim" and a is not None and b is not None and b >= a:
+            continue
+        if key == "sizes":
+            for name in set(a) | set(b):
+                x, y = a.get(name), b.get(name)
+                grows = (name in GROWABLE_SIZES and x is not None and y is not None and len(x) == len(y)
+                         and all(j >= i for i, j in zip(x, y)))
+                if x != y and not grows:
+                    return f"sizes.{name} {x} -> {y} (only {', '.join(GROWABLE_SIZES)} may grow, layer for layer)"
+        elif a != b:
+            return f"{key} {a!r} -> {b!r}"
+    return None
+
+
+def grow_student(ckpt: dict, actor: nn.Module, frame_dim: int) -> dict:
     """A fine-tuning checkpoint (rsl-rl's dict) made to fit `actor`, the same `StudentActorNetwork`
-    on more state frames, computing the same actions (function-preserving, as Net2Net widens a
-    network: Chen et al. 2016; beyond the paper). Frames are stored oldest first
-    (`mugen_gym.observation_layout`), so the new, older frames come first in each state input
-    (`STATE_INPUTS`): zero columns of the input layers' weights (and of Adam's moments for them,
-    so they start learning from their own gradients), the normalizer's mean and std those of the
-    oldest frame the checkpoint had. The critic, the std and the other weights are kept; a
-    `TeacherBC` optimizer state, shaped for the old inputs, is dropped (it starts afresh).
-    `ckpt` is changed in place and returned; a `CheckpointError` if it does not fit so."""
-    old, new = ckpt["actor_state_dict"], actor.state_dict()
-    extra = new[STATE_INPUTS[0]].shape[-1] - old[STATE_INPUTS[0]].shape[-1]
-    if extra <= 0 or extra % frame_dim or old.keys() != new.keys():
-        raise CheckpointError(f"the checkpoint's student ({old[STATE_INPUTS[0]].shape[-1]} state values) cannot be "
-                              f"lengthened to this actor's ({new[STATE_INPUTS[0]].shape[-1]}, frames of {frame_dim})")
-    for key in new:
-        if key not in STATE_INPUTS and old[key].shape != new[key].shape:
-            raise CheckpointError(f"{key}: {tuple(old[key].shape)} in the checkpoint, {tuple(new[key].shape)} here; "
-                                  "only the state inputs may grow with the history")
-    frames = extra // frame_dim
+    on more state frames and/or with wider hidden layers (`growth_error`), computing the same
+    actions (function-preserving, as Net2Net grows a network: Chen et al. 2016; beyond the paper).
+    A new input or hidden unit's outgoing weights are zero, so it changes nothing until PPO's
+    gradients move them; a new hidden unit's incoming weights and bias are `actor`'s fresh
+    initialization. Frames are stored oldest first (`mugen_gym.observation_layout`), so the new,
+    older frames come first in each state input (`STATE_INPUTS`), their normalizer stats those of
+    the oldest frame the checkpoint had. Adam's moments of the new entries are zero; the critic,
+    the std and the rest are the checkpoint's; a `TeacherBC` optimizer state, shaped for the old
+    network, is dropped (it starts afresh). `ckpt` is changed in place and returned; a
+    `CheckpointError` if it does not fit so."""
+    old, fresh = ckpt["actor_state_dict"], actor.state_dict()
+    if old.keys() != fresh.keys():
+        raise CheckpointError(f"the checkpoint's student has other entries than this actor "
+                              f"({sorted(set(old) ^ set(fresh))[0]})")
     index = {name: i for i, (name, _) in enumerate(actor.named_parameters())}  # rsl-rl's PPO: actor's, then critic's
     moments = ckpt["optimizer_state_dict"]["state"]
-    for key in (k for k in STATE_INPUTS if k in new):
-        if key.startswith("mlp.policy.state_norm."):
-            old[key] = torch.cat([old[key][:frame_dim].repeat(frames), old[key]])
+    for key, new in fresh.items():
+        was = old[key]
+        if was.shape == new.shape:
             continue
-        old[key] = _zero_columns(old[key], extra)
+        if was.dim() != new.dim() or any(a > b for a, b in zip(was.shape, new.shape)):
+            raise CheckpointError(f"{key}: {tuple(was.shape)} in the checkpoint cannot grow to {tuple(new.shape)}")
+        state_input = key in STATE_INPUTS
+        if state_input and (new.shape[-1] - was.shape[-1]) % frame_dim:
+            raise CheckpointError(f"{key}: {was.shape[-1]} -> {new.shape[-1]} state values is no whole number of "
+                                  f"{frame_dim}-value frames")
+        if key.startswith("mlp.policy.state_norm."):
+            old[key] = torch.cat([was[:frame_dim].repeat((new.shape[0] - was.shape[0]) // frame_dim), was])
+            continue
+        old[key] = _place(was, new.clone(), state_input)
         state = moments.get(index[key], {})
         for m in ("exp_avg", "exp_avg_sq"):
             if m in state:
-                state[m] = _zero_columns(state[m], extra)
+                state[m] = _place(state[m], torch.zeros_like(new), state_input)
     ckpt.get("callback_states", {}).pop("TeacherBC", None)
     return ckpt
 
 
-def _zero_columns(weight: Tensor, n: int) -> Tensor:
-    return torch.cat([weight.new_zeros(*weight.shape[:-1], n), weight], dim=-1)
+def _place(was: Tensor, out: Tensor, state_input: bool) -> Tensor:
+    """`out` (the grown shape: new rows / entries kept as they are) with `was` in its first rows,
+    and for a weight its new input columns zero: before the old ones for a state input (older
+    frames), after them for a widened hidden layer."""
+    rows = was.shape[0]
+    if out.dim() == 1:
+        out[:rows] = was
+        return out
+    inputs = was.shape[1]
+    cols = slice(out.shape[1] - inputs, None) if state_input else slice(0, inputs)
+    out[:rows] = 0
+    out[:rows, cols] = was
+    return out
 
 
 def load_student(path: str) -> LoadedPolicy:

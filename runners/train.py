@@ -182,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
     env_flags = {**histories, **({"physics": args.physics} if args.physics else {})}
     if env_flags:
         cli["env"] = env_flags
-    resume_path, lengthen = None, False
+    resume_path, grow = None, False
     if args.resume and args.teacher_from:
         raise UserError("--resume continues a run; --teacher-from starts a new one: pass one of them")
     if args.resume or args.teacher_from:
@@ -203,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
             if was == v:
                 continue
             if args.resume and k == "student_history" and v > was and ckpt_cfg.get("student_from"):
-                lengthen = True  # a fine-tuned student goes on with more frames (mugen_rl.finetune.lengthen_history)
+                continue  # a fine-tuned student goes on with more frames (grown_student)
                 continue
             hint = (" (a fine-tuned student, --algo ppo --student-from, can go on with a longer --student-history)"
                     if k == "student_history" else "")
@@ -216,17 +216,14 @@ def run(args: argparse.Namespace) -> int:
         cfg = default_config()
         for o in (ckpt_cfg, *overrides, cli):
             cfg = deep_merge(cfg, o)
-        if lengthen:
-            from mugen_rl.ppo import layout_of
-
-            cfg = deep_merge(cfg, {"ppo": {"actor": {"network_cfg": {"state_dim": layout_of(cfg).student_state_dim}}}})
         cfg = validate_config(cfg)
+        grow = bool(args.resume) and grown_student(source, ckpt_cfg, cfg)
         # a run folder of --log-dir (<log-dir>/<task>/<run>) goes on in itself; a checkpoint from
         # elsewhere (models/, a download, a copy in --log-dir itself) starts a new run folder and
         # is left untouched; a branched run always does
         ckpt_dir = os.path.dirname(os.path.abspath(source))
         in_run_folder = os.path.dirname(ckpt_dir) == os.path.join(os.path.abspath(args.log_dir), args.task)
-        run_dir = ckpt_dir if in_run_folder and args.resume and not lengthen else None  # new shape, new folder
+        run_dir = ckpt_dir if in_run_folder and args.resume and not grow else None  # a new shape, a new folder
     else:
         cfg = resolve_config(args.task, *overrides, cli)
         run_dir = None
@@ -263,11 +260,33 @@ def run(args: argparse.Namespace) -> int:
         else:
             run_dir = None
         if cfg["algo"] in ("ppo", "skills"):
-            return train_ppo(env, cfg, run_dir, resume_path, device, rank, lengthen)
+            return train_ppo(env, cfg, run_dir, resume_path, device, rank, grow)
         return train_mugen(env, cfg, run_dir, resume_path, args.teacher_from, device, rank)
     finally:
         env.close()
         distributed.shutdown()
+
+
+def grown_student(source: str, ckpt_cfg: dict, cfg: dict) -> bool:
+    """Whether resuming `source` (config `ckpt_cfg`) under `cfg` grows its fine-tuned student (a
+    longer #HS, wider hidden layers: `mugen_rl.finetune.grow_student`), with ``cfg``'s network's
+    ``state_dim`` set for its #HS; a `UserError` naming what cannot grow. A quantizer dropped
+    (``bottleneck``) is no growth: its load hook does that."""
+    from mugen_rl.finetune import growth_error
+    from mugen_rl.ppo import layout_of
+
+    if not ckpt_cfg.get("student_from"):
+        return False
+    net = cfg["ppo"]["actor"]["network_cfg"]
+    net["state_dim"] = layout_of(cfg).student_state_dim
+    old, new = ({k: v for k, v in n.items() if k != "bottleneck"}
+                for n in (ckpt_cfg["ppo"]["actor"]["network_cfg"], net))
+    if old == new:
+        return False
+    why = growth_error(old, new)
+    if why:
+        raise UserError(f"{source}: its fine-tuned student cannot grow to this run's network: {why}")
+    return True
 
 
 def finetune_config(cfg: dict, args: argparse.Namespace) -> dict:
@@ -368,10 +387,10 @@ def train_mugen(env, cfg: dict, run_dir: str | None, resume_path: str | None, te
 
 
 def train_ppo(env, cfg: dict, run_dir: str | None, resume_path: str | None, device: str | None = None,
-              rank: int = 0, lengthen: bool = False) -> int:
+              rank: int = 0, grow: bool = False) -> int:
     """algo ppo: rsl-rl's OnPolicyRunner (unchanged) up to ``max_iterations`` finished
-    iterations; rsl-rl writes the events and checkpoints, we add curves.png. With `lengthen`
-    the resumed fine-tuning's student gets the config's longer #HS (`lengthen_history`). Under torchrun
+    iterations; rsl-rl writes the events and checkpoints, we add curves.png. With `grow`
+    the resumed fine-tuning's student grows to the config's network (`grown_student`). Under torchrun
     rsl-rl distributes the training itself (its ``WORLD_SIZE`` / ``RANK`` / ``LOCAL_RANK``
     convention, NCCL); rank 0, with the `run_dir`, writes, the other ranks get none."""
     import contextlib
@@ -392,21 +411,23 @@ def train_ppo(env, cfg: dict, run_dir: str | None, resume_path: str | None, devi
     runner = ppo.make_runner(env, cfg, log_dir=run_dir, device=device or cfg["device"], train_cfg=train_cfg)
     if resume_path:
         adapt = None
-        if lengthen:
+        if grow:
             import functools
 
-            from mugen_rl.finetune import lengthen_history
+            from mugen_rl.finetune import GROWABLE_SIZES, grow_student
 
-            adapt = functools.partial(lengthen_history, actor=runner.alg.get_policy(),
+            adapt = functools.partial(grow_student, actor=runner.alg.get_policy(),
                                       frame_dim=ppo.layout_of(cfg).student_frame_dim)
         done = ppo.resume(runner, resume_path, adapt)
-        if lengthen:  # its start, in its own shape, for mugen-average --alpha --start
+        if grow:  # its start, in its own shape, for mugen-average --alpha --start
             start = os.path.join(run_dir, f"model_{done - 1}.pt") if run_dir else None
             if start:
                 runner.save(start)
             saved = f"; saved as {start}" if start else ""
-            say(f"mugen-train: the student of {resume_path} goes on with #HS {cfg['env']['student_history']}, "
-                f"the older frames' inputs weighted zero (the same actions to start{saved})", flush=True)
+            net = cfg["ppo"]["actor"]["network_cfg"]
+            sizes = ", ".join(f"{k} {net['sizes'][k]}" for k in GROWABLE_SIZES if k in net["sizes"])
+            say(f"mugen-train: the student of {resume_path} grows to #HS {cfg['env']['student_history']}, {sizes}, "
+                f"its new inputs and units weighted zero (the same actions to start{saved})", flush=True)
         with torch.inference_mode():
             env.reset(seed=cfg["seed"] + done + rank)
         say(f"mugen-train: resumed {resume_path} after {done} iterations (rsl-rl iter {done - 1})", flush=True)

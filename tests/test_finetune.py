@@ -293,6 +293,27 @@ def test_a_fine_tuned_student_goes_on_without_its_quantizer(runs, tmp_path):
         with_finetuned_student(load_policy(runs["mugen"]), unquantized)
 
 
+def _grown_run(runs, log_dir, *flags):
+    """Resume the fine-tuning's model_3.pt with `flags` for one more iteration into `log_dir`;
+    returns (the source's config, the grown run's config, its actor at the start, after it)."""
+    from mugen_rl.ppo import build_actor
+
+    source = runs["run"] / "model_3.pt"
+    argv = [*runs["base"], "--algo", "ppo", "--resume", str(source), "--max-iterations", "5", "--log-dir",
+            str(log_dir), *flags]
+    assert train_main(argv) == 0
+    (ck,) = glob.glob(str(log_dir / "g1_walk" / "*" / "model_4.pt"))
+    assert not (runs["run"] / "model_4.pt").exists()  # the source run is left as it was
+    cfg = json.loads((Path(ck).parent / "config.json").read_text())
+    start = torch.load(Path(ck).parent / "model_3.pt", weights_only=True)  # its start, saved in its folder
+    shapes = {i: p.shape for i, p in enumerate(build_actor(cfg).parameters())}
+    for i, state in start["optimizer_state_dict"]["state"].items():  # Adam's moments fit the grown actor
+        if i in shapes:
+            assert state["exp_avg"].shape == shapes[i] and state["exp_avg_sq"].shape == shapes[i]
+    return (json.loads((runs["run"] / "config.json").read_text()), cfg, build_actor(cfg, start["actor_state_dict"]),
+            build_actor(cfg, torch.load(ck, weights_only=True)["actor_state_dict"]))
+
+
 def test_a_fine_tuned_student_goes_on_with_a_longer_history(runs, tmp_path, capsys):
     """``--resume CK --student-history N`` (N above CK's #HS): a new run folder whose actor starts
     as CK's exactly on the longer observation (the older frames weighted zero, Adam's moments
@@ -300,36 +321,43 @@ def test_a_fine_tuned_student_goes_on_with_a_longer_history(runs, tmp_path, caps
     fine-tuning, is refused by name."""
     from mugen_rl.ppo import build_actor, layout_of
 
-    source = runs["run"] / "model_3.pt"
-    old_cfg = json.loads((runs["run"] / "config.json").read_text())
-    hs = old_cfg["env"]["student_history"]
-    argv = [*runs["base"], "--algo", "ppo", "--resume", str(source), "--max-iterations", "5", "--log-dir",
-            str(tmp_path)]
-    assert train_main([*argv, "--student-history", str(hs + 2)]) == 0
-    (ck,) = glob.glob(str(tmp_path / "g1_walk" / "*" / "model_4.pt"))
-    cfg = json.loads((Path(ck).parent / "config.json").read_text())
+    hs = json.loads((runs["run"] / "config.json").read_text())["env"]["student_history"]
+    old_cfg, cfg, grown, after = _grown_run(runs, tmp_path, "--student-history", str(hs + 2))
     assert cfg["env"]["student_history"] == hs + 2
     assert cfg["ppo"]["actor"]["network_cfg"]["state_dim"] == layout_of(cfg).student_state_dim
-    assert load_policy(ck).obs_dims["student"] == layout_of(cfg).student_dim
-    assert not (runs["run"] / "model_4.pt").exists()  # the source run is left as it was
-    # its start, saved in the new folder: the same actions whatever the two older frames hold
-    start = torch.load(Path(ck).parent / "model_3.pt", weights_only=True)
-    old = build_actor(old_cfg, torch.load(source, weights_only=True)["actor_state_dict"])
-    grown = build_actor(cfg, start["actor_state_dict"])
-    frame = layout_of(cfg).student_frame_dim
-    obs = _obs(load_policy(str(source), "student"))["student"]
-    older = torch.randn(obs.shape[0], 2 * frame) * 3
+    old = build_actor(old_cfg, torch.load(runs["run"] / "model_3.pt", weights_only=True)["actor_state_dict"])
+    obs = _obs(load_policy(str(runs["run"] / "model_3.pt"), "student"))["student"]
+    older = torch.randn(obs.shape[0], 2 * layout_of(cfg).student_frame_dim) * 3
+    # the same actions whatever the two older frames hold; then it learns on
     torch.testing.assert_close(grown.mlp(torch.cat([older, obs], -1)), old.mlp(obs))
-    shapes = {i: p.shape for i, p in enumerate(grown.parameters())}
-    for i, state in start["optimizer_state_dict"]["state"].items():
-        if i in shapes:
-            assert state["exp_avg"].shape == shapes[i] and state["exp_avg_sq"].shape == shapes[i]
-    # the grown run's actor did learn on from there
-    after = build_actor(cfg, torch.load(ck, weights_only=True)["actor_state_dict"])
     assert (after.mlp(torch.cat([older, obs], -1)) - old.mlp(obs)).abs().max() > 0
+    argv = [*runs["base"], "--algo", "ppo", "--resume", str(runs["run"] / "model_3.pt"), "--max-iterations", "5",
+            "--log-dir", str(tmp_path / "refused")]
     capsys.readouterr()
     assert train_main([*argv, "--student-history", str(hs - 1)]) == 2
     assert "can go on with a longer --student-history" in capsys.readouterr().err
     assert train_main([*runs["base"], "--resume", runs["mugen"], "--max-iterations", "5", "--log-dir",
-                       str(tmp_path), "--student-history", str(hs + 2)]) == 2
+                       str(tmp_path / "refused"), "--student-history", str(hs + 2)]) == 2
     assert f"trained with student_history {hs}" in capsys.readouterr().err
+    assert train_main([*argv, "--set", "ppo.actor.network_cfg.sizes.emb_dim=64"]) == 2
+    assert "cannot grow to this run's network: sizes.emb_dim" in capsys.readouterr().err
+    assert not (tmp_path / "refused").exists()
+
+
+def test_a_fine_tuned_student_goes_on_wider(runs, tmp_path):
+    """``--resume CK --set ppo.actor.network_cfg.sizes.decoder_hidden=[...]`` (and the encoder's):
+    the new hidden units' outgoing weights are zero, so the grown actor starts with CK's actions
+    (Net2Net's function-preserving start), then learns with them."""
+    from mugen_rl.ppo import build_actor
+
+    sizes = json.loads((runs["run"] / "config.json").read_text())["ppo"]["actor"]["network_cfg"]["sizes"]
+    wider = {k: [w + 8 * (i + 1) for i, w in enumerate(sizes[k])] for k in ("encoder_hidden", "decoder_hidden")}
+    old_cfg, cfg, grown, after = _grown_run(runs, tmp_path, *(f for k, v in wider.items() for f in (
+        "--set", f"ppo.actor.network_cfg.sizes.{k}={json.dumps(v)}")))
+    assert {k: cfg["ppo"]["actor"]["network_cfg"]["sizes"][k] for k in wider} == wider
+    old = build_actor(old_cfg, torch.load(runs["run"] / "model_3.pt", weights_only=True)["actor_state_dict"])
+    obs = _obs(load_policy(str(runs["run"] / "model_3.pt"), "student"))["student"]
+    torch.testing.assert_close(grown.mlp(obs), old.mlp(obs))
+    new_units = grown.mlp.policy.decoder[0].weight[sizes["decoder_hidden"][0]:]
+    assert new_units.abs().sum() > 0  # fresh incoming weights, so the new units are alive
+    assert (after.mlp(obs) - old.mlp(obs)).abs().max() > 0
