@@ -204,7 +204,6 @@ def run(args: argparse.Namespace) -> int:
                 continue
             if args.resume and k == "student_history" and v > was and ckpt_cfg.get("student_from"):
                 continue  # a fine-tuned student goes on with more frames (grown_student)
-                continue
             hint = (" (a fine-tuned student, --algo ppo --student-from, can go on with a longer --student-history)"
                     if k == "student_history" else "")
             raise UserError(f"{source} was trained with {k} {was}; {run_kind} keeps it{hint}")
