@@ -18,7 +18,8 @@ Observations (a dict of groups, see `observations.py` for the layouts):
 | ``student`` | #HS + 1 local state frames (with sensor noise), then the local goal | (5 + 1) * 52 + 55 |
 
 With ``student_last_action`` (not in the paper) each student frame also holds the action that led
-to it: (5 + 1) * (52 + 23) + 55.
+to it: (5 + 1) * (52 + 23) + 55. With ``student_goal_lookahead`` (not in the paper either) the
+student's goal also holds later reference frames, 55 values each.
 
 Step info holds the paper's per-env metrics (``mjre``, ``mve``; ``mve_heading`` the heading-frame
 MVE, `tracking.tracking_errors`), the tracking errors, and
@@ -106,9 +107,10 @@ class MuGenG1TrackingVecEnv(VectorEnv):
                                  episode_length >= c.max_episode_length, frames_left <= 0, c, non_foot))
         self._observe = jit(_observe)
         self._goals = jit(_goals)
+        self._later_goals = jit(obs.student_goal)
 
-        self.layout = ObservationLayout(self.cfg.teacher_history, self.cfg.student_history,
-                                        self.cfg.student_last_action)
+        self.layout = ObservationLayout.of_env(self.cfg)
+        self._lookahead = torch.tensor(self.layout.student_goal_lookahead, dtype=torch.long, device=self.device)
         self.teacher_dim, self.student_dim = self.layout.teacher_dim, self.layout.student_dim
         self.num_actions = self.robot.num_joints
         self.single_observation_space = gym.spaces.Dict({
@@ -264,7 +266,8 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         """Current teacher and student observations (N, dim) (history already holds s_t)."""
         if self._goal_obs is None:
             goal, (body, _, _) = self.reference_goal(), self._robot_state()
-            self._goal_obs = self._goals(goal.body, goal.joint_pos, goal.joint_vel, body, self.default_joint_pos)
+            self._goal_obs = self._with_lookahead(self._goals(goal.body, goal.joint_pos, goal.joint_vel, body,
+                                                              self.default_joint_pos))
         t_goal, s_goal = self._goal_obs
         teacher = torch.cat([self._teacher_hist.flatten(1), t_goal], -1)
         student = torch.cat([self._student_hist.flatten(1), s_goal], -1)
@@ -428,11 +431,23 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         ref = self.motion_lib.frames(self.motion_lib.global_index(self.ref_clip, self.ref_frame + 1))
         hists = (self._teacher_hist, self._student_hist, self._student_noise_hist)
         last_action = self.last_action if self.cfg.student_last_action else None
-        goal, hists, self._goal_obs = self._observe(body, jpos, jvel, self.default_joint_pos, s_noise, ref,
-                                                    self.align_quat, self.align_offset, hists, reset, append,
-                                                    last_action)
+        goal, hists, goal_obs = self._observe(body, jpos, jvel, self.default_joint_pos, s_noise, ref,
+                                              self.align_quat, self.align_offset, hists, reset, append, last_action)
+        self._goal_obs = self._with_lookahead(goal_obs)
         self._teacher_hist, self._student_hist, self._student_noise_hist = hists
         self._goal = RefFrames(goal, ref.joint_pos, ref.joint_vel)
+
+    def _with_lookahead(self, goal_obs: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
+        """The teacher's and student's goal features of m_{t+1} with the student's look-ahead frames
+        m_{t+1+k} appended (`EnvConfig.student_goal_lookahead`; clamped to the clip's last frame, as
+        m_{t+1} is). Their features are local to the reference's own pelvis, so the segment's
+        placement changes none of them and the library's frames serve as they are."""
+        if not len(self._lookahead):
+            return goal_obs
+        lib = self.motion_lib
+        later = lib.frames(lib.global_index(self.ref_clip[:, None], self.ref_frame[:, None] + 1 + self._lookahead))
+        s_later = self._later_goals(later.joint_pos, later.joint_vel, later.body, self.default_joint_pos)
+        return goal_obs[0], torch.cat([goal_obs[1], s_later.flatten(1)], -1)
 
     def _episode_log(self, done_ids: Tensor, terminated: Tensor, deviated: Tensor,
                      cause_counts: Tensor) -> dict[str, Tensor]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from mugen_gym.motion.sampling import AdaptiveSampling
+from mugen_gym.observation_layout import check_lookahead
 from mugen_gym.randomization import RandomizationConfig
 from mugen_gym.termination import DeviationTermination
 from mugen_gym.tracking import RewardConfig
@@ -49,6 +50,9 @@ class EnvConfig:
     # each student frame also holds the action that led to it (`observation_layout.LAST_ACTION`;
     # not in the paper, whose local state is proprioception only)
     student_last_action: bool = False
+    # the student's goal also holds the reference frames these many control steps after the next
+    # one (`observation_layout`; not in the paper, whose goal is the next frame m_{t+1} alone)
+    student_goal_lookahead: list[int] = field(default_factory=list)
     action_clip: float = 10.0
     reset_noise: ResetNoise = field(default_factory=ResetNoise)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
@@ -92,6 +96,10 @@ class EnvConfig:
         need(is_int(self.teacher_history) and self.teacher_history >= 0, "teacher_history", "an integer >= 0")
         need(is_int(self.student_history) and self.student_history >= 0, "student_history", "an integer >= 0")
         need(isinstance(self.student_last_action, bool), "student_last_action", "true or false")
+        try:
+            check_lookahead(self.student_goal_lookahead)
+        except ValueError:
+            need(False, "student_goal_lookahead", "a list of increasing ints >= 1")
         for name in ("control_dt", "action_clip"):
             need(isinstance(getattr(self, name), (int, float)) and getattr(self, name) > 0, name, "a number > 0")
         for name in ("termination_height", "termination_margin"):

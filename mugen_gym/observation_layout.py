@@ -8,7 +8,9 @@ the env, the trainer, the exporter and the robot-side deploy loop all read this 
 | ``student`` | #HS + 1 `STUDENT_FRAME`, a `STUDENT_GOAL` | 367 |
 
 With ``student_last_action`` (`EnvConfig`, not in the paper) each student frame ends with
-`LAST_ACTION`: 6 * (52 + 23) + 55 = 505 for #HS = 5.
+`LAST_ACTION`: 6 * (52 + 23) + 55 = 505 for #HS = 5. With ``student_goal_lookahead`` (not in the
+paper either) the goal also holds later reference frames, a `STUDENT_GOAL` each: 367 + 2 * 55 = 477
+for two.
 
 `mugen_gym.observations` computes the features in this order.
 """
@@ -88,6 +90,8 @@ class ObservationLayout:
     teacher_history: int = 0
     student_history: int = 5
     student_last_action: bool = False  # `LAST_ACTION` in each student frame
+    # the goal also holds the reference frames these many control steps after the next one
+    student_goal_lookahead: tuple[int, ...] = ()
 
     def __post_init__(self):
         for name in ("teacher_history", "student_history"):
@@ -96,6 +100,15 @@ class ObservationLayout:
                 raise ValueError(f"{name} must be an int >= 0, got {n!r}")
         if not isinstance(self.student_last_action, bool):
             raise ValueError(f"student_last_action must be a bool, got {self.student_last_action!r}")
+        object.__setattr__(self, "student_goal_lookahead", check_lookahead(self.student_goal_lookahead))
+
+    @classmethod
+    def of_env(cls, env) -> ObservationLayout:
+        """The layout of an env config: an `EnvConfig`, or its dict (a run's ``config["env"]``, whose
+        keys added since a checkpoint was written take their defaults)."""
+        get = env.get if isinstance(env, dict) else (lambda key, default: getattr(env, key, default))
+        return cls(int(get("teacher_history", 0)), int(get("student_history", 5)),
+                   bool(get("student_last_action", False)), tuple(get("student_goal_lookahead", ())))
 
     @property
     def student_frame(self) -> tuple[Segment, ...]:
@@ -105,6 +118,17 @@ class ObservationLayout:
     @property
     def student_frame_dim(self) -> int:
         return size(self.student_frame)
+
+    @property
+    def student_goal(self) -> tuple[Segment, ...]:
+        """The segments of the student's goal: the next reference frame's, then each look-ahead frame's."""
+        later = tuple(Segment(f"{s.name}_plus{k}", s.size, f"{s.meaning}, {k} control steps later")
+                      for k in self.student_goal_lookahead for s in STUDENT_GOAL)
+        return STUDENT_GOAL + later
+
+    @property
+    def student_goal_dim(self) -> int:
+        return size(self.student_goal)
 
     @property
     def teacher_state_dim(self) -> int:
@@ -122,7 +146,7 @@ class ObservationLayout:
     @property
     def student_dims(self) -> tuple[int, int]:
         """(state, goal) sizes of the student observation."""
-        return self.student_state_dim, STUDENT_GOAL_DIM
+        return self.student_state_dim, self.student_goal_dim
 
     @property
     def teacher_dim(self) -> int:
@@ -136,4 +160,16 @@ class ObservationLayout:
         """The ``obs_dims`` record of a checkpoint: group sizes, action count, histories."""
         return {"teacher": self.teacher_dim, "student": self.student_dim, "actions": NUM_JOINTS,
                 "teacher_history": self.teacher_history, "student_history": self.student_history,
-                **({"student_last_action": True} if self.student_last_action else {})}
+                **({"student_last_action": True} if self.student_last_action else {}),
+                **({"student_goal_lookahead": list(ahead)} if (ahead := self.student_goal_lookahead) else {})}
+
+
+def check_lookahead(value) -> tuple[int, ...]:
+    """`student_goal_lookahead` as a tuple: control steps after the next reference frame, each an
+    int >= 1, increasing; a `ValueError` naming what is wrong otherwise."""
+    ok = isinstance(value, (list, tuple)) and all(isinstance(k, int) and not isinstance(k, bool) and k >= 1
+                                                   for k in value)
+    if not ok or list(value) != sorted(set(value)):
+        raise ValueError(f"student_goal_lookahead must be a list of increasing ints >= 1 (control steps after the "
+                         f"next reference frame), got {value!r}")
+    return tuple(value)

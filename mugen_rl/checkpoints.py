@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from mugen_gym.observation_layout import STUDENT_GOAL_DIM, TEACHER_FRAME_DIM, ObservationLayout
+from mugen_gym.observation_layout import TEACHER_FRAME_DIM, ObservationLayout
 from mugen_gym.observations import projected_gravity
 from mugen_gym.robot import JOINT_NAMES
 from mugen_gym.rotations import quat_rotate_inv
@@ -354,14 +354,18 @@ def load_policy(path: str, role: str = "student", device: str | torch.device = "
     if joints != list(JOINT_NAMES):
         raise CheckpointError(f"{path}: checkpoint made for other joints ({len(joints)} joints, "
                               f"first {joints[:2]}); this code drives the 23 G1 joints of mugen_gym.robot")
-    layout = ObservationLayout(ht, hs, bool(dims.get("student_last_action", False)))
+    try:
+        layout = ObservationLayout(ht, hs, bool(dims.get("student_last_action", False)),
+                                   tuple(dims.get("student_goal_lookahead", ())))
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: checkpoint's observation layout is not valid ({e})") from None
     want_s, want_t = layout.student_dim, layout.teacher_dim
     if student != want_s or teacher != want_t or na != len(JOINT_NAMES):
         raise CheckpointError(
             f"{path}: checkpoint made for another observation layout (student {student}, teacher {teacher}, "
             f"actions {na}); this code's layout with #HS={hs}, #HT={ht} gives student {want_s}, teacher {want_t}, "
             f"actions {len(JOINT_NAMES)} (frames {layout.student_frame_dim} / {TEACHER_FRAME_DIM}, "
-            f"goal {STUDENT_GOAL_DIM})")
+            f"goal {layout.student_goal_dim})")
     try:
         from mugen_rl.config import deep_merge, default_config
 

@@ -123,15 +123,15 @@ def _normalization(loaded) -> str:
 
 def policy_metadata(loaded, robot=None) -> dict:
     """Everything a deployment needs, JSON-able (see the module docstring)."""
-    from mugen_gym.observation_layout import STUDENT_GOAL_DIM, ObservationLayout
+    from mugen_gym.observation_layout import ObservationLayout
     from mugen_gym.robot import DEFAULT_ROOT_HEIGHT, FOOT_LIKE_BODIES, Robot
     from mugen_rl.skills import SkillLoadedPolicy
 
     robot = robot or Robot.default()
     skill = isinstance(loaded, SkillLoadedPolicy)
     env = loaded.config["env"]
-    frame = ObservationLayout(student_last_action=bool(env.get("student_last_action", False))).student_frame
-    frame_dim = sum(s.size for s in frame)
+    layout = ObservationLayout.of_env(env)
+    frame, frame_dim = layout.student_frame, layout.student_frame_dim
     vq = loaded.codebook is not None
     lst = lambda a: [float(x) for x in np.asarray(a)]  # noqa: E731
     meta = {
@@ -153,12 +153,12 @@ def policy_metadata(loaded, robot=None) -> dict:
         "control_rate_hz": round(1.0 / float(env["control_dt"]), 6),
         "history_length": int(loaded.student_history),
         "history_order": "oldest first; next_history = history[1:] + [frame]; at start fill it with the first frame",
-        "observation": {**fmt.observation_metadata(frame, command=skill),
+        "observation": {**fmt.observation_metadata(frame, command=skill, lookahead=layout.student_goal_lookahead),
                         "gravity_frame": "pelvis (IMU) frame", "ang_vel_frame": "pelvis (IMU) frame",
                         **({} if skill else {"goal_frame": "the reference frame after the current one (t + 1)"}),
                         "normalization": _normalization(loaded)},
         "inputs": {"frame": ["B", frame_dim],
-                   **({"command": ["B", fmt.COMMAND_DIM]} if skill else {"goal": ["B", STUDENT_GOAL_DIM]}),
+                   **({"command": ["B", fmt.COMMAND_DIM]} if skill else {"goal": ["B", layout.student_goal_dim]}),
                    "history": ["B", int(loaded.student_history), frame_dim]},
         "outputs": {"action": ["B", robot.num_joints],
                     "next_history": ["B", int(loaded.student_history), frame_dim],

@@ -24,9 +24,10 @@ that PPO's reward alone lets drift (models/g1_lafan1_ablation/finetune/README.md
 A fine-tuning can go on without the student's quantizer (``--resume CK --set
 ppo.actor.network_cfg.bottleneck=none``): the same weights, the encoder's output decoded as it is
 (beyond the paper; generation, which decodes the codebook's vectors, then refuses the checkpoint).
-It can also go on with a longer history (``--resume CK --student-history N``, N above CK's #HS) or
-wider hidden layers (``--set ppo.actor.network_cfg.sizes.decoder_hidden=[512,512]``): `grow_student`
-starts the larger actor as CK's exactly, its new inputs and units weighted zero.
+It can also go on with a longer history (``--resume CK --student-history N``, N above CK's #HS),
+later reference frames in its goal (``--set env.student_goal_lookahead=[3,9]`` where CK had fewer)
+or wider hidden layers (``--set ppo.actor.network_cfg.sizes.decoder_hidden=[512,512]``):
+`grow_student` starts the larger actor as CK's exactly, its new inputs and units weighted zero.
 
 The network's architecture is recorded in the run's ``config.json`` (``ppo.actor.network_cfg``,
 `student_network_cfg`), so `mugen_rl.ppo.build_actor` rebuilds it for mugen-eval / -play /
@@ -38,6 +39,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from mugen_gym.observation_layout import STUDENT_GOAL_DIM
 from mugen_rl import distributed
 from mugen_rl.algorithm import student_class, student_sizes
 from mugen_rl.checkpoints import CheckpointError, LoadedPolicy, load_policy
@@ -85,16 +87,19 @@ def _drop_codebook(module, state_dict: dict, prefix: str, *args) -> None:
 #: the entries of a `StudentActorNetwork`'s state dict whose last axis is the state input
 STATE_INPUTS = ("mlp.policy.state_norm.mean", "mlp.policy.state_norm.std", "mlp.policy.emb_s.0.weight",
                 "mlp.policy.estimator.0.weight")
+#: the entries of a `StudentActorNetwork`'s state dict whose last axis is the goal input
+GOAL_INPUTS = ("mlp.policy.goal_norm.mean", "mlp.policy.goal_norm.std", "mlp.policy.emb_g.0.weight")
 #: the sizes of a fine-tuned student that may grow (`grow_student`): hidden widths
 GROWABLE_SIZES = ("encoder_hidden", "decoder_hidden", "estimator_hidden")
 
 
 def growth_error(old: dict, new: dict) -> str | None:
     """Why ``ppo.actor.network_cfg`` `new` cannot start from `old` by `grow_student`, or None:
-    only the state input (a longer #HS) and the hidden widths may grow, layer for layer."""
+    only the state input (a longer #HS), the goal input (more look-ahead frames) and the hidden
+    widths may grow, layer for layer."""
     for key in set(old) | set(new):
         a, b = old.get(key), new.get(key)
-        if key == "state_dim" and a is not None and b is not None and b >= a:
+        if key in ("state_dim", "goal_dim") and a is not None and b is not None and b >= a:
             continue
         if key == "sizes":
             for name in set(a) | set(b):
@@ -110,16 +115,17 @@ def growth_error(old: dict, new: dict) -> str | None:
 
 def grow_student(ckpt: dict, actor: nn.Module, frame_dim: int) -> dict:
     """A fine-tuning checkpoint (rsl-rl's dict) made to fit `actor`, the same `StudentActorNetwork`
-    on more state frames and/or with wider hidden layers (`growth_error`), computing the same
-    actions (function-preserving, as Net2Net grows a network: Chen et al. 2016; beyond the paper).
-    A new input or hidden unit's outgoing weights are zero, so it changes nothing until PPO's
-    gradients move them; a new hidden unit's incoming weights and bias are `actor`'s fresh
-    initialization. Frames are stored oldest first (`mugen_gym.observation_layout`), so the new,
-    older frames come first in each state input (`STATE_INPUTS`), their normalizer stats those of
-    the oldest frame the checkpoint had. Adam's moments of the new entries are zero; the critic,
-    the std and the rest are the checkpoint's; a `TeacherBC` optimizer state, shaped for the old
-    network, is dropped (it starts afresh). `ckpt` is changed in place and returned; a
-    `CheckpointError` if it does not fit so."""
+    on more state frames, more goal frames and/or with wider hidden layers (`growth_error`),
+    computing the same actions (function-preserving, as Net2Net grows a network: Chen et al. 2016;
+    beyond the paper). A new input or hidden unit's outgoing weights are zero, so it changes nothing
+    until PPO's gradients move them; a new hidden unit's incoming weights and bias are `actor`'s
+    fresh initialization. State frames are stored oldest first (`mugen_gym.observation_layout`), so
+    the new, older frames come first in each state input (`STATE_INPUTS`), their normalizer stats
+    those of the oldest frame the checkpoint had; the goal's look-ahead frames come after the
+    next frame's (`GOAL_INPUTS`), their normalizer stats those of the next frame. Adam's moments of
+    the new entries are zero; the critic, the std and the rest are the checkpoint's; a `TeacherBC`
+    optimizer state, shaped for the old network, is dropped (it starts afresh). `ckpt` is changed
+    in place and returned; a `CheckpointError` if it does not fit so."""
     old, fresh = ckpt["actor_state_dict"], actor.state_dict()
     if old.keys() != fresh.keys():
         raise CheckpointError(f"the checkpoint's student has other entries than this actor "
@@ -133,11 +139,15 @@ def grow_student(ckpt: dict, actor: nn.Module, frame_dim: int) -> dict:
         if was.dim() != new.dim() or any(a > b for a, b in zip(was.shape, new.shape)):
             raise CheckpointError(f"{key}: {tuple(was.shape)} in the checkpoint cannot grow to {tuple(new.shape)}")
         state_input = key in STATE_INPUTS
-        if state_input and (new.shape[-1] - was.shape[-1]) % frame_dim:
-            raise CheckpointError(f"{key}: {was.shape[-1]} -> {new.shape[-1]} state values is no whole number of "
-                                  f"{frame_dim}-value frames")
+        unit = frame_dim if state_input else STUDENT_GOAL_DIM if key in GOAL_INPUTS else 1
+        if (new.shape[-1] - was.shape[-1]) % unit:
+            raise CheckpointError(f"{key}: {was.shape[-1]} -> {new.shape[-1]} input values is no whole number of "
+                                  f"{unit}-value frames")
         if key.startswith("mlp.policy.state_norm."):
             old[key] = torch.cat([was[:frame_dim].repeat((new.shape[0] - was.shape[0]) // frame_dim), was])
+            continue
+        if key.startswith("mlp.policy.goal_norm."):
+            old[key] = torch.cat([was, was[:unit].repeat((new.shape[0] - was.shape[0]) // unit)])
             continue
         old[key] = _place(was, new.clone(), state_input)
         state = moments.get(index[key], {})
@@ -189,11 +199,12 @@ def student_network_cfg(loaded: LoadedPolicy) -> dict:
 def finetune_overrides(loaded: LoadedPolicy, init_std: float) -> dict:
     """Config overrides of a fine-tuning run: the student's network (which normalizes its own
     inputs, so no rsl-rl normalizer before it), its Gaussian's initial std, and the env's
-    student observation as the checkpoint's (#HS, last action)."""
+    student observation as the checkpoint's (#HS, last action, goal look-ahead)."""
     env = loaded.config["env"]
     return {"student_from": loaded.path,
             "env": {"student_history": int(env["student_history"]),
-                    "student_last_action": bool(env.get("student_last_action", False))},
+                    "student_last_action": bool(env.get("student_last_action", False)),
+                    "student_goal_lookahead": list(env.get("student_goal_lookahead", ()))},
             "ppo": {"actor": {"network_cfg": student_network_cfg(loaded), "obs_normalization": False,
                               "distribution_cfg": {"init_std": float(init_std)}}}}
 

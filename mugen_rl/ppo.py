@@ -192,9 +192,7 @@ def load_rsl_rl_checkpoint(path: str) -> tuple[dict, dict]:
 
 def layout_of(cfg: dict) -> ObservationLayout:
     """The env's observation layout for a config (`mugen_gym.observations` computes it)."""
-    env = cfg["env"]
-    return ObservationLayout(int(env["teacher_history"]), int(env["student_history"]),
-                             bool(env.get("student_last_action", False)))
+    return ObservationLayout.of_env(cfg["env"])
 
 
 def obs_dims_of(cfg: dict) -> dict:

@@ -123,8 +123,7 @@ class MuGenRunner:
             count = torch.tensor([float(self.num_envs)], device=self.device)
             distributed.all_reduce_mean_([count])
             self.total_envs = round(float(count) * self.world_size)
-        layout = ObservationLayout(int(u.cfg.teacher_history), int(u.cfg.student_history),
-                                   bool(u.cfg.student_last_action))
+        layout = ObservationLayout.of_env(u.cfg)
         self.obs_dims = layout.obs_dims()
         env_dims = {"teacher": int(u.teacher_dim), "student": int(u.student_dim), "actions": int(env.num_actions)}
         if env_dims != {k: self.obs_dims[k] for k in env_dims}:

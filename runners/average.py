@@ -28,7 +28,8 @@ from runners.common import UserError, check_writable, run_cli
 PROG = "mugen-average"
 #: config keys the runs of one soup must share: the start, the actor, the observation
 SOUP_KEYS = (("student_from",), ("ppo", "actor"), ("ppo", "obs_groups"), ("env", "student_history"),
-             ("env", "teacher_history"), ("env", "student_last_action"))
+             ("env", "teacher_history"), ("env", "student_last_action"),
+             ("env", "student_goal_lookahead"))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,8 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _same(keys: tuple, a, b) -> bool:
     """Whether two runs agree on a `SOUP_KEYS` entry; the start (``student_from``) also where two
-    paths name files of the same bytes (a run's checkpoint and its copy under models/)."""
-    if a == b:
+    paths name files of the same bytes (a run's checkpoint and its copy under models/). A key
+    missing from an older run's config is its default: off or empty (False, [])."""
+    if a == b or (not a and not b and a in (None, False, []) and b in (None, False, [])):
         return True
     if keys == ("student_from",) and a and b and os.path.isfile(a) and os.path.isfile(b):
         import filecmp

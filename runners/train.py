@@ -268,8 +268,9 @@ def run(args: argparse.Namespace) -> int:
 
 def grown_student(source: str, ckpt_cfg: dict, cfg: dict) -> bool:
     """Whether resuming `source` (config `ckpt_cfg`) under `cfg` grows its fine-tuned student (a
-    longer #HS, wider hidden layers: `mugen_rl.finetune.grow_student`), with ``cfg``'s network's
-    ``state_dim`` set for its #HS; a `UserError` naming what cannot grow. A quantizer dropped
+    longer #HS, more goal look-ahead frames, wider hidden layers: `mugen_rl.finetune.grow_student`),
+    with ``cfg``'s network's ``state_dim`` and ``goal_dim`` set for its env; a `UserError` naming
+    what cannot grow. A quantizer dropped
     (``bottleneck``) is no growth: its load hook does that."""
     from mugen_rl.finetune import growth_error
     from mugen_rl.ppo import layout_of
@@ -277,7 +278,7 @@ def grown_student(source: str, ckpt_cfg: dict, cfg: dict) -> bool:
     if not ckpt_cfg.get("student_from"):
         return False
     net = cfg["ppo"]["actor"]["network_cfg"]
-    net["state_dim"] = layout_of(cfg).student_state_dim
+    net["state_dim"], net["goal_dim"] = layout_of(cfg).student_dims
     old, new = ({k: v for k, v in n.items() if k != "bottleneck"}
                 for n in (ckpt_cfg["ppo"]["actor"]["network_cfg"], net))
     if old == new:
@@ -425,7 +426,9 @@ def train_ppo(env, cfg: dict, run_dir: str | None, resume_path: str | None, devi
             saved = f"; saved as {start}" if start else ""
             net = cfg["ppo"]["actor"]["network_cfg"]
             sizes = ", ".join(f"{k} {net['sizes'][k]}" for k in GROWABLE_SIZES if k in net["sizes"])
-            say(f"mugen-train: the student of {resume_path} grows to #HS {cfg['env']['student_history']}, {sizes}, "
+            ahead = cfg["env"].get("student_goal_lookahead") or []
+            say(f"mugen-train: the student of {resume_path} grows to #HS {cfg['env']['student_history']}, goal "
+                f"look-ahead {list(ahead)}, {sizes}, "
                 f"its new inputs and units weighted zero (the same actions to start{saved})", flush=True)
         with torch.inference_mode():
             env.reset(seed=cfg["seed"] + done + rank)

@@ -30,12 +30,12 @@ def tiny_library_file(root: Path, frames: int = 40) -> Path:
 
 
 def tiny_checkpoint(root: Path, algo: str = "mugen", student_history: int = 5, estimator: bool = False,
-                    last_action: bool = False) -> Path:
+                    last_action: bool = False, lookahead: tuple[int, ...] = ()) -> Path:
     """A checkpoint after 3 tiny iterations (pretrain, warmup, distill: every module trained once),
     trained on `tiny_library_file` (its config's ``motion_lib``) as task g1_walk; ``estimator``:
     a student with a state estimator (``policy.student_estimator_hidden``); ``last_action``: with
-    ``env.student_last_action``."""
-    key = ("ckpt", algo, student_history, estimator, last_action)
+    ``env.student_last_action``; ``lookahead``: ``env.student_goal_lookahead``."""
+    key = ("ckpt", algo, student_history, estimator, last_action, tuple(lookahead))
     if key not in _CACHE:
         from mugen_gym.env import MuGenG1TrackingVecEnv
         from mugen_gym.motion.library import MotionLibrary
@@ -45,7 +45,8 @@ def tiny_checkpoint(root: Path, algo: str = "mugen", student_history: int = 5, e
         lib_path = tiny_library_file(root)
         env = RslRlVecEnv(MuGenG1TrackingVecEnv(num_envs=4, motion_lib=MotionLibrary.load(lib_path),
                                                 cfg={"student_history": student_history,
-                                                     "student_last_action": last_action}))
+                                                     "student_last_action": last_action,
+                                                     "student_goal_lookahead": list(lookahead)}))
         try:
             policy = {**tiny_train_config()["policy"], "student_estimator_hidden": [32] if estimator else None}
             runner = MuGenRunner(env, tiny_train_config(task="g1_walk", algo=algo, motion_lib=str(lib_path),
@@ -53,6 +54,7 @@ def tiny_checkpoint(root: Path, algo: str = "mugen", student_history: int = 5, e
             runner.on_iteration = lambda s: None
             runner.learn(3)
             name = f"{algo}_hs{student_history}{'_estimator' if estimator else ''}{'_lastact' if last_action else ''}"
+            name += "".join(f"_ahead{k}" for k in lookahead)
             path = root / name / "model_3.pt"
             runner.save(str(path))
         finally:
@@ -62,12 +64,12 @@ def tiny_checkpoint(root: Path, algo: str = "mugen", student_history: int = 5, e
 
 
 def tiny_onnx(root: Path, algo: str = "mugen", student_history: int = 5, estimator: bool = False,
-              last_action: bool = False) -> Path:
-    key = ("onnx", algo, student_history, estimator, last_action)
+              last_action: bool = False, lookahead: tuple[int, ...] = ()) -> Path:
+    key = ("onnx", algo, student_history, estimator, last_action, tuple(lookahead))
     if key not in _CACHE:
         from mugen_rl.export import export_onnx
 
-        ckpt = tiny_checkpoint(root, algo, student_history, estimator, last_action)
+        ckpt = tiny_checkpoint(root, algo, student_history, estimator, last_action, lookahead)
         path = ckpt.parent / "policy.onnx"
         export_onnx(str(ckpt), str(path))
         _CACHE[key] = path

@@ -51,6 +51,7 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     assert cfg["algorithm"].pop("teacher_selection_envs") == 16
     assert cfg["algorithm"].pop("teacher_average_decay") == 0.0  # ms2 freezes the live teacher
     assert cfg["env"].pop("student_last_action") is False
+    assert list(cfg["env"].pop("student_goal_lookahead")) == []  # the goal is m_{t+1} alone (paper)
     for k in ("student_emb_dim", "student_encoder_hidden", "student_decoder_hidden"):
         assert cfg["policy"].pop(k) is None
     for term in ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel"):

@@ -31,12 +31,12 @@ def reference(root):
     return reference_from_library(MotionLibrary.load(tiny_library_file(root)), "glide")
 
 
-def _parity(ckpt, onnx_path, hs, frame_dim=52):
+def _parity(ckpt, onnx_path, hs, frame_dim=52, goal_dim=55):
     policy = load_policy(str(ckpt))
     session = ort.InferenceSession(str(onnx_path))
     gen = np.random.default_rng(0)
     for b in (1, 7):
-        frame, goal = gen.normal(size=(b, frame_dim)).astype(np.float32), gen.normal(size=(b, 55)).astype(np.float32)
+        frame, goal = (gen.normal(size=(b, n)).astype(np.float32) for n in (frame_dim, goal_dim))
         history = gen.normal(size=(b, hs, frame_dim)).astype(np.float32)
         out = dict(zip([o.name for o in session.get_outputs()],
                        session.run(None, {"frame": frame, "goal": goal, "history": history})))
@@ -96,6 +96,35 @@ def test_onnx_of_a_student_that_sees_its_last_action(root, reference, tmp_path):
             p.value = json.dumps(obs)
     onnx.save(model, str(tmp_path / "moved.onnx"))
     with pytest.raises(DeployError, match="not the one this loop builds"):
+        OnnxPolicy(str(tmp_path / "moved.onnx"))
+
+
+def test_onnx_of_a_student_that_sees_later_reference_frames(root, reference, tmp_path):
+    """`env.student_goal_lookahead` [2, 5]: the goal input holds three frames (165), their
+    segments and ks in the metadata; the deploy loop feeds `Reference.goal` with those ks and
+    refuses a file whose goal layout is not the one it builds."""
+    onnx_path = tiny_onnx(root, lookahead=(2, 5))
+    _parity(tiny_checkpoint(root, lookahead=(2, 5)), onnx_path, 5, goal_dim=165)
+    policy = OnnxPolicy(str(onnx_path))
+    assert policy.goal_lookahead == (2, 5) and policy.meta["inputs"]["goal"] == ["B", 165]
+    assert policy.meta["observation"]["goal"]["ref_projected_gravity_plus5"] == [162, 165]
+    fed = []  # the goals the loop gives the policy (through Sim2Sim._act)
+    sim = Sim2Sim(policy, reference, cfg=DeployConfig(seconds=1))
+    act = sim._act
+    sim._act = lambda frame, target, history, tick: (fed.append(target), act(frame, target, history, tick))[1]
+    assert np.isfinite(sim.run().MJRE)
+    assert fed and all(t.shape == (165,) for t in fed)
+    np.testing.assert_allclose(fed[-1], reference.goal(len(fed), policy.default_joint_pos, (2, 5)))
+    import onnx
+
+    model = onnx.load(str(onnx_path))
+    for p in model.metadata_props:
+        if p.key == "observation":
+            obs = json.loads(p.value)
+            obs["goal_lookahead"] = [2, 6]
+            p.value = json.dumps(obs)
+    onnx.save(model, str(tmp_path / "moved.onnx"))
+    with pytest.raises(DeployError, match="goal layout .* is not the one this loop builds"):
         OnnxPolicy(str(tmp_path / "moved.onnx"))
 
 

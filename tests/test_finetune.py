@@ -361,3 +361,26 @@ def test_a_fine_tuned_student_goes_on_wider(runs, tmp_path):
     new_units = grown.mlp.policy.decoder[0].weight[sizes["decoder_hidden"][0]:]
     assert new_units.abs().sum() > 0  # fresh incoming weights, so the new units are alive
     assert (after.mlp(obs) - old.mlp(obs)).abs().max() > 0
+
+
+def test_a_fine_tuned_student_goes_on_with_goal_lookahead(runs, tmp_path):
+    """``--resume CK --set env.student_goal_lookahead=[2,5]``: the goal's two later frames come
+    after the next frame's, weighted zero, so the actor starts with CK's actions whatever they
+    hold, normalized by the next frame's stats; then it learns with them, and exports with the
+    longer goal named in its metadata."""
+    from mugen_rl.export import policy_metadata
+    from mugen_rl.ppo import build_actor, layout_of
+
+    old_cfg, cfg, grown, after = _grown_run(runs, tmp_path, "--set", "env.student_goal_lookahead=[2,5]")
+    assert cfg["env"]["student_goal_lookahead"] == [2, 5]
+    assert cfg["ppo"]["actor"]["network_cfg"]["goal_dim"] == layout_of(cfg).student_goal_dim == 3 * 55
+    old = build_actor(old_cfg, torch.load(runs["run"] / "model_3.pt", weights_only=True)["actor_state_dict"])
+    obs = _obs(load_policy(str(runs["run"] / "model_3.pt"), "student"))["student"]
+    later = torch.randn(obs.shape[0], 2 * 55) * 3
+    torch.testing.assert_close(grown.mlp(torch.cat([obs, later], -1)), old.mlp(obs))
+    norm = grown.mlp.policy.goal_norm
+    torch.testing.assert_close(norm.mean[55:110], norm.mean[:55])
+    assert (after.mlp(torch.cat([obs, later], -1)) - old.mlp(obs)).abs().max() > 0
+    (ck,) = glob.glob(str(tmp_path / "g1_walk" / "*" / "model_4.pt"))
+    meta = policy_metadata(load_policy(ck, "student"))
+    assert meta["inputs"]["goal"] == ["B", 165] and meta["observation"]["goal_lookahead"] == [2, 5]

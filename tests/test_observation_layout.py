@@ -1,6 +1,7 @@
 """The observation contract (`mugen_gym.observation_layout`) and every user of it: the feature
 functions, the env, the trainer, the PPO baseline, the policy loader, the ONNX format."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -141,3 +142,66 @@ def test_a_last_action_student_trains_saves_and_loads(make_env, tmp_path):
     action, _ = loaded.act(env.get_observations())
     assert action.shape == (2, 23) and torch.isfinite(action).all()
     assert policy_metadata(loaded)["inputs"]["frame"] == ["B", 75]
+
+
+def test_goal_lookahead_by_hand():
+    lay = ObservationLayout(0, 5, student_goal_lookahead=[3, 9])
+    assert lay.student_goal_lookahead == (3, 9) and lay.student_dims == (6 * 52, 3 * 55) and lay.student_dim == 477
+    names = [s.name for s in lay.student_goal]
+    assert names[:5] == [s.name for s in layout.STUDENT_GOAL] and names[5] == "ref_joint_pos_rel_plus3"
+    assert layout.slices(lay.student_goal)["ref_projected_gravity_plus9"] == [162, 165]
+    assert lay.obs_dims()["student_goal_lookahead"] == [3, 9]
+    assert "student_goal_lookahead" not in ObservationLayout().obs_dims()
+    assert ObservationLayout.of_env({"teacher_history": 0, "student_history": 2, "student_goal_lookahead": [1]}) \
+        == ObservationLayout(0, 2, student_goal_lookahead=(1,))
+    for bad in ([0], [3, 3], [9, 3], "3", [1.5], [True]):
+        with pytest.raises(ValueError, match="student_goal_lookahead must be a list of increasing ints >= 1"):
+            ObservationLayout(student_goal_lookahead=bad)
+
+
+def _turning_library(robot):
+    """One clip that turns faster and faster (yaw 0.3 t^2) while a knee bends at a growing rate:
+    every frame's student goal differs from the next one's."""
+    from conftest import synthetic_clip
+
+    from mugen_gym.motion.clip import MotionClip
+    from mugen_gym.motion.library import MotionLibrary
+
+    base = synthetic_clip(robot, "turn", 0.3)
+    t = np.arange(len(base.root_pos)) / 30.0
+    yaw = 0.3 * t ** 2
+    quat = np.stack([np.cos(yaw / 2), 0 * t, 0 * t, np.sin(yaw / 2)], 1)
+    joints = base.joint_pos.copy()
+    joints[:, 3] += 0.4 * t ** 2 / t[-1] ** 2
+    return MotionLibrary.from_clips([MotionClip("turn", 30.0, base.root_pos, quat, joints)], robot)
+
+
+def test_env_goal_lookahead_is_the_next_frame_k_steps_later(robot):
+    """Each look-ahead block is the goal the env shows k steps later (there through the placed
+    reference: the local features do not depend on where the segment was put), clamped at the
+    clip's last frame; the deploy loop's `Reference.goal` builds the same goal from the clip."""
+    from mugen_gym.deploy.reference import reference_from_library
+    from mugen_gym.env import MuGenG1TrackingVecEnv
+
+    lib = _turning_library(robot)
+    env = MuGenG1TrackingVecEnv(1, motion_lib=lib, robot=robot, cfg={"student_goal_lookahead": [1, 3]})
+    lay = env.layout
+    goal = lambda o: torch.as_tensor(o["student"][0, lay.student_state_dim:]).unflatten(0, (3, 55))  # noqa: E731
+    obs, _ = env.reset(seed=0, options={"clip": "turn", "frame": 10})
+    first = goal(obs)
+    assert not torch.allclose(first[0], first[1], atol=1e-3) and not torch.allclose(first[1], first[2], atol=1e-3)
+    ref = reference_from_library(lib, "turn")
+    torch.testing.assert_close(goal(obs).flatten().double(),
+                               torch.from_numpy(ref.goal(11, robot.default_joint_pos, (1, 3))), atol=1e-4, rtol=0)
+    later = []
+    for _ in range(3):
+        obs, *_ = env.step(np.zeros((1, 23), np.float32))
+        later.append(goal(obs))
+    assert int(env.episode_length[0]) == 3 and int(env.ref_frame[0]) == 13
+    torch.testing.assert_close(later[0][0], first[1], atol=1e-4, rtol=0)
+    torch.testing.assert_close(later[2][0], first[2], atol=1e-4, rtol=0)
+    obs, _ = env.reset(seed=0, options={"clip": "turn", "frame": 297})  # frames 298, 299, then 299 again
+    end = goal(obs)
+    torch.testing.assert_close(end[2], end[1])
+    assert not torch.allclose(end[0], end[1], atol=1e-4)
+    env.close()

@@ -24,7 +24,10 @@ its ``command`` key gives the units and the ranges it was trained on.
 
 A student trained with ``env.student_last_action`` has frames of 75: the proprioception, then the
 previous control step's action as sent (`observation_layout.LAST_ACTION`; zero before the
-policy's first step), named in the ``observation`` metadata.
+policy's first step), named in the ``observation`` metadata. One trained with
+``env.student_goal_lookahead`` [k1, k2, ...] has a goal of 55 values per reference frame: the next
+frame's, then those k1, k2, ... control steps after it (the clip's last frame past its end), and
+the metadata's ``observation.goal_lookahead`` lists the ks.
 
 Metadata (ONNX ``metadata_props``, JSON values, and ``<file>.json`` beside it): our keys
 (`METADATA_KEYS`) plus the keys mjlab / BeyondMimic exporters write (`mjlab_keys`), so a
@@ -53,17 +56,20 @@ METADATA_KEYS = ("format", "joint_names", "default_joint_pos", "default_root_hei
                  "termination", "source")
 
 
-def observation_metadata(frame: tuple = layout.STUDENT_FRAME, command: bool = False) -> dict:
+def observation_metadata(frame: tuple = layout.STUDENT_FRAME, command: bool = False,
+                         lookahead: tuple[int, ...] = ()) -> dict:
     """The ``observation`` metadata of the student's layout (`frame`: its frame's segments,
-    `ObservationLayout.student_frame`): sizes, segment slices, meanings; with `command` (a
-    skill policy) no goal, whose place the command takes."""
+    `ObservationLayout.student_frame`; `lookahead`: its goal's later frames,
+    `ObservationLayout.student_goal_lookahead`): sizes, segment slices, meanings; with `command`
+    (a skill policy) no goal, whose place the command takes."""
     if command:
         return {"frame_dim": layout.size(frame), "command_dim": COMMAND_DIM, "frame": layout.slices(frame),
                 "meaning": {s.name: s.meaning for s in frame}}
-    segments = frame + layout.STUDENT_GOAL
-    return {"frame_dim": layout.size(frame), "goal_dim": layout.STUDENT_GOAL_DIM,
-            "frame": layout.slices(frame), "goal": layout.slices(layout.STUDENT_GOAL),
-            "meaning": {s.name: s.meaning for s in segments}}
+    goal = layout.ObservationLayout(student_goal_lookahead=tuple(lookahead)).student_goal
+    return {"frame_dim": layout.size(frame), "goal_dim": layout.size(goal),
+            "frame": layout.slices(frame), "goal": layout.slices(goal),
+            **({"goal_lookahead": list(lookahead)} if lookahead else {}),
+            "meaning": {s.name: s.meaning for s in frame + goal}}
 
 
 def is_command_policy(meta: dict) -> bool:

@@ -98,13 +98,16 @@ class Reference:
     def num_frames(self) -> int:
         return len(self.joint_pos)
 
-    def goal(self, t: int, default_joint_pos: np.ndarray) -> np.ndarray:
-        """The student's goal (55,) for reference frame t: joint positions minus default,
-        joint velocities, root linear / angular velocity and gravity in the frame's pelvis frame."""
-        q = self.root_quat[t]
-        return np.concatenate([self.joint_pos[t] - default_joint_pos, self.joint_vel[t],
-                               quat_rotate_inv(q, self.root_lin_vel[t]), quat_rotate_inv(q, self.root_ang_vel[t]),
-                               quat_rotate_inv(q, GRAVITY)])
+    def goal(self, t: int, default_joint_pos: np.ndarray, lookahead: tuple[int, ...] = ()) -> np.ndarray:
+        """The student's goal for reference frame t: joint positions minus default, joint
+        velocities, root linear / angular velocity and gravity in the frame's pelvis frame (55,),
+        then the same of frames t + k for each k of `lookahead` (the last frame past the clip's end;
+        `EnvConfig.student_goal_lookahead`)."""
+        frames = [t] + [min(t + k, self.num_frames - 1) for k in lookahead]
+        q, gravity = self.root_quat[frames], np.broadcast_to(GRAVITY, (len(frames), 3))
+        return np.concatenate([self.joint_pos[frames] - default_joint_pos, self.joint_vel[frames],
+                               quat_rotate_inv(q, self.root_lin_vel[frames]),
+                               quat_rotate_inv(q, self.root_ang_vel[frames]), quat_rotate_inv(q, gravity)], -1).ravel()
 
     def save(self, path: str | os.PathLike) -> None:
         """Write atomically (temp file + rename)."""

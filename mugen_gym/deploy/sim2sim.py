@@ -103,12 +103,19 @@ class OnnxPolicy:
         if m["observation"]["frame"] != built or self.frame_dim != max(b for _, b in built.values()):
             raise DeployError(f"{path}: its frame layout {m['observation']['frame']} (frame_dim {self.frame_dim}) is "
                               f"not the one this loop builds, {built}")
+        # a student trained with env.student_goal_lookahead: its goal holds later reference frames too
+        self.goal_lookahead = tuple(m["observation"].get("goal_lookahead", ()))
+        if not self.command_policy:
+            goal = layout.slices(layout.ObservationLayout(student_goal_lookahead=self.goal_lookahead).student_goal)
+            if m["observation"]["goal"] != goal:
+                raise DeployError(f"{path}: its goal layout {m['observation']['goal']} is not the one this loop "
+                                  f"builds, {goal}")
         for key in ("default_joint_pos", "action_scale", "kp", "kd", "effort_limit", "armature"):
             setattr(self, key, np.asarray(m[key], dtype=np.float64))
 
     def __call__(self, frame: np.ndarray, target: np.ndarray, history: np.ndarray):
         """(action (23,), next_history (#HS, frame_dim), code or None) for one robot; `target` is
-        the goal (55,), or a skill policy's command (3,)."""
+        the goal (55 per reference frame), or a skill policy's command (3,)."""
         out = self.session.run(None, {"frame": frame[None].astype(np.float32),
                                       self.target_input: target[None].astype(np.float32),
                                       "history": history[None].astype(np.float32)})
@@ -415,7 +422,7 @@ class Sim2Sim:
                     align = quat_mul(yaw_quat(self.root_quat()), quat_conj(yaw_quat(ref.root_quat[0])))
                 if k == 0 and ref is None:  # the command's start: where the distance is measured from
                     xy0 = xy_up = d.qpos[self.root_q:self.root_q + 2].copy()
-                target = self.command if ref is None else ref.goal(k + 1, p.default_joint_pos)
+                target = self.command if ref is None else ref.goal(k + 1, p.default_joint_pos, p.goal_lookahead)
                 q_target, history, code = self._act(frame, target, history, tick)
                 if code is not None:
                     codes.append(code)
