@@ -441,7 +441,10 @@ class MuGenG1TrackingVecEnv(VectorEnv):
         """The teacher's and student's goal features of m_{t+1} with the student's look-ahead frames
         m_{t+1+k} appended (`EnvConfig.student_goal_lookahead`; clamped to the clip's last frame, as
         m_{t+1} is). Their features are local to the reference's own pelvis, so the segment's
-        placement changes none of them and the library's frames serve as they are."""
+        placement (a yaw turn and a shift) changes none of them and the library's frames serve as
+        they are. Near a training segment's end they show the clip going on, as a whole clip
+        (evaluation, mugen-deploy) does, where the env then draws a new segment (Alg. 1): at the
+        switch the goal jumps, as m_{t+1} does."""
         if not len(self._lookahead):
             return goal_obs
         lib = self.motion_lib

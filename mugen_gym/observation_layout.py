@@ -108,7 +108,7 @@ class ObservationLayout:
         keys added since a checkpoint was written take their defaults)."""
         get = env.get if isinstance(env, dict) else (lambda key, default: getattr(env, key, default))
         return cls(int(get("teacher_history", 0)), int(get("student_history", 5)),
-                   bool(get("student_last_action", False)), tuple(get("student_goal_lookahead", ())))
+                   bool(get("student_last_action", False)), tuple(get("student_goal_lookahead", ()) or ()))
 
     @property
     def student_frame(self) -> tuple[Segment, ...]:
@@ -122,7 +122,8 @@ class ObservationLayout:
     @property
     def student_goal(self) -> tuple[Segment, ...]:
         """The segments of the student's goal: the next reference frame's, then each look-ahead frame's."""
-        later = tuple(Segment(f"{s.name}_plus{k}", s.size, f"{s.meaning}, {k} control steps later")
+        later = tuple(Segment(f"{s.name}_plus{k}", s.size, f"{s.meaning}; of the reference frame {k} control "
+                                                             f"steps after the next one")
                       for k in self.student_goal_lookahead for s in STUDENT_GOAL)
         return STUDENT_GOAL + later
 

@@ -54,7 +54,8 @@ def _same(keys: tuple, a, b) -> bool:
     """Whether two runs agree on a `SOUP_KEYS` entry; the start (``student_from``) also where two
     paths name files of the same bytes (a run's checkpoint and its copy under models/). A key
     missing from an older run's config is its default: off or empty (False, [])."""
-    if a == b or (not a and not b and a in (None, False, []) and b in (None, False, [])):
+    unset = lambda v: v is None or v is False or v == []  # noqa: E731  (not 0: a history of 0 is set)
+    if a == b or (unset(a) and unset(b)):
         return True
     if keys == ("student_from",) and a and b and os.path.isfile(a) and os.path.isfile(b):
         import filecmp

@@ -216,6 +216,8 @@ def run(args: argparse.Namespace) -> int:
         for o in (ckpt_cfg, *overrides, cli):
             cfg = deep_merge(cfg, o)
         cfg = validate_config(cfg)
+        if args.resume:
+            check_lookahead_kept(source, ckpt_cfg, cfg)
         grow = bool(args.resume) and grown_student(source, ckpt_cfg, cfg)
         # a run folder of --log-dir (<log-dir>/<task>/<run>) goes on in itself; a checkpoint from
         # elsewhere (models/, a download, a copy in --log-dir itself) starts a new run folder and
@@ -264,6 +266,19 @@ def run(args: argparse.Namespace) -> int:
     finally:
         env.close()
         distributed.shutdown()
+
+
+def check_lookahead_kept(source: str, ckpt_cfg: dict, cfg: dict) -> None:
+    """A resumed run keeps its student's goal frames (``env.student_goal_lookahead``); a fine-tuned
+    student may add frames after them (`grown_student`), since its goal input grows at the end.
+    A `UserError` otherwise: the checkpoint's weights would read other frames than they learnt."""
+    was = list(ckpt_cfg.get("env", {}).get("student_goal_lookahead") or [])
+    now = list(cfg["env"]["student_goal_lookahead"])  # increasing (EnvConfig.validate): added ones come after
+    if was == now or (ckpt_cfg.get("student_from") and now[:len(was)] == was):
+        return
+    hint = (f" (a fine-tuned student can add frames after them, e.g. {was + [max(was, default=0) + 1]})"
+            if ckpt_cfg.get("student_from") else "")
+    raise UserError(f"{source} was trained with student_goal_lookahead {was}; a resumed run keeps it{hint}")
 
 
 def grown_student(source: str, ckpt_cfg: dict, cfg: dict) -> bool:

@@ -266,3 +266,13 @@ def test_a_soup_start_may_be_named_by_two_paths_of_the_same_file(tmp_path, capsy
     assert average_main(["--run", runs[0], runs[1], "--from", "50", "--out", str(out)]) == 0 and out.exists()
     assert average_main(["--run", runs[0], runs[2], "--from", "50", "--out", str(tmp_path / "x" / "m.pt")]) == 2
     assert "student_from" in capsys.readouterr().err
+
+
+def test_a_key_an_older_run_lacks_is_its_default_off_or_empty():
+    """`SOUP_KEYS` compare a key missing from an older run's config (None) as off or empty, so the
+    soup of an old and a new run needs no edit; a set value, a history of 0 too, differs."""
+    from runners.average import _same
+
+    assert _same(("env", "student_goal_lookahead"), None, []) and _same(("env", "student_last_action"), None, False)
+    assert not _same(("env", "student_goal_lookahead"), None, [3])
+    assert not _same(("env", "student_history"), 0, None) and not _same(("env", "teacher_history"), None, 0)

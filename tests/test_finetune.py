@@ -363,11 +363,12 @@ def test_a_fine_tuned_student_goes_on_wider(runs, tmp_path):
     assert (after.mlp(obs) - old.mlp(obs)).abs().max() > 0
 
 
-def test_a_fine_tuned_student_goes_on_with_goal_lookahead(runs, tmp_path):
+def test_a_fine_tuned_student_goes_on_with_goal_lookahead(runs, tmp_path, capsys):
     """``--resume CK --set env.student_goal_lookahead=[2,5]``: the goal's two later frames come
     after the next frame's, weighted zero, so the actor starts with CK's actions whatever they
     hold, normalized by the next frame's stats; then it learns with them, and exports with the
-    longer goal named in its metadata."""
+    longer goal named in its metadata. Other frames than the checkpoint's, or frames added to a
+    run that is no fine-tuning, are refused by name."""
     from mugen_rl.export import policy_metadata
     from mugen_rl.ppo import build_actor, layout_of
 
@@ -384,3 +385,14 @@ def test_a_fine_tuned_student_goes_on_with_goal_lookahead(runs, tmp_path):
     (ck,) = glob.glob(str(tmp_path / "g1_walk" / "*" / "model_4.pt"))
     meta = policy_metadata(load_policy(ck, "student"))
     assert meta["inputs"]["goal"] == ["B", 165] and meta["observation"]["goal_lookahead"] == [2, 5]
+    # frames may only be added after the checkpoint's: other ones would meet weights learnt for others
+    refused = ["--max-iterations", "6", "--log-dir", str(tmp_path / "refused")]
+    for frames in ("[2]", "[1,2,5]", "[5,9]"):
+        capsys.readouterr()
+        assert train_main([*runs["base"], "--algo", "ppo", "--resume", ck, *refused,
+                           "--set", f"env.student_goal_lookahead={frames}"]) == 2
+        assert "was trained with student_goal_lookahead [2, 5]; a resumed run keeps it" in capsys.readouterr().err
+    assert train_main([*runs["base"], "--resume", runs["mugen"], *refused,
+                       "--set", "env.student_goal_lookahead=[3]"]) == 2
+    assert "was trained with student_goal_lookahead []; a resumed run keeps it" in capsys.readouterr().err
+    assert not (tmp_path / "refused").exists()

@@ -7,7 +7,7 @@ The graph (dynamic batch dimension B; #HS = the checkpoint's student history):
 | input | shape | content |
 |---|---|---|
 | ``frame`` | (B, 52) | the current proprioception (`observation_layout.STUDENT_FRAME`); 75 wide below |
-| ``goal`` | (B, 55) | the next reference frame (`observation_layout.STUDENT_GOAL`) |
+| ``goal`` | (B, 55) | the next reference frame (`observation_layout.STUDENT_GOAL`); more with look-ahead, below |
 | ``history`` | (B, #HS, 52) | the previous frames, oldest first ((B, #HS, 75) with the last action) |
 
 | output | shape | content |
