@@ -520,10 +520,10 @@ def _sense(state: tuple[BodyState, Tensor, Tensor], ref: RefFrames, action: Tens
     An env that blew up (`blown`) gets no reward and counts as a sim reset only."""
     body, joint_pos, _ = state
     err = tracking_errors(body, joint_pos, ref.body, ref.joint_pos, cfg.reward.anchor_body)
-    terms = reward_terms(err, action, last_action, cfg.reward)
     fell = fallen(body, ref.body, non_foot, cfg.termination_height, cfg.termination_margin)
     deviated = termination.deviated(err, cfg.deviation) & ~fell
     terminated = (fell | deviated) & ~blown
+    terms = reward_terms(err, action, last_action, terminated, cfg.reward)
     truncated = time_up | blown
     if cfg.segment_length is None:
         truncated = truncated | clip_end

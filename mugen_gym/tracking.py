@@ -10,7 +10,8 @@ The reward (for PPO-style baselines; the MuGen teacher is trained on the differe
 Eq. 3 instead) follows BeyondMimic's terms (HybridRobotics/whole_body_tracking): ``exp(-err^2 / sigma^2)`` for the
 anchor (torso) position and orientation, and for all bodies' positions, orientations,
 linear and angular velocities relative to the root in the heading frame, minus an action
-rate penalty.
+rate penalty, and optionally a termination penalty (Isaac Lab's ``is_terminated`` term; off by
+default, as in BeyondMimic).
 """
 
 from __future__ import annotations
@@ -42,6 +43,10 @@ class RewardConfig:
     weight_body_lin_vel: float = 1.0
     weight_body_ang_vel: float = 1.0
     action_rate_weight: float = 0.1  # the penalty's weight (the term is its negative)
+    # charged once on the step an episode is terminated (fell or deviated; not a time-out or a
+    # blow-up). 0 = BeyondMimic's reward; Isaac Lab's G1 velocity task (isaaclab_tasks, locomotion/velocity/
+    # config/g1) weighs is_terminated -200 against velocity-tracking kernels of weight 1 and 2
+    termination_weight: float = 0.0
 
 
 def _local(body: BodyState) -> BodyState:
@@ -79,7 +84,8 @@ def _gravity_z(quat: Tensor) -> Tensor:
 
 
 #: the names of `reward_terms`, in its order
-REWARD_TERMS = ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel", "action_rate")
+REWARD_TERMS = ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel", "action_rate",
+                "termination")
 
 
 #: kernel name -> (its error in `tracking_errors`, whether that error is a norm, to be squared)
@@ -93,14 +99,17 @@ def kernel(sq_error: Tensor, sigma: float, weight: float) -> Tensor:
     return weight * torch.exp(-sq_error / sigma ** 2)
 
 
-def reward_terms(err: dict[str, Tensor], action: Tensor, last_action: Tensor, cfg: RewardConfig) -> dict[str, Tensor]:
+def reward_terms(err: dict[str, Tensor], action: Tensor, last_action: Tensor, terminated: Tensor,
+                 cfg: RewardConfig) -> dict[str, Tensor]:
     """The reward's named terms, each (N,) and weighted (`RewardConfig`): the exponential tracking
-    kernels and the (negative) action-rate penalty. The env logs each as ``Episode_Reward/<name>``."""
+    kernels, the (negative) action-rate penalty and the (negative) termination penalty on the envs
+    `terminated` (N,) bool this step. The env logs each as ``Episode_Reward/<name>``."""
     terms = {}
     for name, (key, is_norm) in _KERNEL_ERRORS.items():
         sq = err[key] ** 2 if is_norm else err[key]
         terms[name] = kernel(sq, getattr(cfg, f"sigma_{name}"), getattr(cfg, f"weight_{name}"))
     terms["action_rate"] = -cfg.action_rate_weight * ((action - last_action) ** 2).sum(-1)
+    terms["termination"] = -cfg.termination_weight * terminated.to(action.dtype)
     return terms
 
 

@@ -23,16 +23,20 @@ def test_reward_terms_by_hand():
            "body_pos_sq": torch.tensor([0.0, 0.09]), "body_ori_sq": torch.zeros(2),
            "body_lin_vel_sq": torch.zeros(2), "body_ang_vel_sq": torch.zeros(2)}
     a, last = torch.ones(2, 3), torch.zeros(2, 3)
-    terms = reward_terms(err, a, last, RewardConfig())
+    terminated = torch.tensor([False, True])
+    terms = reward_terms(err, a, last, terminated, RewardConfig())
     assert tuple(terms) == REWARD_TERMS
+    assert torch.equal(terms["termination"], torch.zeros(2))  # off by default
     # at one sigma a kernel is exp(-1); the action-rate penalty is -0.1 * |a - a'|^2 = -0.3
     assert torch.allclose(terms["anchor_pos"], torch.tensor([1.0, float(np.exp(-1))]))
     assert torch.allclose(terms["body_pos"], torch.tensor([1.0, float(np.exp(-1))]))
     assert torch.allclose(terms["action_rate"], torch.tensor([-0.3, -0.3]))
     # each term's weight from the config: 2 x exp(-1) at one sigma, the others as before
-    weighted = reward_terms(err, a, last, RewardConfig(weight_anchor_pos=2.0, action_rate_weight=0.2))
+    weighted = reward_terms(err, a, last, terminated,
+                            RewardConfig(weight_anchor_pos=2.0, action_rate_weight=0.2, termination_weight=200.0))
     assert torch.allclose(weighted["anchor_pos"], torch.tensor([2.0, 2 * float(np.exp(-1))]))
     assert torch.allclose(weighted["action_rate"], torch.tensor([-0.6, -0.6]))
+    assert torch.equal(weighted["termination"], torch.tensor([0.0, -200.0]))  # the terminated env alone
     assert torch.equal(weighted["body_pos"], terms["body_pos"])
 
 
@@ -56,7 +60,30 @@ def test_env_logs_reward_terms_and_termination_causes(tiny_library):
     # per-step means of the ended episode: the terms add up to its mean reward
     assert np.isclose(sum(log[f"Episode_Reward/{k}"] for k in REWARD_TERMS), log["Episode/reward"], atol=1e-5)
     assert np.isclose(log["Episode/reward"], float(torch.stack(rewards).mean()), atol=1e-5)
+    assert log["Episode_Reward/termination"] == 0.0
     env.close()
+
+
+def test_termination_penalty_charges_the_step_an_env_falls(tiny_library):
+    """`reward.termination_weight`: the falling env's reward on its last step is its tracking
+    reward minus the weight, the other envs' and the earlier steps' are those without it."""
+    rewards = {}
+    for weight in (0.0, 200.0):
+        cfg = quiet_cfg()
+        cfg.reward.termination_weight = weight
+        env = MuGenG1TrackingVecEnv(3, motion_lib=tiny_library, cfg=cfg)
+        env.reset(seed=0)
+        steps = [env.step_tensors(torch.zeros(3, 23))[1] for _ in range(2)]
+        env.sim.qpos[1, 2] = 0.12  # env 1 falls in the next step
+        env._refresh_state()
+        _, r, term, _, info = env.step_tensors(torch.zeros(3, 23))
+        assert term.tolist() == [False, True, False]
+        rewards[weight] = torch.stack([*steps, r])
+        if weight:
+            assert np.isclose(info["log"]["Episode_Reward/termination"], -200.0 / 3, atol=1e-4)  # per-step mean
+        env.close()
+    diff = rewards[200.0] - rewards[0.0]
+    assert torch.allclose(diff, torch.tensor([[0.0, 0, 0], [0, 0, 0], [0, -200.0, 0]]), atol=1e-4)
 
 
 @pytest.fixture(scope="module")
