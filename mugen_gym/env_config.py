@@ -105,6 +105,10 @@ class EnvConfig:
         for name in ("termination_height", "termination_margin"):
             v = getattr(self, name)
             need(isinstance(v, (int, float)) and v == v, name, "a number")
+        w = self.reward.termination_weight
+        if not (isinstance(w, (int, float)) and w >= 0):  # a size, charged as -w: Isaac Lab writes it -200
+            raise ValueError(f"EnvConfig.reward.termination_weight must be a number >= 0 (the penalty's size, "
+                             f"charged as its negative), got {w!r}")
         need(self.physics in PHYSICS, "physics", f"one of {PHYSICS}")
         need(self.nthread is None or (is_int(self.nthread) and self.nthread >= 1), "nthread", "None or an integer >= 1")
 

@@ -43,9 +43,10 @@ class RewardConfig:
     weight_body_lin_vel: float = 1.0
     weight_body_ang_vel: float = 1.0
     action_rate_weight: float = 0.1  # the penalty's weight (the term is its negative)
-    # charged once on the step an episode is terminated (fell or deviated; not a time-out or a
-    # blow-up). 0 = BeyondMimic's reward; Isaac Lab's G1 velocity task (isaaclab_tasks, locomotion/velocity/
-    # config/g1) weighs is_terminated -200 against velocity-tracking kernels of weight 1 and 2
+    # a size (>= 0), charged as its negative once, on the step an episode is terminated (fell or
+    # deviated, also on the time-out step; not a time-out alone or a blow-up). 0 = BeyondMimic's
+    # reward; Isaac Lab's G1 velocity task (isaaclab_tasks, locomotion/velocity/config/g1) weighs
+    # is_terminated -200 against velocity-tracking kernels of weight 1 and 2
     termination_weight: float = 0.0
 
 

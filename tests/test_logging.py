@@ -13,6 +13,7 @@ from conftest import tiny_run_files
 from test_env import quiet_cfg
 
 from mugen_gym.env import MuGenG1TrackingVecEnv
+from mugen_gym.env_config import EnvConfig
 from mugen_gym.tracking import REWARD_TERMS, RewardConfig, reward_terms
 from mugen_rl.ppo import read_scalars
 from runners.train import main as train_main
@@ -84,6 +85,24 @@ def test_termination_penalty_charges_the_step_an_env_falls(tiny_library):
         env.close()
     diff = rewards[200.0] - rewards[0.0]
     assert torch.allclose(diff, torch.tensor([[0.0, 0, 0], [0, 0, 0], [0, -200.0, 0]]), atol=1e-4)
+
+
+def test_termination_penalty_spares_time_outs_and_refuses_a_signed_weight(tiny_library):
+    """A time-out is not charged: every env's episode ends at its third step with the same reward
+    as without the penalty. Isaac Lab's signed -200 is refused by name (it would pay for falls)."""
+    rewards = {}
+    for weight in (0.0, 200.0):
+        cfg = quiet_cfg(max_episode_length=3)
+        cfg.reward.termination_weight = weight
+        env = MuGenG1TrackingVecEnv(2, motion_lib=tiny_library, cfg=cfg)
+        env.reset(seed=0)
+        out = [env.step_tensors(torch.zeros(2, 23)) for _ in range(3)]
+        assert out[-1][3].all() and not out[-1][2].any()  # truncated, not terminated
+        rewards[weight] = torch.stack([o[1] for o in out])
+        env.close()
+    assert torch.allclose(rewards[200.0], rewards[0.0])
+    with pytest.raises(ValueError, match="reward.termination_weight must be a number >= 0"):
+        EnvConfig.from_dict({"reward": {"termination_weight": -200.0}})
 
 
 @pytest.fixture(scope="module")
