@@ -230,8 +230,16 @@ def with_finetuned_student(base: LoadedPolicy, finetuned) -> LoadedPolicy:
     if base.prior is None or base.role != "student":
         raise CheckpointError(f"{base.path}: generation needs the student of a VQ checkpoint with a code prior")
     mine, theirs = base.policy.state_dict(), network.policy.state_dict()
-    if mine.keys() != theirs.keys() or any(mine[k].shape != theirs[k].shape for k in mine):
-        raise CheckpointError(f"{finetuned.path}: its student is not shaped as {base.path}'s")
+    if mine.keys() != theirs.keys():
+        extra = sorted(set(mine) ^ set(theirs))[0]
+        raise CheckpointError(f"{finetuned.path}: its student is not shaped as {base.path}'s ({extra} is in one "
+                              f"of them only)")
+    grown = next((k for k in mine if mine[k].shape != theirs[k].shape), None)
+    if grown is not None:
+        raise CheckpointError(f"{finetuned.path}: its student is not shaped as {base.path}'s ({grown} is "
+                              f"{list(theirs[grown].shape)}, not {list(mine[grown].shape)}: a student grown on "
+                              f"--resume, with a longer goal, history or wider layers, cannot take the place of "
+                              f"that checkpoint's student)")
     moved = [k for k in mine if k.startswith("bottleneck.") and not torch.equal(mine[k], theirs[k])]
     if moved:
         raise CheckpointError(f"{finetuned.path}: its codebook is not {base.path}'s ({moved[0]} differs): "

@@ -204,16 +204,16 @@ def test_locomotion_soup_matches_its_card_and_reports():
     assert_headline_srs(LOCOMOTION_SOUP_DIR, card)
 
 
-def assert_headline_srs(folder, card: str) -> None:
-    """A locomotion card's headline SRs (seen: all clips, walks, runs; mean of eval seeds 0 and 1)
-    are those of the whole-clip protocol reports beside it."""
-    reports = [json.loads((folder / f"eval_s{s}.json").read_text()) for s in (0, 1)]
-    assert [r["protocol"]["seed"] for r in reports] == [0, 1]
+def assert_headline_srs(folder, card: str, seeds: tuple[int, ...] = (0, 1)) -> None:
+    """A locomotion card's headline SRs (seen: all clips, walks, runs; mean over `seeds`) are
+    those of the whole-clip protocol reports beside it (``eval_s<seed>.json``)."""
+    reports = [json.loads((folder / f"eval_s{s}.json").read_text()) for s in seeds]
+    assert [r["protocol"]["seed"] for r in reports] == list(seeds)
     assert all(r["protocol"]["max_frames"] is None for r in reports)  # whole clips: the protocol
     seen = [r["seen"] for r in reports]
-    for value in (sum(s["SR"] for s in seen) / 2, sum(s["gaits"]["walk"]["SR"] for s in seen) / 2,
-                  sum(s["gaits"]["run"]["SR"] for s in seen) / 2):
-        assert f"**{value:.3f}**" in card, value
+    for value in (sum(s["SR"] for s in seen), sum(s["gaits"]["walk"]["SR"] for s in seen),
+                  sum(s["gaits"]["run"]["SR"] for s in seen)):
+        assert f"**{value / len(seeds):.3f}**" in card, value / len(seeds)
 
 
 #: the continued fine-tunings: folder, the checkpoint they resumed, its iterations, the averaged iterations
@@ -308,3 +308,34 @@ def test_locomotion_rate_averages_match_their_cards_and_reports(name):
     reports = assert_generation_reports(folder, card)
     # sampled and steered at eval seeds 0 and 1; the two-seed soup also at seeds 2-9 (sampled) and 2-5 (steered)
     assert reports == (16 if name == "finetune_rate_soup" else 4)
+
+
+def test_locomotion_lookahead_matches_its_card_and_reports():
+    """The fall-rate soup continued with the student's goal also 3, 9 and 15 frames ahead (seed 15,
+    resumed from its committed copy after a machine restart): the window 7800..8380 of the resumed
+    run, half-way back to its grown start; its card's commands and env steps, its headline SRs over
+    the six eval seeds and its unseen reports; generation, which decodes with the MuGen run's
+    student's shapes, refuses it by name."""
+    folder = LOCOMOTION_CHECKPOINT.parent / "finetune_rate_ahead"
+    ckpt, config, card = shipped_locomotion_average(folder, "no shipped finetune_rate_ahead")
+    assert ckpt["iter"] == 8380 and ckpt["infos"]["averaged_iterations"] == [*range(7800, 8351, 50), 8380]
+    assert ckpt["infos"]["start_weight"] == 0.5
+    assert {c.split("/")[0] for c in ckpt["infos"]["averaged_checkpoints"]} == {
+        "2026-12-25_11-06-29_finetune_rate_ahead_s15_resumed"}
+    assert config["env"]["student_goal_lookahead"] == [3, 9, 15] and config["seed"] == 15
+    soup = "models/g1_lafan1_locomotion/finetune_rate_soup/model.pt"
+    for text in (f"--resume {soup}", "--max-iterations 8381", "--seed 15", "--max-iterations 6381",
+                 "'env.student_goal_lookahead=[3,9,15]'", "--from 7781 --every 50 --alpha 0.5",
+                 f"{2000 * config['num_envs'] * config['num_steps_per_env']:,} env steps"):
+        assert text in card, text
+    assert_headline_srs(folder, card, seeds=tuple(range(6)))
+    for seed in (0, 1):
+        report = json.loads((folder / f"eval_unseen_s{seed}.json").read_text())
+        assert report["protocol"]["seed"] == seed and report["protocol"]["max_frames"] is None
+        for name in ("unseen", "unseen_disjoint"):
+            assert f"{report[name]['SR']:.3f}" in card, (seed, name)
+    from mugen_rl.checkpoints import CheckpointError
+    from mugen_rl.finetune import with_finetuned_student
+
+    with pytest.raises(CheckpointError, match=r"goal_norm.mean is \[220\], not \[55\]"):  # its card says so
+        with_finetuned_student(load_policy(str(LOCOMOTION_CHECKPOINT)), load_policy(str(folder / "model.pt")))
