@@ -36,6 +36,8 @@ The network's architecture is recorded in the run's ``config.json`` (``ppo.actor
 
 from __future__ import annotations
 
+import copy
+
 import torch
 from torch import Tensor, nn
 
@@ -65,7 +67,7 @@ class StudentActorNetwork(nn.Module):
         if bottleneck not in FINETUNE_BOTTLENECKS:
             raise ValueError(f"StudentActorNetwork: bottleneck {bottleneck!r} cannot be fine-tuned "
                              f"(one of {', '.join(FINETUNE_BOTTLENECKS)})")
-        self.state_dim = state_dim
+        self.state_dim, self.goal_dim = state_dim, goal_dim
         self.policy = student_class(sizes)(state_dim, goal_dim, output_dim, bottleneck=bottleneck,
                                            update_codebook=False, **sizes)
         if bottleneck == "none":
@@ -221,9 +223,14 @@ def with_finetuned_student(base: LoadedPolicy, finetuned) -> LoadedPolicy:
     """`base` (a MuGen checkpoint with a code prior) with its deployed student replaced, in place,
     by `finetuned`'s (an rsl-rl fine-tuning of that student, `StudentActorNetwork`): reference-free
     generation (Sec. "Generation Ability") then samples codes from base's prior and decodes them
-    with the fine-tuned decoder; the world model that steers is base's (beyond the paper). A
-    `CheckpointError` when `finetuned` is not a fine-tuning of base's student (another network,
-    or its codebook differs: the fine-tuning keeps it fixed)."""
+    with the fine-tuned decoder; the world model that steers is base's (beyond the paper).
+
+    A student grown on ``--resume`` (`grow_student`) with later goal frames or wider layers takes
+    the place of base's as a whole, and base's env config takes its goal look-ahead, so that it
+    tracks a clip (``act``) on the observation it was trained on; the prior and the world model
+    read the state, which such growth leaves as it was. A `CheckpointError` when `finetuned` is not
+    a fine-tuning of base's student (another network, its codebook differs: the fine-tuning keeps
+    it fixed), or when its state differs (a longer history: the prior would read another state)."""
     network = getattr(getattr(finetuned, "actor", None), "mlp", None)
     if not isinstance(network, StudentActorNetwork):
         raise CheckpointError(f"{finetuned.path}: not a fine-tuned MuGen student (algo ppo --student-from)")
@@ -234,17 +241,24 @@ def with_finetuned_student(base: LoadedPolicy, finetuned) -> LoadedPolicy:
         extra = sorted(set(mine) ^ set(theirs))[0]
         raise CheckpointError(f"{finetuned.path}: its student is not shaped as {base.path}'s ({extra} is in one "
                               f"of them only)")
-    grown = next((k for k in mine if mine[k].shape != theirs[k].shape), None)
-    if grown is not None:
-        raise CheckpointError(f"{finetuned.path}: its student is not shaped as {base.path}'s ({grown} is "
-                              f"{list(theirs[grown].shape)}, not {list(mine[grown].shape)}: a student grown on "
-                              f"--resume, with a longer goal, history or wider layers, cannot take the place of "
-                              f"that checkpoint's student)")
+    if network.state_dim != base.state_dim:
+        raise CheckpointError(f"{finetuned.path}: its student is not shaped as {base.path}'s (its state is "
+                              f"{network.state_dim} values, not {base.state_dim}: a student grown to a longer "
+                              f"history, whose state the code prior and the world model do not read)")
     moved = [k for k in mine if k.startswith("bottleneck.") and not torch.equal(mine[k], theirs[k])]
     if moved:
         raise CheckpointError(f"{finetuned.path}: its codebook is not {base.path}'s ({moved[0]} differs): "
                               "not a fine-tuning of that checkpoint's student")
-    base.policy.load_state_dict(theirs, strict=True)
+    if all(mine[k].shape == theirs[k].shape for k in mine):
+        base.policy.load_state_dict(theirs, strict=True)
+        return base
+    grown = copy.deepcopy(network.policy).requires_grad_(False).eval()  # goal frames or width: the whole network
+    base.alg.student_average = grown
+    base.alg.student_dims = (network.state_dim, network.goal_dim)
+    lookahead = list(finetuned.config["env"].get("student_goal_lookahead", ()))
+    base.config = {**base.config, "env": {**base.config["env"], "student_goal_lookahead": lookahead}}
+    base.obs_dims = {**base.obs_dims, "student": finetuned.obs_dims["student"],
+                     **({"student_goal_lookahead": lookahead} if lookahead else {})}
     return base
 
 

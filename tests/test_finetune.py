@@ -342,6 +342,13 @@ def test_a_fine_tuned_student_goes_on_with_a_longer_history(runs, tmp_path, caps
     assert train_main([*argv, "--set", "ppo.actor.network_cfg.sizes.emb_dim=64"]) == 2
     assert "cannot grow to this run's network: sizes.emb_dim" in capsys.readouterr().err
     assert not (tmp_path / "refused").exists()
+    # generation cannot decode with it: the MuGen run's prior reads the shorter state
+    from mugen_rl.checkpoints import CheckpointError
+    from mugen_rl.finetune import with_finetuned_student
+
+    (ck,) = glob.glob(str(tmp_path / "g1_walk" / "*" / "model_4.pt"))
+    with pytest.raises(CheckpointError, match="a student grown to a longer history"):
+        with_finetuned_student(load_policy(runs["mugen"]), load_policy(ck, "student"))
 
 
 def test_a_fine_tuned_student_goes_on_wider(runs, tmp_path):
@@ -385,6 +392,17 @@ def test_a_fine_tuned_student_goes_on_with_goal_lookahead(runs, tmp_path, capsys
     (ck,) = glob.glob(str(tmp_path / "g1_walk" / "*" / "model_4.pt"))
     meta = policy_metadata(load_policy(ck, "student"))
     assert meta["inputs"]["goal"] == ["B", 165] and meta["observation"]["goal_lookahead"] == [2, 5]
+    # generation decodes with it whole: the MuGen run's prior, this network, the env's goal its frames
+    from mugen_rl.finetune import with_finetuned_student
+
+    policy = with_finetuned_student(load_policy(runs["mugen"]), load_policy(ck, "student"))
+    assert list(policy.env_config().student_goal_lookahead) == [2, 5]
+    assert policy.obs_dims["student"] == layout_of(cfg).obs_dims()["student"] == obs.shape[-1] + 2 * 55
+    grown_obs = _obs(policy)
+    torch.testing.assert_close(policy.act(grown_obs)[0], after.mlp(grown_obs["student"]))
+    action, codes = policy.generate(grown_obs["student"], deterministic=True)
+    state = grown_obs["student"][:, :policy.state_dim]
+    torch.testing.assert_close(action, after.mlp.policy.decode(state, policy.codebook.lookup(codes))[0])
     # frames may only be added after the checkpoint's: other ones would meet weights learnt for others
     refused = ["--max-iterations", "6", "--log-dir", str(tmp_path / "refused")]
     for frames in ("[2]", "[1,2,5]", "[5,9]"):
