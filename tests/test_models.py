@@ -314,8 +314,8 @@ def test_locomotion_lookahead_matches_its_card_and_reports():
     """The fall-rate soup continued with the student's goal also 3, 9 and 15 frames ahead (seed 15,
     resumed from its committed copy after a machine restart): the window 7800..8380 of the resumed
     run, half-way back to its grown start; its card's commands and env steps, its headline SRs over
-    the six eval seeds and its unseen reports; generation, which decodes with the MuGen run's
-    student's shapes, refuses it by name."""
+    the six eval seeds, its unseen reports and its generation reports (its decoder, grown to the
+    longer goal, in the MuGen run's student's place)."""
     folder = LOCOMOTION_CHECKPOINT.parent / "finetune_rate_ahead"
     ckpt, config, card = shipped_locomotion_average(folder, "no shipped finetune_rate_ahead")
     assert ckpt["iter"] == 8380 and ckpt["infos"]["averaged_iterations"] == [*range(7800, 8351, 50), 8380]
@@ -334,8 +334,4 @@ def test_locomotion_lookahead_matches_its_card_and_reports():
         assert report["protocol"]["seed"] == seed and report["protocol"]["max_frames"] is None
         for name in ("unseen", "unseen_disjoint"):
             assert f"{report[name]['SR']:.3f}" in card, (seed, name)
-    from mugen_rl.checkpoints import CheckpointError
-    from mugen_rl.finetune import with_finetuned_student
-
-    with pytest.raises(CheckpointError, match=r"goal_norm.mean is \[220\], not \[55\]"):  # its card says so
-        with_finetuned_student(load_policy(str(LOCOMOTION_CHECKPOINT)), load_policy(str(folder / "model.pt")))
+    assert assert_generation_reports(folder, card) == 16  # sampled at eval seeds 0-9, steered at 0-5
