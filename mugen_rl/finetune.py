@@ -230,34 +230,41 @@ def with_finetuned_student(base: LoadedPolicy, finetuned) -> LoadedPolicy:
     tracks a clip (``act``) on the observation it was trained on; the prior and the world model
     read the state, which such growth leaves as it was. A `CheckpointError` when `finetuned` is not
     a fine-tuning of base's student (another network, its codebook differs: the fine-tuning keeps
-    it fixed), or when its state differs (a longer history: the prior would read another state)."""
+    it fixed), decodes without the codebook, or sees another state (another #HS: the prior would
+    read another state)."""
     network = getattr(getattr(finetuned, "actor", None), "mlp", None)
     if not isinstance(network, StudentActorNetwork):
         raise CheckpointError(f"{finetuned.path}: not a fine-tuned MuGen student (algo ppo --student-from)")
     if base.prior is None or base.role != "student":
         raise CheckpointError(f"{base.path}: generation needs the student of a VQ checkpoint with a code prior")
+    tuned_cfg = finetuned.config["ppo"]["actor"]["network_cfg"]
+    if tuned_cfg["bottleneck"] != base.bottleneck:
+        raise CheckpointError(f"{finetuned.path}: its student decodes without the codebook (bottleneck "
+                              f"{tuned_cfg['bottleneck']!r}, not {base.bottleneck!r}); generation decodes the "
+                              f"codebook's vectors")
     mine, theirs = base.policy.state_dict(), network.policy.state_dict()
-    if mine.keys() != theirs.keys():
-        extra = sorted(set(mine) ^ set(theirs))[0]
-        raise CheckpointError(f"{finetuned.path}: its student is not shaped as {base.path}'s ({extra} is in one "
-                              f"of them only)")
-    if network.state_dim != base.state_dim:
-        raise CheckpointError(f"{finetuned.path}: its student is not shaped as {base.path}'s (its state is "
-                              f"{network.state_dim} values, not {base.state_dim}: a student grown to a longer "
-                              f"history, whose state the code prior and the world model do not read)")
-    moved = [k for k in mine if k.startswith("bottleneck.") and not torch.equal(mine[k], theirs[k])]
+    moved = [k for k in mine if k.startswith("bottleneck.") and not torch.equal(mine[k], theirs.get(k, torch.empty(0)))]
     if moved:
         raise CheckpointError(f"{finetuned.path}: its codebook is not {base.path}'s ({moved[0]} differs): "
                               "not a fine-tuning of that checkpoint's student")
+    if network.state_dim != base.state_dim:
+        raise CheckpointError(f"{finetuned.path}: its student sees #HS {finetuned.student_history}, not "
+                              f"{base.path}'s {base.student_history} ({network.state_dim} state values, not "
+                              f"{base.state_dim}): the code prior and the world model read the state")
+    why = growth_error(student_network_cfg(base), tuned_cfg)
+    if why is not None:
+        raise CheckpointError(f"{finetuned.path}: its student is not shaped as {base.path}'s, nor grown from it "
+                              f"({why})")
     if all(mine[k].shape == theirs[k].shape for k in mine):
         base.policy.load_state_dict(theirs, strict=True)
         return base
-    grown = copy.deepcopy(network.policy).requires_grad_(False).eval()  # goal frames or width: the whole network
-    base.alg.student_average = grown
+    grown = copy.deepcopy(network.policy).to(base.alg.device).requires_grad_(False).eval()
+    base.alg.student_average = grown  # goal frames or width: the whole network
     base.alg.student_dims = (network.state_dim, network.goal_dim)
     lookahead = list(finetuned.config["env"].get("student_goal_lookahead", ()))
     base.config = {**base.config, "env": {**base.config["env"], "student_goal_lookahead": lookahead}}
-    base.obs_dims = {**base.obs_dims, "student": finetuned.obs_dims["student"],
+    dims = {k: v for k, v in base.obs_dims.items() if k != "student_goal_lookahead"}
+    base.obs_dims = {**dims, "student": finetuned.obs_dims["student"],
                      **({"student_goal_lookahead": lookahead} if lookahead else {})}
     return base
 

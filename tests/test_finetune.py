@@ -289,7 +289,7 @@ def test_a_fine_tuned_student_goes_on_without_its_quantizer(runs, tmp_path):
     assert (start.mlp(obs) - vq.act({"student": obs})[0]).abs().max() > 1e-6  # not the quantized action
     meta = export_onnx(ck, str(tmp_path / "policy.onnx"))
     assert meta["source"]["bottleneck"] == "none"
-    with pytest.raises(CheckpointError, match="not shaped as"):
+    with pytest.raises(CheckpointError, match="decodes without the codebook \\(bottleneck 'none', not 'vq'\\)"):
         with_finetuned_student(load_policy(runs["mugen"]), unquantized)
 
 
@@ -347,7 +347,7 @@ def test_a_fine_tuned_student_goes_on_with_a_longer_history(runs, tmp_path, caps
     from mugen_rl.finetune import with_finetuned_student
 
     (ck,) = glob.glob(str(tmp_path / "g1_walk" / "*" / "model_4.pt"))
-    with pytest.raises(CheckpointError, match="a student grown to a longer history"):
+    with pytest.raises(CheckpointError, match=f"its student sees #HS {hs + 2}, not .*'s {hs}"):
         with_finetuned_student(load_policy(runs["mugen"]), load_policy(ck, "student"))
 
 
@@ -368,6 +368,23 @@ def test_a_fine_tuned_student_goes_on_wider(runs, tmp_path):
     new_units = grown.mlp.policy.decoder[0].weight[sizes["decoder_hidden"][0]:]
     assert new_units.abs().sum() > 0  # fresh incoming weights, so the new units are alive
     assert (after.mlp(obs) - old.mlp(obs)).abs().max() > 0
+    # generation decodes with it whole (the MuGen run's prior draws the codes); a network that is
+    # not a growth of the MuGen run's student is refused by name
+    from mugen_rl.checkpoints import CheckpointError
+    from mugen_rl.finetune import with_finetuned_student
+
+    (ck,) = glob.glob(str(tmp_path / "g1_walk" / "*" / "model_4.pt"))
+    mugen = load_policy(runs["mugen"])
+    policy = with_finetuned_student(load_policy(runs["mugen"]), load_policy(ck, "student"))
+    torch.testing.assert_close(policy.act({"student": obs})[0], after.mlp(obs))
+    action, codes = policy.generate(obs, deterministic=True)
+    state = obs[:, :policy.state_dim]
+    assert torch.equal(codes, mugen.prior.sample(state, deterministic=True))
+    torch.testing.assert_close(action, after.mlp.policy.decode(state, policy.codebook.lookup(codes))[0])
+    narrower = load_policy(ck, "student")
+    narrower.config["ppo"]["actor"]["network_cfg"]["sizes"]["decoder_hidden"] = [w - 8 for w in sizes["decoder_hidden"]]
+    with pytest.raises(CheckpointError, match="nor grown from it \\(sizes.decoder_hidden"):
+        with_finetuned_student(load_policy(runs["mugen"]), narrower)
 
 
 def test_a_fine_tuned_student_goes_on_with_goal_lookahead(runs, tmp_path, capsys):
@@ -402,6 +419,7 @@ def test_a_fine_tuned_student_goes_on_with_goal_lookahead(runs, tmp_path, capsys
     torch.testing.assert_close(policy.act(grown_obs)[0], after.mlp(grown_obs["student"]))
     action, codes = policy.generate(grown_obs["student"], deterministic=True)
     state = grown_obs["student"][:, :policy.state_dim]
+    assert torch.equal(codes, load_policy(runs["mugen"]).prior.sample(state, deterministic=True))
     torch.testing.assert_close(action, after.mlp.policy.decode(state, policy.codebook.lookup(codes))[0])
     # frames may only be added after the checkpoint's: other ones would meet weights learnt for others
     refused = ["--max-iterations", "6", "--log-dir", str(tmp_path / "refused")]

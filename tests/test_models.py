@@ -329,9 +329,11 @@ def test_locomotion_lookahead_matches_its_card_and_reports():
                  f"{2000 * config['num_envs'] * config['num_steps_per_env']:,} env steps"):
         assert text in card, text
     assert_headline_srs(folder, card, seeds=tuple(range(6)))
-    for seed in (0, 1):
-        report = json.loads((folder / f"eval_unseen_s{seed}.json").read_text())
-        assert report["protocol"]["seed"] == seed and report["protocol"]["max_frames"] is None
-        for name in ("unseen", "unseen_disjoint"):
-            assert f"{report[name]['SR']:.3f}" in card, (seed, name)
+    reports = [json.loads((folder / f"eval_unseen_s{seed}.json").read_text()) for seed in (0, 1)]
+    assert [r["protocol"]["seed"] for r in reports] == [0, 1]
+    assert all(r["protocol"]["max_frames"] is None for r in reports)
+    for name in ("unseen", "unseen_disjoint"):  # the card's row: SR, MJRE and MVE at eval seeds 0 / 1
+        a, b = (r[name] for r in reports)
+        row = f"| {a['SR']:.3f} / {b['SR']:.3f} | {a['MJRE']:.4f} / {b['MJRE']:.4f} | {a['MVE']:.3f} / {b['MVE']:.3f} |"
+        assert row in card, (name, row)
     assert assert_generation_reports(folder, card) == 16  # sampled at eval seeds 0-9, steered at 0-5
