@@ -10,8 +10,8 @@ The reward (for PPO-style baselines; the MuGen teacher is trained on the differe
 Eq. 3 instead) follows BeyondMimic's terms (HybridRobotics/whole_body_tracking): ``exp(-err^2 / sigma^2)`` for the
 anchor (torso) position and orientation, and for all bodies' positions, orientations,
 linear and angular velocities relative to the root in the heading frame, minus an action
-rate penalty, and optionally a termination penalty (Isaac Lab's ``is_terminated`` term; off by
-default, as in BeyondMimic).
+rate penalty; optionally (off by default, as in BeyondMimic) a kernel on the joint angles
+(DeepMimic's pose term) and a termination penalty (Isaac Lab's ``is_terminated`` term).
 """
 
 from __future__ import annotations
@@ -42,6 +42,11 @@ class RewardConfig:
     weight_body_ori: float = 1.0
     weight_body_lin_vel: float = 1.0
     weight_body_ang_vel: float = 1.0
+    # beyond BeyondMimic (whose terms see bodies, not joints): a kernel on the joint angles, the
+    # error MJRE measures. Off by default; sigma from DeepMimic's pose reward (Peng et al. 2018,
+    # exp(-2 sum_j dq_j^2)) written as a mean over the 23 joints: sigma^2 = 1 / (2 * 23)
+    sigma_joint_pos: float = 0.15
+    weight_joint_pos: float = 0.0
     action_rate_weight: float = 0.1  # the penalty's weight (the term is its negative)
     # a size (>= 0), charged as its negative once, on the step an episode is terminated (fell or
     # deviated, also on the time-out step; not a time-out alone or a blow-up). 0 = BeyondMimic's
@@ -74,6 +79,7 @@ def tracking_errors(body: BodyState, joint_pos: Tensor, ref: BodyState, ref_join
         "body_ori_sq": (quat_angle(lb.quat, lr.quat) ** 2).mean(-1),
         "body_lin_vel_sq": ((lb.lin_vel - lr.lin_vel) ** 2).sum(-1).mean(-1),
         "body_ang_vel_sq": ((lb.ang_vel - lr.ang_vel) ** 2).sum(-1).mean(-1),
+        "joint_pos_sq": ((joint_pos - ref_joint_pos) ** 2).mean(-1),
     }
 
 
@@ -85,14 +91,15 @@ def _gravity_z(quat: Tensor) -> Tensor:
 
 
 #: the names of `reward_terms`, in its order
-REWARD_TERMS = ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel", "action_rate",
-                "termination")
+REWARD_TERMS = ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel", "joint_pos",
+                "action_rate", "termination")
 
 
 #: kernel name -> (its error in `tracking_errors`, whether that error is a norm, to be squared)
 _KERNEL_ERRORS = {"anchor_pos": ("anchor_pos", True), "anchor_ori": ("anchor_ori", True),
                   "body_pos": ("body_pos_sq", False), "body_ori": ("body_ori_sq", False),
-                  "body_lin_vel": ("body_lin_vel_sq", False), "body_ang_vel": ("body_ang_vel_sq", False)}
+                  "body_lin_vel": ("body_lin_vel_sq", False), "body_ang_vel": ("body_ang_vel_sq", False),
+                  "joint_pos": ("joint_pos_sq", False)}
 
 
 def kernel(sq_error: Tensor, sigma: float, weight: float) -> Tensor:

@@ -57,6 +57,8 @@ def test_resolved_configs_are_those_before_the_dataclasses():
     for term in ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel"):
         assert cfg["env"]["reward"].pop(f"weight_{term}") == 1.0
     assert cfg["env"]["reward"].pop("termination_weight") == 0.0  # BeyondMimic's reward: no fall penalty
+    assert cfg["env"]["reward"].pop("weight_joint_pos") == 0.0  # nor a joint-angle term
+    assert cfg["env"]["reward"].pop("sigma_joint_pos") == 0.15
     assert cfg["env"].pop("physics") == "mujoco"
     assert cfg["env"]["adaptive_sampling"].pop("min_steps_up") == 0  # every fall counts
     assert cfg["env"]["adaptive_sampling"].pop("weighting") == "falls"  # BeyondMimic's counts

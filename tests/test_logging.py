@@ -22,23 +22,42 @@ from runners.train import main as train_main
 def test_reward_terms_by_hand():
     err = {"anchor_pos": torch.tensor([0.0, 0.3]), "anchor_ori": torch.tensor([0.0, 0.4]),
            "body_pos_sq": torch.tensor([0.0, 0.09]), "body_ori_sq": torch.zeros(2),
-           "body_lin_vel_sq": torch.zeros(2), "body_ang_vel_sq": torch.zeros(2)}
+           "body_lin_vel_sq": torch.zeros(2), "body_ang_vel_sq": torch.zeros(2),
+           "joint_pos_sq": torch.tensor([0.0, 0.15 ** 2])}
     a, last = torch.ones(2, 3), torch.zeros(2, 3)
     terminated = torch.tensor([False, True])
     terms = reward_terms(err, a, last, terminated, RewardConfig())
     assert tuple(terms) == REWARD_TERMS
     assert torch.equal(terms["termination"], torch.zeros(2))  # off by default
+    assert torch.equal(terms["joint_pos"], torch.zeros(2))  # off by default
     # at one sigma a kernel is exp(-1); the action-rate penalty is -0.1 * |a - a'|^2 = -0.3
     assert torch.allclose(terms["anchor_pos"], torch.tensor([1.0, float(np.exp(-1))]))
     assert torch.allclose(terms["body_pos"], torch.tensor([1.0, float(np.exp(-1))]))
     assert torch.allclose(terms["action_rate"], torch.tensor([-0.3, -0.3]))
     # each term's weight from the config: 2 x exp(-1) at one sigma, the others as before
     weighted = reward_terms(err, a, last, terminated,
-                            RewardConfig(weight_anchor_pos=2.0, action_rate_weight=0.2, termination_weight=200.0))
+                            RewardConfig(weight_anchor_pos=2.0, action_rate_weight=0.2, termination_weight=200.0,
+                                         weight_joint_pos=0.5))
     assert torch.allclose(weighted["anchor_pos"], torch.tensor([2.0, 2 * float(np.exp(-1))]))
     assert torch.allclose(weighted["action_rate"], torch.tensor([-0.6, -0.6]))
     assert torch.equal(weighted["termination"], torch.tensor([0.0, -200.0]))  # the terminated env alone
+    assert torch.allclose(weighted["joint_pos"], torch.tensor([0.5, 0.5 * float(np.exp(-1))]))  # one sigma: 0.15 rad
     assert torch.equal(weighted["body_pos"], terms["body_pos"])
+
+
+def test_joint_pos_error_is_the_mean_squared_joint_angle_error():
+    """The joint-angle kernel's error (`reward.weight_joint_pos`): one joint 0.3 rad off of 23 ->
+    0.09 / 23; MJRE, its absolute counterpart, 0.3 / 23."""
+    from mugen_gym.kinematics import BodyState
+    from mugen_gym.tracking import tracking_errors
+
+    body = BodyState(torch.zeros(1, 14, 3), torch.tensor([1.0, 0, 0, 0]).expand(1, 14, 4), torch.zeros(1, 14, 3),
+                     torch.zeros(1, 14, 3))
+    q, q_ref = torch.zeros(1, 23), torch.zeros(1, 23)
+    q[0, 5] = 0.3
+    err = tracking_errors(body, q, body, q_ref)
+    assert err["joint_pos_sq"].item() == pytest.approx(0.09 / 23)
+    assert err["joint_rot"].item() == pytest.approx(0.3 / 23)
 
 
 def test_env_logs_reward_terms_and_termination_causes(tiny_library):
